@@ -1,0 +1,154 @@
+"""Trajectory files: TUM (``t x y z qx qy qz qw``) and KITTI (12 numbers a line).
+
+Each format is a ``read_x`` / ``write_x`` pair on :class:`hslam.types.Trajectory`
+(2D poses ``(x, y, theta)``). Writers embed the pose in the x-y plane (z = 0,
+yaw-only rotation) so 3D tools such as ``evo`` read the files unchanged; readers
+keep the yaw and drop the rest. Readers and writers take a path or an open text
+stream (``io.StringIO`` works); writing to a path is atomic. Rows are kept in
+file order, and stamps that go backwards are an error rather than silently
+sorted away, since they usually mean two logs were concatenated. A malformed row
+raises :class:`hslam.errors.FormatError` naming the file, line and what the
+format requires.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FormatError
+from ..se2 import quaternion_from_yaw, yaw_from_quaternion
+from ..types import Trajectory
+from .atomic import atomic_open
+
+TUM_COLUMNS = 8
+KITTI_COLUMNS = 12
+TUM_REQUIRES = "TUM rows are 8 numbers 't x y z qx qy qz qw'"
+KITTI_REQUIRES = "KITTI rows are 12 numbers, the 3x4 row-major matrix [R|t]"
+
+
+def _name(path_or_file) -> str:
+    return str(getattr(path_or_file, "name", None) or ("<stream>" if hasattr(path_or_file, "read") else path_or_file))
+
+
+@contextlib.contextmanager
+def _reading(path_or_file):
+    if hasattr(path_or_file, "read"):
+        yield path_or_file
+    else:
+        with open(path_or_file, encoding="utf-8") as f:
+            yield f
+
+
+@contextlib.contextmanager
+def _writing(path_or_file):
+    if hasattr(path_or_file, "write"):
+        yield path_or_file
+    else:
+        with atomic_open(Path(path_or_file), "w", encoding="utf-8") as f:
+            yield f
+
+
+def read_rows(path_or_file, ncols: int, requires: str) -> tuple[np.ndarray, np.ndarray]:
+    """Numeric rows of a whitespace-separated file, skipping blank and ``#`` lines.
+
+    Returns ``(rows (n, ncols), line_numbers (n,))``; any row with another
+    number of fields or a non-finite number is a :class:`FormatError`.
+    """
+    name = _name(path_or_file)
+    rows, lines = [], []
+    with _reading(path_or_file) as f:
+        for lineno, line in enumerate(f, start=1):
+            text = line.strip()
+            if not text or text.startswith("#"):
+                continue
+            fields = text.replace(",", " ").split()
+            if len(fields) != ncols:
+                raise FormatError(f"{name}:{lineno}: {len(fields)} fields; {requires}")
+            try:
+                values = [float(v) for v in fields]
+            except ValueError:
+                raise FormatError(f"{name}:{lineno}: not a number in {text[:60]!r}; {requires}") from None
+            if not np.all(np.isfinite(values)):
+                raise FormatError(f"{name}:{lineno}: non-finite value; {requires}")
+            rows.append(values)
+            lines.append(lineno)
+    return np.array(rows, dtype=float).reshape(-1, ncols), np.array(lines, dtype=int)
+
+
+def check_stamps(name: str, stamps: np.ndarray, lines: np.ndarray) -> None:
+    """Raise :class:`FormatError` at the first stamp smaller than its predecessor."""
+    back = np.flatnonzero(np.diff(stamps) < 0)
+    if back.size:
+        i = back[0] + 1
+        raise FormatError(f"{name}:{lines[i]}: stamp {stamps[i]:.6f} is before the previous "
+                          f"{stamps[i - 1]:.6f}; stamps must be non-decreasing (rows are not re-sorted)")
+
+
+def read_tum(path_or_file) -> Trajectory:
+    """Read a TUM trajectory; keeps x, y and the yaw of the quaternion."""
+    rows, lines = read_rows(path_or_file, TUM_COLUMNS, TUM_REQUIRES)
+    check_stamps(_name(path_or_file), rows[:, 0], lines)
+    theta = yaw_from_quaternion(rows[:, 4], rows[:, 5], rows[:, 6], rows[:, 7])
+    return Trajectory(stamps=rows[:, 0].copy(), poses=np.column_stack([rows[:, 1], rows[:, 2], theta]))
+
+
+def write_tum(path_or_file, traj: Trajectory) -> None:
+    """Write ``traj`` as TUM rows: stamps ``%.6f``, z = 0 and a yaw-only quaternion."""
+    qx, qy, qz, qw = quaternion_from_yaw(traj.poses[:, 2])
+    with _writing(path_or_file) as f:
+        for t, (x, y, _), a, b, c, d in zip(traj.stamps, traj.poses, qx, qy, qz, qw):
+            f.write(f"{t:.6f} {x:.9g} {y:.9g} 0 {a:.9g} {b:.9g} {c:.9g} {d:.9g}\n")
+
+
+def read_stamps(path_or_file) -> np.ndarray:
+    """One stamp a line (KITTI's ``times.txt``), non-decreasing."""
+    rows, lines = read_rows(path_or_file, 1, "a stamps file has one number a line")
+    check_stamps(_name(path_or_file), rows[:, 0], lines)
+    return rows[:, 0].copy()
+
+
+def read_kitti(path_or_file, stamps=None) -> Trajectory:
+    """Read a KITTI pose file: ``theta = atan2(R10, R00)``, position ``(t0, t1)``.
+
+    KITTI has no stamps: pass ``stamps`` (a stamps file or an array of one stamp
+    per row); without it the stamps are the row indices 0, 1, 2, ...
+    """
+    rows, _ = read_rows(path_or_file, KITTI_COLUMNS, KITTI_REQUIRES)
+    poses = np.column_stack([rows[:, 3], rows[:, 7], np.arctan2(rows[:, 4], rows[:, 0])])
+    if stamps is None:
+        t = np.arange(len(rows), dtype=float)
+    elif isinstance(stamps, np.ndarray):
+        t = np.asarray(stamps, dtype=float)
+    else:
+        t = read_stamps(stamps)
+    if t.shape != (len(rows),):
+        raise FormatError(f"{_name(path_or_file)}: {len(rows)} poses but {t.size} stamps; "
+                          "a KITTI stamps file needs one stamp per pose")
+    return Trajectory(stamps=t, poses=poses)
+
+
+def write_kitti(path_or_file, traj) -> None:
+    """Write poses (a :class:`Trajectory` or an ``(n, 3)`` array) as KITTI ``[R|t]`` rows, z = 0."""
+    poses = traj.poses if isinstance(traj, Trajectory) else np.asarray(traj, dtype=float).reshape(-1, 3)
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    with _writing(path_or_file) as f:
+        for (x, y, _), ci, si in zip(poses, c, s):
+            m = (ci, -si, 0.0, x, si, ci, 0.0, y, 0.0, 0.0, 1.0, 0.0)
+            f.write(" ".join(f"{v:.9g}" for v in m) + "\n")
+
+
+def read_trajectory(path, stamps=None) -> Trajectory:
+    """Read a TUM or KITTI file, telling them apart by the column count of the first data row."""
+    name = str(path)
+    with open(path, encoding="utf-8") as f:
+        first = next((ln for ln in f if ln.strip() and not ln.lstrip().startswith("#")), None)
+    ncols = len(first.replace(",", " ").split()) if first else 0
+    if ncols == TUM_COLUMNS:
+        return read_tum(path)
+    if ncols == KITTI_COLUMNS:
+        return read_kitti(path, stamps=stamps)
+    raise FormatError(f"{name}: first row has {ncols} fields; a trajectory is TUM (8 numbers "
+                      "'t x y z qx qy qz qw') or KITTI (12 numbers [R|t])")
