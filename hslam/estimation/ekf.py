@@ -1,0 +1,139 @@
+"""Global EKF whose state is the world poses of the submaps (seed 001,
+"each grid map as a 3-DoF feature").
+
+State ``X = [m_1, ..., m_k]``, ``m_i = T_world_submap_i = (x, y, theta)``,
+with full covariance ``P`` (3k x 3k). Built on filterpy's
+``ExtendedKalmanFilter``; that filter fixes its size when built, so the state
+grows by building a new filter with the old ``x`` and ``P`` copied in (once per
+submap, cheap next to the scan matching).
+
+* Augmentation: ``m_new = m_parent (+) r`` with ``r = T_parent_new`` measured
+  by the local matcher with covariance ``R_r``;
+  ``P_nn = J1 P_pp J1^T + J2 R_r J2^T``, ``P_n: = J1 P_p:``.
+* Loop measurement ``z = (-) m_i (+) m_j`` with ``H`` nonzero only in the
+  blocks of ``i`` and ``j``; the innovation's angle is wrapped; every
+  measurement is chi-square gated (3 dof) before it touches the state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from scipy.stats import chi2
+
+from .. import se2
+
+
+@dataclass(frozen=True)
+class GateResult:
+    """Outcome of a gated relative-pose update."""
+
+    accepted: bool
+    mahalanobis2: float   # squared Mahalanobis distance of the innovation
+    threshold: float      # chi-square bound it was compared against
+    innovation: np.ndarray
+
+
+def _residual(z, hx):
+    y = z - hx
+    y[2, 0] = se2.wrap(y[2, 0])
+    return y
+
+
+class SubmapEKF:
+    """EKF over submap world poses. Submap 0 is anchored at ``origin``."""
+
+    def __init__(self, origin=(0.0, 0.0, 0.0), origin_sigma=(1e-3, 1e-3, 1e-4)):
+        self._kf = self._filter(np.asarray(origin, float).reshape(3, 1),
+                                np.diag(np.square(np.asarray(origin_sigma, float))))
+
+    @staticmethod
+    def _filter(x: np.ndarray, P: np.ndarray) -> ExtendedKalmanFilter:
+        kf = ExtendedKalmanFilter(dim_x=x.shape[0], dim_z=3)
+        kf.x = x
+        kf.P = P
+        return kf
+
+    # --- state access -------------------------------------------------
+    @property
+    def n_submaps(self) -> int:
+        return self._kf.x.shape[0] // 3
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._kf.x[:, 0].copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._kf.P.copy()
+
+    def pose(self, i: int) -> np.ndarray:
+        return self._kf.x[3 * i:3 * i + 3, 0].copy()
+
+    def poses(self) -> np.ndarray:
+        return self._kf.x[:, 0].reshape(-1, 3).copy()
+
+    def covariance(self, i: int, j: int | None = None) -> np.ndarray:
+        j = i if j is None else j
+        return self._kf.P[3 * i:3 * i + 3, 3 * j:3 * j + 3].copy()
+
+    # --- augmentation ---------------------------------------------------
+    def add_submap(self, parent: int, T_parent_new, R) -> int:
+        """Append ``m_new = m_parent (+) T_parent_new``; return its index."""
+        r = np.asarray(T_parent_new, float)
+        R = np.asarray(R, float)
+        m_p = self.pose(parent)
+        J1, J2 = se2.compose_jacobians(m_p, r)
+        n = self._kf.x.shape[0]
+        P = np.zeros((n + 3, n + 3))
+        P[:n, :n] = self._kf.P
+        cross = J1 @ self._kf.P[3 * parent:3 * parent + 3, :]
+        P[n:, :n] = cross
+        P[:n, n:] = cross.T
+        P[n:, n:] = J1 @ self.covariance(parent) @ J1.T + J2 @ R @ J2.T
+        x = np.vstack([self._kf.x, se2.compose(m_p, r).reshape(3, 1)])
+        self._kf = self._filter(x, 0.5 * (P + P.T))
+        return self.n_submaps - 1
+
+    # --- relative measurements -------------------------------------------
+    def _jacobian(self, i: int, j: int) -> np.ndarray:
+        Ji, Jj = se2.between_jacobians(self.pose(i), self.pose(j))
+        H = np.zeros((3, self._kf.x.shape[0]))
+        H[:, 3 * i:3 * i + 3] = Ji
+        H[:, 3 * j:3 * j + 3] = Jj
+        return H
+
+    def predict_relative(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted ``T_i_j = (-) m_i (+) m_j`` and its covariance ``H P H^T``."""
+        H = self._jacobian(i, j)
+        return se2.between(self.pose(i), self.pose(j)), H @ self._kf.P @ H.T
+
+    def gate(self, i: int, j: int, z, R, probability: float = 0.999) -> GateResult:
+        """Chi-square test (3 dof) of measurement ``z`` of ``T_i_j`` with covariance ``R``."""
+        z_hat, S0 = self.predict_relative(i, j)
+        y = np.asarray(z, float) - z_hat
+        y[2] = se2.wrap(y[2])
+        S = S0 + np.asarray(R, float)
+        d2 = float(y @ np.linalg.solve(S, y))
+        thr = float(chi2.ppf(probability, 3))
+        return GateResult(d2 <= thr, d2, thr, y)
+
+    def update_relative(self, i: int, j: int, z, R, probability: float = 0.999) -> GateResult:
+        """Gate, then (if accepted) apply the EKF update for ``z = T_i_j``."""
+        g = self.gate(i, j, z, R, probability)
+        if not g.accepted:
+            return g
+        H = self._jacobian(i, j)
+        self._kf.update(
+            np.asarray(z, float).reshape(3, 1),
+            HJacobian=lambda x: H,
+            Hx=lambda x: se2.between(x[3 * i:3 * i + 3, 0], x[3 * j:3 * j + 3, 0]).reshape(3, 1),
+            R=np.asarray(R, float),
+            residual=_residual,
+        )
+        th = self._kf.x[2::3, 0]
+        self._kf.x[2::3, 0] = se2.wrap(th)
+        self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
+        return g

@@ -1,0 +1,85 @@
+"""EKF over submap poses: augmentation Jacobians, gated relative updates."""
+
+import numpy as np
+import pytest
+
+from hslam import se2
+from hslam.estimation.ekf import SubmapEKF
+
+
+def _numeric_jac(f, x, eps=1e-6):
+    y0 = f(x)
+    J = np.zeros((y0.size, x.size))
+    for k in range(x.size):
+        dx = np.zeros_like(x)
+        dx[k] = eps
+        d = f(x + dx) - f(x - dx)
+        d[2] = se2.wrap(d[2])
+        J[:, k] = d / (2 * eps)
+    return J
+
+
+def test_compose_and_between_jacobians_match_numeric():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.normal(size=3) * [5, 5, 2]
+        b = rng.normal(size=3) * [5, 5, 2]
+        ja, jb = se2.compose_jacobians(a, b)
+        np.testing.assert_allclose(ja, _numeric_jac(lambda v: se2.compose(v, b), a), atol=1e-6)
+        np.testing.assert_allclose(jb, _numeric_jac(lambda v: se2.compose(a, v), b), atol=1e-6)
+        ja, jb = se2.between_jacobians(a, b)
+        np.testing.assert_allclose(ja, _numeric_jac(lambda v: se2.between(v, b), a), atol=1e-6)
+        np.testing.assert_allclose(jb, _numeric_jac(lambda v: se2.between(a, v), b), atol=1e-6)
+
+
+def test_augmentation_propagates_covariance_like_monte_carlo():
+    rng = np.random.default_rng(1)
+    R = np.diag([0.05, 0.02, 0.01]) ** 2
+    steps = [np.array([2.0, 0.1, 0.3]), np.array([1.5, -0.2, -0.5]), np.array([3.0, 0.0, 0.2])]
+    ekf = SubmapEKF(origin_sigma=(1e-9, 1e-9, 1e-9))
+    for k, r in enumerate(steps):
+        ekf.add_submap(k, r, R)
+    samples = []
+    L = np.linalg.cholesky(R)
+    for _ in range(20000):
+        m = np.zeros(3)
+        for r in steps:
+            m = se2.compose(m, r + L @ rng.normal(size=3))
+        samples.append(m)
+    samples = np.array(samples)
+    np.testing.assert_allclose(ekf.pose(3), se2.compose(se2.compose(se2.compose(np.zeros(3), steps[0]), steps[1]), steps[2]))
+    np.testing.assert_allclose(ekf.covariance(3), np.cov(samples.T), rtol=0.15, atol=2e-5)
+
+
+def test_loop_update_moves_all_submaps_and_gate_rejects_outliers():
+    R = np.diag([0.02, 0.02, 0.005]) ** 2
+    truth = [np.zeros(3)]
+    ekf = SubmapEKF()
+    drift = np.array([0.0, 0.0, 0.01])  # odometry turns a little too much each step
+    square = [np.array([10.0, 0.0, np.pi / 2])] * 4
+    for k, r in enumerate(square):
+        truth.append(se2.compose(truth[-1], r))
+        ekf.add_submap(k, r + drift, R)
+    before = ekf.poses()
+    bad = ekf.update_relative(0, 4, np.array([5.0, 5.0, 1.0]), np.diag([0.01, 0.01, 0.001]) ** 2)
+    assert not bad.accepted
+    np.testing.assert_array_equal(ekf.poses(), before)
+    z = se2.between(truth[0], truth[4])
+    g = ekf.update_relative(0, 4, z, np.diag([0.01, 0.01, 0.001]) ** 2)
+    assert g.accepted
+    err_before = np.linalg.norm(before[4, :2] - truth[4][:2])
+    err_after = np.linalg.norm(ekf.pose(4)[:2] - truth[4][:2])
+    assert err_after < 0.2 * err_before
+    moved = np.abs(ekf.poses()[1:4] - before[1:4]).sum(axis=1)
+    assert np.all(moved > 1e-3), moved  # every intermediate submap follows the loop
+    P = ekf.P
+    assert np.allclose(P, P.T) and np.all(np.linalg.eigvalsh(P) > 0)
+
+
+def test_angle_residual_is_wrapped_across_pi():
+    ekf = SubmapEKF()
+    ekf.add_submap(0, np.array([1.0, 0.0, np.pi - 0.01]), np.diag([0.01, 0.01, 0.02]) ** 2)
+    g = ekf.update_relative(0, 1, np.array([1.0, 0.0, -np.pi + 0.01]), np.diag([0.01, 0.01, 0.02]) ** 2)
+    assert g.accepted
+    assert abs(g.innovation[2] - 0.02) < 1e-9
+    assert abs(se2.wrap(ekf.pose(1)[2] - (np.pi - 0.0)) ) < 0.02
