@@ -29,12 +29,14 @@ TUM_REQUIRES = "TUM rows are 8 numbers 't x y z qx qy qz qw'"
 KITTI_REQUIRES = "KITTI rows are 12 numbers, the 3x4 row-major matrix [R|t]"
 
 
-def _name(path_or_file) -> str:
+def stream_name(path_or_file) -> str:
+    """The name to put in error messages: the path, the stream's ``name``, or ``<stream>``."""
     return str(getattr(path_or_file, "name", None) or ("<stream>" if hasattr(path_or_file, "read") else path_or_file))
 
 
 @contextlib.contextmanager
-def _reading(path_or_file):
+def reading(path_or_file):
+    """A text stream for reading: ``path_or_file`` itself if it is one, else the opened path."""
     if hasattr(path_or_file, "read"):
         yield path_or_file
     else:
@@ -43,7 +45,8 @@ def _reading(path_or_file):
 
 
 @contextlib.contextmanager
-def _writing(path_or_file):
+def writing(path_or_file):
+    """A text stream for writing: ``path_or_file`` itself, or an atomic file at the path."""
     if hasattr(path_or_file, "write"):
         yield path_or_file
     else:
@@ -57,9 +60,9 @@ def read_rows(path_or_file, ncols: int, requires: str) -> tuple[np.ndarray, np.n
     Returns ``(rows (n, ncols), line_numbers (n,))``; any row with another
     number of fields or a non-finite number is a :class:`FormatError`.
     """
-    name = _name(path_or_file)
+    name = stream_name(path_or_file)
     rows, lines = [], []
-    with _reading(path_or_file) as f:
+    with reading(path_or_file) as f:
         for lineno, line in enumerate(f, start=1):
             text = line.strip()
             if not text or text.startswith("#"):
@@ -90,7 +93,7 @@ def check_stamps(name: str, stamps: np.ndarray, lines: np.ndarray) -> None:
 def read_tum(path_or_file) -> Trajectory:
     """Read a TUM trajectory; keeps x, y and the yaw of the quaternion."""
     rows, lines = read_rows(path_or_file, TUM_COLUMNS, TUM_REQUIRES)
-    check_stamps(_name(path_or_file), rows[:, 0], lines)
+    check_stamps(stream_name(path_or_file), rows[:, 0], lines)
     theta = yaw_from_quaternion(rows[:, 4], rows[:, 5], rows[:, 6], rows[:, 7])
     return Trajectory(stamps=rows[:, 0].copy(), poses=np.column_stack([rows[:, 1], rows[:, 2], theta]))
 
@@ -98,7 +101,7 @@ def read_tum(path_or_file) -> Trajectory:
 def write_tum(path_or_file, traj: Trajectory) -> None:
     """Write ``traj`` as TUM rows: stamps ``%.6f``, z = 0 and a yaw-only quaternion."""
     qx, qy, qz, qw = quaternion_from_yaw(traj.poses[:, 2])
-    with _writing(path_or_file) as f:
+    with writing(path_or_file) as f:
         for t, (x, y, _), a, b, c, d in zip(traj.stamps, traj.poses, qx, qy, qz, qw):
             f.write(f"{t:.6f} {x:.9g} {y:.9g} 0 {a:.9g} {b:.9g} {c:.9g} {d:.9g}\n")
 
@@ -106,7 +109,7 @@ def write_tum(path_or_file, traj: Trajectory) -> None:
 def read_stamps(path_or_file) -> np.ndarray:
     """One stamp a line (KITTI's ``times.txt``), non-decreasing."""
     rows, lines = read_rows(path_or_file, 1, "a stamps file has one number a line")
-    check_stamps(_name(path_or_file), rows[:, 0], lines)
+    check_stamps(stream_name(path_or_file), rows[:, 0], lines)
     return rows[:, 0].copy()
 
 
@@ -125,7 +128,7 @@ def read_kitti(path_or_file, stamps=None) -> Trajectory:
     else:
         t = read_stamps(stamps)
     if t.shape != (len(rows),):
-        raise FormatError(f"{_name(path_or_file)}: {len(rows)} poses but {t.size} stamps; "
+        raise FormatError(f"{stream_name(path_or_file)}: {len(rows)} poses but {t.size} stamps; "
                           "a KITTI stamps file needs one stamp per pose")
     return Trajectory(stamps=t, poses=poses)
 
@@ -134,7 +137,7 @@ def write_kitti(path_or_file, traj) -> None:
     """Write poses (a :class:`Trajectory` or an ``(n, 3)`` array) as KITTI ``[R|t]`` rows, z = 0."""
     poses = traj.poses if isinstance(traj, Trajectory) else np.asarray(traj, dtype=float).reshape(-1, 3)
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    with _writing(path_or_file) as f:
+    with writing(path_or_file) as f:
         for (x, y, _), ci, si in zip(poses, c, s):
             m = (ci, -si, 0.0, x, si, ci, 0.0, y, 0.0, 0.0, 1.0, 0.0)
             f.write(" ".join(f"{v:.9g}" for v in m) + "\n")

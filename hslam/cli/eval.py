@@ -1,0 +1,112 @@
+"""``hslam eval``: score a trajectory against Freiburg relations or a ground-truth trajectory."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+from ..errors import HslamError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval", help="score a trajectory (relations metric, or ATE/RPE against ground truth)",
+        description="Score a TUM or KITTI trajectory with the Kuemmerle et al. 2009 relations metric, "
+                    "or with ATE (aligned and unaligned) and RPE against a ground-truth trajectory.")
+    p.add_argument("trajectory", metavar="TRAJ", help="estimated trajectory (TUM, or KITTI with --stamps)")
+    ref = p.add_mutually_exclusive_group(required=True)
+    ref.add_argument("--relations", metavar="FILE", help="Freiburg relations file 't1 t2 x y z roll pitch yaw'")
+    ref.add_argument("--ground-truth", metavar="TUM", help="ground-truth trajectory (TUM or KITTI)")
+    p.add_argument("--stamps", metavar="FILE", help="stamps file (one a line) for a KITTI trajectory")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--max-span", type=float, metavar="S", help="relations only: keep relations with |t2 - t1| <= S s")
+    p.add_argument("--tolerance", type=float, default=0.1, metavar="T",
+                   help="largest stamp difference when associating poses, seconds (default 0.1)")
+    p.add_argument("--delta", type=float, default=1.0, metavar="D",
+                   help="ground truth only: RPE over pose pairs D metres of path apart (default 1.0)")
+    p.add_argument("--plot", metavar="FILE.png", help="save a figure: paths, error over time, histogram")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..eval import metrics
+    from ..io.relations import read_relations
+    from ..io.trajectory import read_trajectory
+    from ..types import Trajectory
+
+    if args.tolerance <= 0:
+        raise HslamError(f"--tolerance must be positive, got {args.tolerance}")
+    traj = read_trajectory(args.trajectory, stamps=args.stamps)
+    if args.relations:
+        result = metrics.relations_error(traj, read_relations(args.relations), args.tolerance, args.max_span)
+        if result.n == 0:
+            raise HslamError(f"{args.trajectory}: no relation has poses within {args.tolerance} s of both "
+                             "stamps; the trajectory's stamps must be the log's own")
+        report = dict(result.to_json(), tolerance=args.tolerance, max_span=args.max_span)
+        text = _relations_table(result)
+        gt, series = None, (result.t1, result.trans_errors, "relation error")
+        if result.missing:
+            print(f"hslam: warning: {result.missing} relations have no pose within {args.tolerance} s; "
+                  "the metric requires missing = 0", file=sys.stderr)
+    else:
+        gt = read_trajectory(args.ground_truth)
+        try:
+            aligned = metrics.ate(traj, gt, align=True, tolerance=args.tolerance)
+            raw = metrics.ate(traj, gt, align=False, tolerance=args.tolerance)
+            rel = metrics.rpe(traj, gt, args.delta, tolerance=args.tolerance)
+        except ValueError as e:
+            raise HslamError(f"{args.trajectory}: {e}") from None
+        report = {"ate": aligned.to_json(), "ate_unaligned": raw.to_json(), "rpe": rel.to_json(),
+                  "tolerance": args.tolerance}
+        text = _ground_truth_table(aligned, raw, rel)
+        series = (aligned.stamps, aligned.errors, "ATE (aligned)")
+        traj = Trajectory(aligned.stamps, aligned.est_aligned)  # plotted in the ground truth's frame
+    print(json.dumps(_finite(report), indent=2) if args.json else text)
+    if args.plot:
+        _plot(args.plot, args.trajectory, traj, gt, *series)
+    return 0
+
+
+def _relations_table(r) -> str:
+    return "\n".join([
+        f"relations: n = {r.n}, missing = {r.missing}",
+        f"{'':16}{'mean':>12}{'std':>12}",
+        f"{'trans [m]':16}{r.trans_abs_mean:12.4f}{r.trans_abs_std:12.4f}",
+        f"{'rot [deg]':16}{r.rot_abs_mean_deg:12.4f}{r.rot_abs_std_deg:12.4f}",
+        f"{'trans^2 [m^2]':16}{r.trans_sq_mean:12.4f}{r.trans_sq_std:12.4f}",
+        f"{'rot^2 [deg^2]':16}{r.rot_sq_mean_deg2:12.4f}{r.rot_sq_std_deg2:12.4f}",
+    ])
+
+
+def _ground_truth_table(aligned, raw, rel) -> str:
+    rows = [f"{'':20}{'rmse':>10}{'mean':>10}{'max':>10}{'n':>8}"]
+    for name, a in (("ATE aligned [m]", aligned), ("ATE unaligned [m]", raw)):
+        rows.append(f"{name:20}{a.rmse:10.4f}{a.mean:10.4f}{a.max:10.4f}{a.n:8d}")
+    rows.append(f"{f'RPE/{rel.delta_m:g}m [m]':20}{rel.trans_rmse:10.4f}{rel.trans_mean:10.4f}"
+                f"{rel.trans_errors.max(initial=0.0):10.4f}{rel.n:8d}")
+    rows.append(f"{f'RPE/{rel.delta_m:g}m [deg]':20}{rel.rot_rmse_deg:10.4f}{rel.rot_mean_deg:10.4f}"
+                f"{rel.rot_errors_deg.max(initial=0.0):10.4f}{rel.n:8d}")
+    return "\n".join(rows)
+
+
+def _finite(d):
+    """JSON has no NaN: replace non-finite floats with null."""
+    if isinstance(d, dict):
+        return {k: _finite(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_finite(v) for v in d]
+    return None if isinstance(d, float) and not math.isfinite(d) else d
+
+
+def _plot(path, label, traj, gt, stamps, errors, what) -> None:
+    from matplotlib.figure import Figure
+
+    from .. import plotting
+
+    fig = Figure(figsize=(15, 4.5), layout="constrained")
+    ax_path, ax_time, ax_hist = fig.subplots(1, 3)
+    plotting.plot_trajectories(ax_path, {label: traj}, ground_truth=gt)
+    plotting.plot_error_over_time(ax_time, stamps, errors, what)
+    plotting.plot_error_histogram(ax_hist, errors, what)
+    plotting.save_figure(fig, path)

@@ -1,0 +1,18 @@
+"""Freiburg relations files (Kuemmerle et al. 2009): ``t1 t2 x y z roll pitch yaw`` a line.
+
+Each row is the reference pose at ``t2`` in the frame of the pose at ``t1``.
+The benchmark is planar, so ``z``, ``roll`` and ``pitch`` are read and dropped.
+"""
+
+from __future__ import annotations
+
+from ..eval.metrics import Relations
+from .trajectory import read_rows
+
+RELATIONS_REQUIRES = "relations rows are 8 numbers 't1 t2 x y z roll pitch yaw'"
+
+
+def read_relations(path_or_file) -> Relations:
+    """Read a relations file (a path or text stream) into :class:`Relations`."""
+    rows, _ = read_rows(path_or_file, 8, RELATIONS_REQUIRES)
+    return Relations(t1=rows[:, 0].copy(), t2=rows[:, 1].copy(), delta=rows[:, [2, 3, 7]].copy())
