@@ -1,0 +1,162 @@
+"""Log-odds occupancy grid (seed 001, eqs. 3.12-3.13; Elfes 1988; seed 000).
+
+Each cell holds ``l = log(p / (1 - p))``. A scan updates the cells it sees by
+
+    l_t = l_{t-1} + log(p(m|z) / (1 - p(m|z))) - l0,    l0 = log(p0 / (1 - p0))
+
+with the inverse sensor model ``p(m|z) = p_hit`` at the end cell of a return
+and ``p_miss`` along the beam before it (``hslam.mapping.inserter``), and the
+result clamped to ``[l_min, l_max]`` so the map can still change. A new grid
+holds ``l0`` everywhere.
+
+Array convention: ``logodds[iy, ix]``; cell ``(ix, iy)`` covers world
+``[x0 + ix*res, x0 + (ix+1)*res) x [y0 + iy*res, y0 + (iy+1)*res)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..options import opt
+
+
+def logodds(p):
+    """``log(p / (1 - p))``."""
+    return np.log(p / (1.0 - p))
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """Occupancy grid cells and inverse sensor model (section ``grid``)."""
+
+    resolution: float = opt(0.05, "cell size (m)")
+    p_hit: float = opt(0.7, "p(occupied | a return ends in the cell)")
+    p_miss: float = opt(0.4, "p(occupied | a beam passes through the cell)")
+    p0: float = opt(0.5, "prior occupancy probability of an unseen cell")
+    l_min: float = opt(-2.0, "lower clamp of a cell's log-odds")
+    l_max: float = opt(3.5, "upper clamp of a cell's log-odds")
+    grow_chunk: float = opt(10.0, "a growing grid (mapping with known poses) extends by at least this much (m)")
+
+    def validate(self) -> None:
+        if self.resolution <= 0:
+            raise ConfigError(f"grid.resolution must be > 0, got {self.resolution}")
+        if not 0.0 < self.p_miss < self.p0 < self.p_hit < 1.0:
+            raise ConfigError(f"grid: need 0 < p_miss < p0 < p_hit < 1, got {self.p_miss}, {self.p0}, {self.p_hit}")
+        if not self.l_min < self.l0 < self.l_max:
+            raise ConfigError(f"grid: need l_min < l0 < l_max, got {self.l_min}, {self.l0:.3f}, {self.l_max}")
+        if self.grow_chunk <= 0:
+            raise ConfigError(f"grid.grow_chunk must be > 0, got {self.grow_chunk}")
+
+    @property
+    def l0(self) -> float:
+        return float(logodds(self.p0))
+
+    @property
+    def l_hit(self) -> float:
+        return float(logodds(self.p_hit))
+
+    @property
+    def l_miss(self) -> float:
+        return float(logodds(self.p_miss))
+
+
+class OccupancyGrid:
+    """A log-odds grid with a world origin; fixed extent (clips) or growing.
+
+    ``last_scan[iy, ix]`` is the serial number (from 1) of the last scan that
+    updated the cell, 0 if none: it gives the ``observed`` mask and lets the
+    inserter update each cell at most once per scan.
+    """
+
+    def __init__(self, cfg: GridConfig, origin, shape: tuple[int, int], growable: bool = False):
+        self.cfg = cfg
+        self.resolution = float(cfg.resolution)
+        self.origin = np.asarray(origin, dtype=float).reshape(2).copy()
+        ny, nx = (int(shape[0]), int(shape[1]))
+        if ny <= 0 or nx <= 0:
+            raise ValueError(f"grid shape must be positive, got {shape}")
+        self.logodds = np.full((ny, nx), cfg.l0, dtype=np.float32)
+        self.last_scan = np.zeros((ny, nx), dtype=np.int32)
+        self.growable = bool(growable)
+        self.scans_inserted = 0
+
+    @classmethod
+    def around(cls, cfg: GridConfig, center, size: float, growable: bool = False) -> "OccupancyGrid":
+        """A square grid of side ``size`` (m) centred on ``center`` (x, y), origin on the cell lattice."""
+        n = max(1, int(math.ceil(size / cfg.resolution)))
+        c = np.floor(np.asarray(center, dtype=float)[:2] / cfg.resolution) * cfg.resolution
+        return cls(cfg, c - (n // 2) * cfg.resolution, (n, n), growable)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.logodds.shape
+
+    @property
+    def observed(self) -> np.ndarray:
+        """Cells updated by at least one scan."""
+        return self.last_scan > 0
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """World ``(x_min, y_min, x_max, y_max)`` covered by the grid."""
+        ny, nx = self.shape
+        x0, y0 = self.origin
+        return x0, y0, x0 + nx * self.resolution, y0 + ny * self.resolution
+
+    def world_to_cell(self, xy) -> np.ndarray:
+        """``(n, 2)`` world points -> ``(n, 2)`` int64 cells ``(ix, iy)`` (may lie outside)."""
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        return np.floor((xy - self.origin) / self.resolution).astype(np.int64)
+
+    def cell_to_world(self, cells) -> np.ndarray:
+        """``(n, 2)`` cells ``(ix, iy)`` -> world coordinates of their centres."""
+        cells = np.asarray(cells, dtype=float).reshape(-1, 2)
+        return self.origin + (cells + 0.5) * self.resolution
+
+    def contains(self, cells) -> np.ndarray:
+        """Which ``(ix, iy)`` cells lie inside the grid."""
+        cells = np.asarray(cells).reshape(-1, 2)
+        ny, nx = self.shape
+        return (cells[:, 0] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] >= 0) & (cells[:, 1] < ny)
+
+    def probability(self) -> np.ndarray:
+        """Occupancy probability ``1 - 1 / (1 + exp(l))`` per cell (float32)."""
+        return (1.0 - 1.0 / (1.0 + np.exp(self.logodds.astype(np.float64)))).astype(np.float32)
+
+    def grow_to(self, xy_min, xy_max) -> bool:
+        """Extend the grid (data kept, origin moved by whole cells) so it covers the box; True if it grew.
+
+        Each side that must grow grows by at least ``cfg.grow_chunk`` so that
+        a robot driving out of the grid does not copy it on every scan.
+        """
+        lo = self.world_to_cell(xy_min)[0]
+        hi = self.world_to_cell(xy_max)[0]
+        ny, nx = self.shape
+        chunk = max(1, int(math.ceil(self.cfg.grow_chunk / self.resolution)))
+        pad = [max(0, -lo[1]), max(0, hi[1] - ny + 1), max(0, -lo[0]), max(0, hi[0] - nx + 1)]
+        if not any(pad):
+            return False
+        pad = [p + chunk if p else 0 for p in pad]
+        widths = ((pad[0], pad[1]), (pad[2], pad[3]))
+        self.logodds = np.pad(self.logodds, widths, constant_values=np.float32(self.cfg.l0))
+        self.last_scan = np.pad(self.last_scan, widths, constant_values=0)
+        self.origin = self.origin - np.array([pad[2], pad[0]]) * self.resolution
+        return True
+
+    def crop(self, margin: int = 0) -> "OccupancyGrid":
+        """A new fixed-extent grid holding the bounding box of the observed cells plus ``margin`` cells."""
+        iy, ix = np.nonzero(self.observed)
+        if iy.size == 0:
+            raise ValueError("cannot crop a grid that observed nothing")
+        ny, nx = self.shape
+        y0, y1 = max(0, iy.min() - margin), min(ny, iy.max() + 1 + margin)
+        x0, x1 = max(0, ix.min() - margin), min(nx, ix.max() + 1 + margin)
+        out = OccupancyGrid(self.cfg, self.origin + np.array([x0, y0]) * self.resolution, (y1 - y0, x1 - x0))
+        out.logodds[:] = self.logodds[y0:y1, x0:x1]
+        out.last_scan[:] = self.last_scan[y0:y1, x0:x1]
+        out.scans_inserted = self.scans_inserted
+        return out

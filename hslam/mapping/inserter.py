@@ -1,0 +1,160 @@
+"""Insert a scan into a log-odds grid by integer ray casting (seed 001, eqs. 3.12-3.13).
+
+Each beam runs from the laser's cell to its end cell along the cells of
+Bresenham's line (Bresenham 1965), in its closed form: with major axis ``u``
+(``|du| >= |dv|``) the ``k``-th cell, ``k = 0..|du|``, is
+
+    u = u0 + k * sign(du),   v = v0 + sign(dv) * floor((2 k |dv| + |du|) / (2 |du|))
+
+i.e. the minor offset ``k |dv| / |du|`` rounded half up. The kernel walks it
+with an integer error term; the NumPy reference evaluates the closed form.
+
+Update rule within one scan (each cell changes at most once per scan):
+
+1. the end cell of every real return gets ``l_hit - l0`` (once, however many
+   returns end in it);
+2. every other cell a beam crosses gets ``l_miss - l0`` (once, however many
+   beams cross it): all cells of a hit beam before its end cell, and all
+   cells of a miss beam up to and including its cap cell.
+
+So a hit wins over free inside one scan: a cell some return ends in is never
+freed by the same scan's other beams. Every result is clamped to
+``[l_min, l_max]``. Cells outside a fixed-extent grid are skipped (the beam is
+clipped); a growable grid first grows to hold the whole scan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..se2 import transform_points
+from .grid import OccupancyGrid
+
+
+@njit(cache=True)
+def _kernel(logodds, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_miss, l_min, l_max):
+    """Cast rays from cell ``(sx, sy)`` to ``ends`` (k, 2) cells; the first ``n_hits`` are returns."""
+    ny, nx = logodds.shape
+    lo = logodds.reshape(-1)
+    seen = last_scan.reshape(-1)
+    for k in range(n_hits):
+        ex, ey = ends[k, 0], ends[k, 1]
+        i = ey * nx + ex
+        if 0 <= ex < nx and 0 <= ey < ny and seen[i] != stamp:
+            seen[i] = stamp
+            lo[i] = min(l_max, max(l_min, lo[i] + d_hit))
+    start_inside = 0 <= sx < nx and 0 <= sy < ny
+    for k in range(ends.shape[0]):
+        ex, ey = ends[k, 0], ends[k, 1]
+        dx, dy = ex - sx, ey - sy
+        adx, ady = abs(dx), abs(dy)
+        stx, sty = (1 if dx > 0 else -1), (nx if dy > 0 else -nx)
+        if adx >= ady:
+            du, dv, step_u, step_v = adx, ady, stx, sty
+        else:
+            du, dv, step_u, step_v = ady, adx, sty, stx
+        steps = du if k >= n_hits else du - 1  # a miss frees its cap cell, a hit not its end cell
+        if start_inside and 0 <= ex < nx and 0 <= ey < ny:
+            _free_ray(lo, seen, stamp, sy * nx + sx, du, dv, step_u, step_v, steps, d_miss, l_min, l_max)
+        else:
+            _free_ray_clipped(lo, seen, stamp, sx, sy, nx, ny, adx >= ady, stx, 1 if dy > 0 else -1,
+                              du, dv, steps, d_miss, l_min, l_max)
+
+
+@njit(cache=True, inline="always")
+def _free_ray(lo, seen, stamp, i, du, dv, step_u, step_v, steps, d_miss, l_min, l_max):
+    """Bresenham walk over flat cell indices; both ends inside the grid, so every cell is."""
+    err = du
+    for _ in range(steps + 1):
+        if seen[i] != stamp:
+            seen[i] = stamp
+            lo[i] = min(l_max, max(l_min, lo[i] + d_miss))
+        err += 2 * dv
+        i += step_u
+        if err >= 2 * du:
+            err -= 2 * du
+            i += step_v
+
+
+@njit(cache=True)
+def _free_ray_clipped(lo, seen, stamp, x, y, nx, ny, x_major, stx, sty, du, dv, steps, d_miss, l_min, l_max):
+    """The same walk in ``(x, y)`` with a bounds check per cell, for rays leaving a fixed grid."""
+    err = du
+    for _ in range(steps + 1):
+        if 0 <= x < nx and 0 <= y < ny and seen[y * nx + x] != stamp:
+            seen[y * nx + x] = stamp
+            lo[y * nx + x] = min(l_max, max(l_min, lo[y * nx + x] + d_miss))
+        err += 2 * dv
+        bump = err >= 2 * du
+        if bump:
+            err -= 2 * du
+        if x_major:
+            x += stx
+            y += sty if bump else 0
+        else:
+            y += sty
+            x += stx if bump else 0
+
+
+def _prepare(grid: OccupancyGrid, T_grid_laser, hits, misses):
+    """World points -> (laser cell, stacked end cells, number of hits); grows a growable grid."""
+    hits_g = transform_points(T_grid_laser, np.asarray(hits, dtype=float).reshape(-1, 2))
+    misses_g = transform_points(T_grid_laser, np.asarray(misses, dtype=float).reshape(-1, 2))
+    pts = np.concatenate([hits_g, misses_g, np.asarray(T_grid_laser, dtype=float)[None, :2]])
+    if grid.growable:
+        grid.grow_to(pts.min(axis=0), pts.max(axis=0))
+    cells = grid.world_to_cell(pts)
+    return cells[-1], np.ascontiguousarray(cells[:-1]), hits_g.shape[0]
+
+
+def insert_scan(grid: OccupancyGrid, T_grid_laser, hits, misses) -> None:
+    """Insert laser-frame ``hits`` (n, 2) and ``misses`` (m, 2) seen from pose ``T_grid_laser``."""
+    start, ends, n_hits = _prepare(grid, T_grid_laser, hits, misses)
+    grid.scans_inserted += 1
+    cfg = grid.cfg
+    _kernel(grid.logodds, grid.last_scan, np.int32(grid.scans_inserted), int(start[0]), int(start[1]), ends,
+            n_hits, cfg.l_hit - cfg.l0, cfg.l_miss - cfg.l0, cfg.l_min, cfg.l_max)
+
+
+def bresenham_cells(start, ends) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form Bresenham cells of rays ``start -> ends[k]``: ``(cells (N, 2), ray index (N,))``.
+
+    Every ray includes both its start and its end cell.
+    """
+    ends = np.asarray(ends, dtype=np.int64).reshape(-1, 2)
+    d = ends - np.asarray(start, dtype=np.int64)
+    ad = np.abs(d)
+    x_major = ad[:, 0] >= ad[:, 1]
+    du = np.where(x_major, ad[:, 0], ad[:, 1])
+    dv = np.where(x_major, ad[:, 1], ad[:, 0])
+    ray = np.repeat(np.arange(ends.shape[0]), du + 1)
+    k = np.arange(ray.size) - np.repeat(np.cumsum(du + 1) - (du + 1), du + 1)
+    off = (2 * k * dv[ray] + du[ray]) // np.maximum(2 * du[ray], 1)
+    sgn = np.where(d > 0, 1, -1)
+    xm = x_major[ray]
+    cx = start[0] + sgn[ray, 0] * np.where(xm, k, off)
+    cy = start[1] + sgn[ray, 1] * np.where(xm, off, k)
+    return np.stack([cx, cy], axis=1), ray
+
+
+def insert_scan_reference(grid: OccupancyGrid, T_grid_laser, hits, misses) -> None:
+    """Plain-NumPy twin of :func:`insert_scan` (same cells, same rule), for tests."""
+    start, ends, n_hits = _prepare(grid, T_grid_laser, hits, misses)
+    grid.scans_inserted += 1
+    cfg = grid.cfg
+    cells, ray = bresenham_cells(start, ends)
+    is_end = np.all(cells == ends[ray], axis=1)
+    free = cells[~((ray < n_hits) & is_end)]
+    hit = ends[:n_hits]
+    hit_idx = _flat_inside(grid, hit)
+    free_idx = np.setdiff1d(_flat_inside(grid, free), hit_idx)
+    flat = grid.logodds.reshape(-1)
+    for idx, delta in ((hit_idx, cfg.l_hit - cfg.l0), (free_idx, cfg.l_miss - cfg.l0)):
+        flat[idx] = np.clip(flat[idx].astype(np.float64) + delta, cfg.l_min, cfg.l_max)
+        grid.last_scan.reshape(-1)[idx] = grid.scans_inserted
+
+
+def _flat_inside(grid: OccupancyGrid, cells: np.ndarray) -> np.ndarray:
+    cells = cells[grid.contains(cells)]
+    return np.unique(cells[:, 1] * grid.shape[1] + cells[:, 0])

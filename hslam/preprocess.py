@@ -1,0 +1,103 @@
+"""Scan preprocessing: ranges -> laser-frame hit and miss points.
+
+A reading is sorted into one of three kinds (seed 001: "max-range = miss"):
+
+* **hit** -- ``range_min < r < no_return`` and finite: a real return, whose
+  endpoint the map marks occupied and the matcher scores;
+* **miss** -- ``r >= no_return`` or ``r == +inf`` (no return, REP 117): the
+  beam saw free space, so the map marks it free up to ``free_cap`` and no hit;
+* **dropped** -- ``r <= range_min``, negative, ``NaN`` or ``-inf``: the
+  reading says nothing trustworthy (REP 117 uses NaN for an erroneous reading).
+
+``no_return`` is ``scan.range_max``, lowered to ``PreprocessConfig.no_return``
+when that is set. With ``max_range`` set, returns beyond it are treated as
+misses too, and no free space is marked beyond ``max_range`` either, so the
+cap of every miss is ``min(free_cap, max_range)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+from .options import opt
+from .se2 import transform_points
+from .types import Scan
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """How laser readings become points (section ``preprocess``)."""
+
+    max_range: float | None = opt(None, "crop returns beyond this (m) to misses; null = keep every return")
+    free_cap: float = opt(10.0, "how far free space is marked along no-return beams (m)")
+    no_return: float | None = opt(None, "readings >= this are no-returns even below the scan's range_max (m); null = range_max")
+    matcher_subsample: float = opt(0.05, "voxel size for thinning the matcher's points (m); 0 = keep all")
+
+    def validate(self) -> None:
+        if self.free_cap <= 0:
+            raise ConfigError(f"preprocess.free_cap must be > 0, got {self.free_cap}")
+        if self.max_range is not None and self.max_range <= 0:
+            raise ConfigError(f"preprocess.max_range must be > 0, got {self.max_range}")
+        if self.no_return is not None and self.no_return <= 0:
+            raise ConfigError(f"preprocess.no_return must be > 0, got {self.no_return}")
+        if self.matcher_subsample < 0:
+            raise ConfigError(f"preprocess.matcher_subsample must be >= 0, got {self.matcher_subsample}")
+
+    @property
+    def miss_cap(self) -> float:
+        """Distance to which a miss beam marks free space (m)."""
+        return self.free_cap if self.max_range is None else min(self.free_cap, self.max_range)
+
+
+@dataclass(frozen=True, eq=False)
+class ScanPoints:
+    """A scan's points in the laser frame: ``hits`` (n, 2) endpoints, ``misses`` (m, 2) cap points."""
+
+    hits: np.ndarray
+    misses: np.ndarray
+
+
+def classify(scan: Scan, cfg: PreprocessConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Boolean masks ``(hit, miss)`` over the scan's beams (see the module docstring)."""
+    r = np.asarray(scan.ranges, dtype=float)
+    no_return = scan.range_max if cfg.no_return is None else min(scan.range_max, cfg.no_return)
+    with np.errstate(invalid="ignore"):
+        valid = (r > max(scan.range_min, 0.0)) & ~np.isnan(r)
+        miss = valid & (r >= no_return)
+        if cfg.max_range is not None:
+            miss |= valid & (r > cfg.max_range)
+    return valid & ~miss, miss
+
+
+def scan_points(scan: Scan, cfg: PreprocessConfig) -> ScanPoints:
+    """Laser-frame hit endpoints and miss cap points of one scan."""
+    hit, miss = classify(scan, cfg)
+    r = np.asarray(scan.ranges, dtype=float)
+    a = np.asarray(scan.angles, dtype=float)
+    hits = np.stack([r[hit] * np.cos(a[hit]), r[hit] * np.sin(a[hit])], axis=1)
+    cap = cfg.miss_cap
+    misses = np.stack([cap * np.cos(a[miss]), cap * np.sin(a[miss])], axis=1)
+    return ScanPoints(hits=hits, misses=misses)
+
+
+def subsample(points: np.ndarray, cell: float) -> np.ndarray:
+    """Keep the first point of each ``cell`` x ``cell`` voxel, in input order (``cell <= 0``: all)."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    if cell <= 0 or points.shape[0] == 0:
+        return points
+    keys = np.floor(points / cell).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return points[np.sort(first)]
+
+
+def matcher_points(scan: Scan, cfg: PreprocessConfig) -> np.ndarray:
+    """The laser-frame hit endpoints the scan matcher scores, thinned by ``matcher_subsample``."""
+    return subsample(scan_points(scan, cfg).hits, cfg.matcher_subsample)
+
+
+def to_frame(T_frame_laser, points: np.ndarray) -> np.ndarray:
+    """Laser-frame points expressed in the frame of pose ``T_frame_laser``."""
+    return transform_points(T_frame_laser, np.asarray(points, dtype=float).reshape(-1, 2))
