@@ -1,0 +1,51 @@
+"""The ``reader`` config section: how log readers turn records into ``Scan``s."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from ..errors import ConfigError
+from ..options import opt
+
+
+@dataclass(frozen=True)
+class ReaderConfig:
+    """Options shared by every log reader (CARMEN text, ROS1/ROS2 bags)."""
+
+    format: Literal["auto", "carmen", "rosbag"] = opt(
+        "auto", "log format; auto = guess from the file's content (gzip/text CARMEN, ROS1 magic, ROS2 dir/.db3/.mcap)")
+    on_error: Literal["skip", "strict"] = opt(
+        "skip", "bad records: skip = warn, count in stats and go on; strict = raise at the first one")
+    beam_angles: Literal["log", "carmen", "spread"] = opt(
+        "log", "beam angles: log = from the message (FLASER has none: means carmen); carmen = 180/181 beams "
+               "1 deg apart, 360/361 beams 0.5 deg apart, from -90 deg; spread = evenly over fov_deg")
+    fov_deg: float = opt(180.0, "field of view in degrees for beam_angles=spread (and carmen with other beam counts)")
+    no_return_range: float = opt(
+        80.0, "readings at or above this (or at/above the message's range_max) are no-return misses, metres")
+    scan_topic: str | None = opt(None, "bags: LaserScan topic; null = the only one (an error lists them if several)")
+    laser: Literal["front", "rear"] = opt(
+        "front", "CARMEN: which laser to yield; front = FLASER/ROBOTLASER1/RAWLASER1, rear = RLASER/ROBOTLASER2/RAWLASER2")
+    odom_source: Literal["auto", "odom", "tf"] = opt(
+        "auto", "bags: odometry from nav_msgs/Odometry (odom), from /tf odom->base (tf), or auto = odom if present")
+    odom_time_offset: float = opt(0.0, "seconds added to a scan's stamp before odometry is looked up there")
+    laser_offset: list[float] | None = opt(
+        None, "T_base_laser [x, y, theta]; null = from the log (/tf_static base->laser, PARAM robot_frontlaser_offset)")
+    given_poses: Literal["auto", "yes", "no"] = opt(
+        "auto", "CARMEN: are FLASER pose fields a given (corrected) path? auto = yes if they differ from the "
+                "odometry fields somewhere or the log carries NEFF records (written by SLAM, not by robots)")
+    max_pending: int = opt(
+        2000, "scans buffered while waiting for odometry past their stamp; beyond it the oldest gets the last odometry")
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        if self.fov_deg <= 0.0 or self.fov_deg > 360.0:
+            raise ConfigError(f"reader.fov_deg: {self.fov_deg} is not in (0, 360]")
+        if self.no_return_range <= 0.0:
+            raise ConfigError(f"reader.no_return_range: {self.no_return_range} must be positive")
+        if self.laser_offset is not None and len(self.laser_offset) != 3:
+            raise ConfigError(f"reader.laser_offset: expected [x, y, theta], got {self.laser_offset!r}")
+        if self.max_pending < 1:
+            raise ConfigError(f"reader.max_pending: {self.max_pending} must be at least 1")
