@@ -27,12 +27,14 @@ def plot_trajectories(ax, trajectories: dict[str, Trajectory], ground_truth: Tra
     ax.legend(loc="best", fontsize="small")
 
 
-def plot_error_over_time(ax, stamps, errors, label: str, unit: str = "m") -> None:
-    """Draw ``errors`` against time since the first stamp."""
+def plot_error_over_time(ax, stamps, errors, label: str, unit: str = "m", connect: bool = True) -> None:
+    """Draw ``errors`` against time since the first stamp; ``connect=False`` draws dots only
+    (for overlapping samples such as relations)."""
     stamps = np.asarray(stamps, dtype=float)
     t = stamps - stamps.min() if stamps.size else stamps
     order = np.argsort(t, kind="stable")
-    ax.plot(t[order], np.asarray(errors)[order], lw=0.8, marker=".", ms=2, label=label)
+    ax.plot(t[order], np.asarray(errors)[order], ls="-" if connect else "none", lw=0.8, marker=".", ms=2,
+            label=label)
     ax.set_xlabel("time [s]")
     ax.set_ylabel(f"error [{unit}]")
     ax.legend(loc="best", fontsize="small")

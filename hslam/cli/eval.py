@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from pathlib import Path
 
 from ..errors import HslamError
 
@@ -45,7 +46,7 @@ def run(args) -> int:
                              "stamps; the trajectory's stamps must be the log's own")
         report = dict(result.to_json(), tolerance=args.tolerance, max_span=args.max_span)
         text = _relations_table(result)
-        gt, series = None, (result.t1, result.trans_errors, "relation error")
+        gt, series = None, (result.t1, result.trans_errors, "relation error (at t1)", False)
         if result.missing:
             print(f"hslam: warning: {result.missing} relations have no pose within {args.tolerance} s; "
                   "the metric requires missing = 0", file=sys.stderr)
@@ -60,11 +61,11 @@ def run(args) -> int:
         report = {"ate": aligned.to_json(), "ate_unaligned": raw.to_json(), "rpe": rel.to_json(),
                   "tolerance": args.tolerance}
         text = _ground_truth_table(aligned, raw, rel)
-        series = (aligned.stamps, aligned.errors, "ATE (aligned)")
+        series = (aligned.stamps, aligned.errors, "ATE (aligned)", True)
         traj = Trajectory(aligned.stamps, aligned.est_aligned)  # plotted in the ground truth's frame
     print(json.dumps(_finite(report), indent=2) if args.json else text)
     if args.plot:
-        _plot(args.plot, args.trajectory, traj, gt, *series)
+        _plot(args.plot, Path(args.trajectory).name, traj, gt, *series)
     return 0
 
 
@@ -99,7 +100,7 @@ def _finite(d):
     return None if isinstance(d, float) and not math.isfinite(d) else d
 
 
-def _plot(path, label, traj, gt, stamps, errors, what) -> None:
+def _plot(path, label, traj, gt, stamps, errors, what, connect) -> None:
     from matplotlib.figure import Figure
 
     from .. import plotting
@@ -107,6 +108,6 @@ def _plot(path, label, traj, gt, stamps, errors, what) -> None:
     fig = Figure(figsize=(15, 4.5), layout="constrained")
     ax_path, ax_time, ax_hist = fig.subplots(1, 3)
     plotting.plot_trajectories(ax_path, {label: traj}, ground_truth=gt)
-    plotting.plot_error_over_time(ax_time, stamps, errors, what)
+    plotting.plot_error_over_time(ax_time, stamps, errors, what, connect=connect)
     plotting.plot_error_histogram(ax_hist, errors, what)
     plotting.save_figure(fig, path)

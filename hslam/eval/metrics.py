@@ -184,7 +184,7 @@ def rpe(est: Trajectory, gt: Trajectory, delta_m: float, tolerance: float = 0.1)
     """Relative pose error (Sturm et al. 2012, by distance as in Geiger et al. 2012).
 
     Pairs ``(i, j)``: for each associated pose ``i``, ``j`` is the first later pose
-    whose ground-truth path length from ``i`` reaches ``delta_m``. The error is
+    whose ground-truth path length from ``i`` reaches ``delta_m`` (less 1 nm). The error is
     ``between(between(gt_i, gt_j), between(est_i, est_j))``.
     """
     if delta_m <= 0:
@@ -192,7 +192,7 @@ def rpe(est: Trajectory, gt: Trajectory, delta_m: float, tolerance: float = 0.1)
     ie, ig = associate(est, gt, tolerance)
     pe, pg = est.poses[ie], gt.poses[ig]
     dist = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pg[:, :2], axis=0).T))])
-    j = np.searchsorted(dist, dist + delta_m, side="left")
+    j = np.searchsorted(dist, dist + delta_m - 1e-9, side="left")  # 1 nm slack: rounding in the cumsum
     i = np.flatnonzero(j < dist.size)
     j = j[i]
     ref = se2.between(pg[i], pg[j]).reshape(-1, 3)

@@ -1,0 +1,112 @@
+"""``hslam eval`` end to end, the plots, and the odometry baselines on the real Freiburg data."""
+
+from __future__ import annotations
+
+import gzip
+import json
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+from PIL import Image
+
+from hslam import cli, se2
+from hslam.io.trajectory import write_tum
+from hslam.plotting import save_figure
+from hslam.types import Trajectory
+
+
+@pytest.fixture
+def hslam(monkeypatch):
+    """``hslam`` through the real dispatcher, with only this subcommand registered."""
+    monkeypatch.setattr(cli, "SUBCOMMANDS", {"eval": "hslam.cli.eval"})
+    return cli.main
+
+
+def _flaser_odometry(path) -> Trajectory:
+    """Private minimal reader: the FLASER odometry fields at each scan's stamp (ipc_ts)."""
+    stamps, poses = [], []
+    with gzip.open(path, "rt") as f:
+        for line in f:
+            if line.startswith("FLASER "):
+                p = line.split()
+                n = int(p[1])
+                poses.append([float(v) for v in p[n + 5:n + 8]])  # odom_x odom_y odom_theta
+                stamps.append(float(p[n + 8]))                     # ipc_ts
+    return Trajectory(np.array(stamps), np.array(poses))
+
+
+def _path(n=300):
+    rng = np.random.default_rng(0)
+    poses = [np.zeros(3)]
+    for _ in range(n - 1):
+        poses.append(se2.compose(poses[-1], [rng.uniform(0, 0.3), 0.0, rng.normal(0, 0.1)]))
+    return Trajectory(100.0 + 0.2 * np.arange(n), np.array(poses))
+
+
+def test_mit_csail_odometry_baseline(datasets, tmp_path, hslam, capsys):
+    odom = _flaser_odometry(datasets / "freiburg" / "mit-csail.clf.gz")
+    assert len(odom) == 1988
+    write_tum(tmp_path / "odom.tum", odom)
+    rel = str(datasets / "freiburg" / "mit-csail.relations")
+    assert hslam(["eval", str(tmp_path / "odom.tum"), "--relations", rel, "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert (r["n"], r["missing"]) == (1172, 0)
+    assert r["trans_abs_mean"] == pytest.approx(1.68, abs=0.005)  # Kuemmerle's raw-odometry figure for this log
+    assert 1.0 < r["rot_abs_mean_deg"] < 10.0
+
+
+def test_ground_truth_against_itself_and_offset(tmp_path, hslam, capsys):
+    gt = _path()
+    write_tum(tmp_path / "gt.tum", gt)
+    write_tum(tmp_path / "off.tum", Trajectory(gt.stamps, gt.poses + [0.3, 0.4, 0.0]))
+    assert hslam(["eval", str(tmp_path / "gt.tum"), "--ground-truth", str(tmp_path / "gt.tum"), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["ate"]["rmse"] < 1e-6 and r["ate_unaligned"]["rmse"] < 1e-6 and r["rpe"]["trans_rmse"] < 1e-6
+    assert hslam(["eval", str(tmp_path / "off.tum"), "--ground-truth", str(tmp_path / "gt.tum"),
+                  "--delta", "2", "--plot", str(tmp_path / "ate.png")]) == 0
+    out = capsys.readouterr().out
+    unaligned = next(line for line in out.splitlines() if line.startswith("ATE unaligned"))
+    assert float(unaligned.split()[3]) == pytest.approx(0.5, abs=1e-4)
+    assert "RPE/2m [m]" in out
+    with Image.open(tmp_path / "ate.png") as im:
+        assert im.size[0] > 1000
+
+
+def test_relations_table_and_plot(tmp_path, hslam, capsys):
+    gt = _path()
+    write_tum(tmp_path / "gt.tum", gt)
+    i = np.arange(0, len(gt) - 5, 3)
+    d = se2.between(gt.poses[i], gt.poses[i + 5])
+    d[0, 0] += 1.0
+    rows = [f"{gt.stamps[a]:.5f} {gt.stamps[a + 5]:.5f} {x} {y} 0 0 0 {t}" for a, (x, y, t) in zip(i, d)]
+    (tmp_path / "r.relations").write_text("\n".join(rows) + "\n")
+    args = ["eval", str(tmp_path / "gt.tum"), "--relations", str(tmp_path / "r.relations")]
+    assert hslam(args + ["--plot", str(tmp_path / "rel.png")]) == 0
+    out = capsys.readouterr().out
+    assert f"n = {len(i)}, missing = 0" in out
+    assert float(out.splitlines()[2].split()[2]) == pytest.approx(1.0 / len(i), abs=1e-4)
+    assert (tmp_path / "rel.png").stat().st_size > 10_000
+
+
+def test_user_errors_are_one_line(tmp_path, hslam, capsys):
+    (tmp_path / "bad.tum").write_text("1 0 0 0 0 0 0 1\n2 0 0 0 0 0 1\n")
+    (tmp_path / "r.relations").write_text("500 501 1 0 0 0 0 0\n")
+    write_tum(tmp_path / "gt.tum", _path(n=10))
+    assert hslam(["eval", str(tmp_path / "bad.tum"), "--relations", str(tmp_path / "r.relations")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "bad.tum:2: 7 fields; TUM rows are 8 numbers" in err and "\n" not in err
+    assert hslam(["eval", str(tmp_path / "gt.tum"), "--relations", str(tmp_path / "r.relations")]) == 2
+    assert "no relation has poses within 0.1 s" in capsys.readouterr().err
+    assert hslam(["eval", str(tmp_path / "gt.tum"), "--ground-truth", str(tmp_path / "nope.tum")]) == 2
+
+
+def test_save_figure_is_atomic(tmp_path):
+    fig = Figure()
+    fig.subplots().plot([0, 1], [0, 1])
+    save_figure(fig, tmp_path / "f.png")
+    save_figure(fig, tmp_path / "f.png")
+    assert [p.name for p in tmp_path.iterdir()] == ["f.png"]
+    with pytest.raises(ValueError):
+        save_figure(fig, tmp_path / "f.notaformat")
+    assert [p.name for p in tmp_path.iterdir()] == ["f.png"]  # the failed write left no temporary
