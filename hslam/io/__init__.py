@@ -35,14 +35,14 @@ __all__ = ["READERS", "LogReader", "ReadStats", "ReaderConfig", "guess_format", 
 
 
 def _looks_like_carmen(head: bytes) -> bool:
-    """Text whose lines are comments or start with a CARMEN record type (one at least)."""
+    """ASCII text in which some of the first lines start with a CARMEN record type."""
     try:
         text = head.decode("ascii")
     except UnicodeDecodeError:
         return False
     lines = [ln for ln in text.splitlines()[:-1] or text.splitlines() if ln.strip()]
     words = [ln.split()[0] for ln in lines if not ln.lstrip().startswith("#")]
-    return bool(words) and words[0] in CARMEN_TYPES
+    return any(w in CARMEN_TYPES for w in words[:50])
 
 
 def _gunzip_head(path: Path) -> bytes:
