@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from matplotlib.figure import Figure
 from PIL import Image
 
 from hslam import cli, se2
-from hslam.io.trajectory import write_tum
+from hslam.io.trajectory import read_tum, write_tum
 from hslam.plotting import save_figure
 from hslam.types import Trajectory
 
@@ -24,7 +25,7 @@ def hslam(monkeypatch):
 
 
 def _flaser_odometry(path) -> Trajectory:
-    """Private minimal reader: the FLASER odometry fields at each scan's stamp (ipc_ts)."""
+    """Private minimal reader (independent of hslam.io.carmen): the FLASER odometry fields at each scan's stamp."""
     stamps, poses = [], []
     with gzip.open(path, "rt") as f:
         for line in f:
@@ -110,3 +111,41 @@ def test_save_figure_is_atomic(tmp_path):
     with pytest.raises(ValueError):
         save_figure(fig, tmp_path / "f.notaformat")
     assert [p.name for p in tmp_path.iterdir()] == ["f.png"]  # the failed write left no temporary
+
+
+def _tool():
+    """``tools/odometry_trajectory.py`` as a module (tools/ is no package)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "tools" / "odometry_trajectory.py"
+    spec = importlib.util.spec_from_file_location("odometry_trajectory", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _relations_json(hslam, capsys, traj_path, relations, *extra):
+    assert hslam(["eval", str(traj_path), "--relations", str(relations), "--json", *extra]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_tool_mit_csail_agrees_with_private_parser(datasets, tmp_path, hslam, capsys):
+    log = datasets / "freiburg" / "mit-csail.clf.gz"
+    assert _tool().main([str(log), "-o", str(tmp_path / "odom.tum")]) == 0
+    capsys.readouterr()
+    r = _relations_json(hslam, capsys, tmp_path / "odom.tum", datasets / "freiburg" / "mit-csail.relations")
+    assert (r["n"], r["missing"]) == (1172, 0)
+    assert r["trans_abs_mean"] == pytest.approx(1.68, abs=0.005)
+    np.testing.assert_allclose(read_tum(tmp_path / "odom.tum").poses, _flaser_odometry(log).poses, atol=1e-6)
+
+
+def test_intel_bag_odometry_baseline(datasets, tmp_path, hslam, capsys):
+    assert _tool().main([str(datasets / "freiburg" / "intel.bag"), "-o", str(tmp_path / "odom.tum")]) == 0
+    capsys.readouterr()
+    rel = datasets / "freiburg" / "intel.relations"
+    r = _relations_json(hslam, capsys, tmp_path / "odom.tum", rel)
+    assert (r["n"], r["missing"]) == (2984, 0)
+    assert r["trans_abs_mean"] == pytest.approx(7.38, abs=0.01)
+    short = _relations_json(hslam, capsys, tmp_path / "odom.tum", rel, "--max-span", "10")
+    assert short["missing"] == 0 and 1000 < short["n"] < 2984
+    assert short["trans_abs_mean"] == pytest.approx(0.035, abs=0.002)  # odometry is good over short spans
