@@ -1,0 +1,206 @@
+"""Numba kernels of the correlative matchers. Private: use the wrappers in
+``likelihood``, ``correlative`` and ``branch_bound``.
+
+Grid convention: ``values[iy, ix]``; a world point ``(x, y)`` falls in cell
+``ix = floor((x - x0) / res)``; a cell's value stands for its centre. Cells
+outside the grid read as 0. Scores sum float32 cell values into a float64
+accumulator over the points *in their given order* and divide by ``n``, in
+every kernel, so that exhaustive search and branch and bound produce
+bit-identical scores for the same candidate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _lookup_nearest(values, x0, y0, res, pts):
+    """Value of the cell holding each point (nearest-cell lookup), 0 outside the grid."""
+    h, w = values.shape
+    out = np.zeros(pts.shape[0])
+    for i in range(pts.shape[0]):
+        ix = math.floor((pts[i, 0] - x0) / res)
+        iy = math.floor((pts[i, 1] - y0) / res)
+        if 0 <= ix < w and 0 <= iy < h:
+            out[i] = values[iy, ix]
+    return out
+
+
+@njit(cache=True)
+def _bilinear(values, u, v):
+    """Bilinear interpolation at continuous cell-centre coordinates ``(u, v)``
+    (``u = ix`` at the centre of column ``ix``); outside cells count as 0."""
+    h, w = values.shape
+    i0 = math.floor(u)
+    j0 = math.floor(v)
+    fu = u - i0
+    fv = v - j0
+    s = 0.0
+    for dj in range(2):
+        j = j0 + dj
+        if j < 0 or j >= h:
+            continue
+        wv = fv if dj else 1.0 - fv
+        for di in range(2):
+            i = i0 + di
+            if 0 <= i < w:
+                s += wv * (fu if di else 1.0 - fu) * values[j, i]
+    return s
+
+
+@njit(cache=True)
+def _lookup_bilinear(values, x0, y0, res, pts):
+    """Bilinearly interpolated value at each point (cell values at cell centres)."""
+    out = np.empty(pts.shape[0])
+    for i in range(pts.shape[0]):
+        out[i] = _bilinear(values, (pts[i, 0] - x0) / res - 0.5, (pts[i, 1] - y0) / res - 0.5)
+    return out
+
+
+@njit(cache=True)
+def _score_poses_bilinear(values, x0, y0, res, pts, poses):
+    """Mean bilinear likelihood of the scan ``pts`` (scan frame) at each pose ``(x, y, theta)``
+    of the grid frame: the continuous score of sub-cell refinement."""
+    n = pts.shape[0]
+    out = np.empty(poses.shape[0])
+    for k in range(poses.shape[0]):
+        c = math.cos(poses[k, 2])
+        s = math.sin(poses[k, 2])
+        acc = 0.0
+        for i in range(n):
+            x = poses[k, 0] + c * pts[i, 0] - s * pts[i, 1]
+            y = poses[k, 1] + s * pts[i, 0] + c * pts[i, 1]
+            acc += _bilinear(values, (x - x0) / res - 0.5, (y - y0) / res - 0.5)
+        out[k] = acc / n
+    return out
+
+
+@njit(cache=True)
+def _score_volume(values, cells, nx, ny):
+    """Exhaustive correlation (Olson 2009, sec. III): mean cell value of every
+    candidate ``(angle a, offset oy, offset ox)``.
+
+    ``cells[a, i] = (ix, iy)`` is the cell of point ``i`` rotated by angle ``a``
+    and translated to the window centre; a candidate adds integer offsets
+    ``ox in [-nx, nx]``, ``oy in [-ny, ny]``. Returns ``(A, 2ny+1, 2nx+1)``.
+    """
+    h, w = values.shape
+    na, n = cells.shape[0], cells.shape[1]
+    out = np.zeros((na, 2 * ny + 1, 2 * nx + 1))
+    for a in range(na):
+        for i in range(n):
+            cx = cells[a, i, 0]
+            cy = cells[a, i, 1]
+            klo = max(0, nx - cx)
+            khi = min(2 * nx + 1, w - cx + nx)
+            for j in range(2 * ny + 1):
+                row = cy + j - ny
+                if row < 0 or row >= h:
+                    continue
+                for k in range(klo, khi):
+                    out[a, j, k] += values[row, cx + k - nx]
+    return out / n
+
+
+@njit(cache=True)
+def _bound(pooled, level, h, w, cells, a, ox, oy):
+    """Mean of ``pooled[level]`` over the scan at angle ``a`` for the block of
+    offsets ``[ox, ox + 2^level) x [oy, oy + 2^level)`` (Hess et al. 2016, eq. 14).
+
+    ``pooled[level][j + 2^level - 1] = max(values[j : j + 2^level])`` per axis,
+    so this never under-estimates any candidate of the block; at level 0 it is
+    the candidate's exact score.
+    """
+    width = 1 << level
+    hp = h + width - 1
+    wp = w + width - 1
+    acc = 0.0
+    for i in range(cells.shape[1]):
+        r = cells[a, i, 1] + oy + width - 1
+        c = cells[a, i, 0] + ox + width - 1
+        if 0 <= r < hp and 0 <= c < wp:
+            acc += pooled[level, r, c]
+    return acc / cells.shape[1]
+
+
+@njit(cache=True)
+def _excluded(a, ox, oy, width, nx, ny, excl):
+    """Whether every candidate of a block lies inside the exclusion zone
+    ``excl = (a, ox, oy, radius^2 in cells^2, angle half-width in steps)``; off when ``excl[4] <= 0``."""
+    if excl[4] <= 0.0 or abs(a - excl[0]) >= excl[4]:
+        return False
+    far_x = max(abs(ox - excl[1]), abs(min(ox + width - 1, nx) - excl[1]))
+    far_y = max(abs(oy - excl[2]), abs(min(oy + width - 1, ny) - excl[2]))
+    return far_x * far_x + far_y * far_y < excl[3]
+
+
+@njit(cache=True)
+def _push(stack, sp, a, ox, oy, level):
+    """Write node ``(a, ox, oy, level)`` at stack slot ``sp``."""
+    stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = a, ox, oy, level
+
+
+@njit(cache=True)
+def _bnb(pooled, h, w, cells, nx, ny, top, threshold, excl):
+    """Depth-first branch and bound over ``(a, ox, oy)`` (Hess et al. 2016, Algorithm 3).
+
+    Blocks of ``2^top`` offsets per axis are scored by ``_bound``, visited best
+    first, and split into four children until level 0; a node whose bound does
+    not exceed the best score so far (initially ``threshold``) is pruned, so
+    the result equals the exhaustive maximum. Candidates inside the exclusion
+    zone ``excl`` (see ``_excluded``) are skipped: the distinct-peak search.
+    Returns ``(score, a, ox, oy)``, with ``a = -1`` when nothing beats ``threshold``.
+    """
+    na = cells.shape[0]
+    tw = 1 << top
+    nbx = (2 * nx + tw) // tw
+    nby = (2 * ny + tw) // tw
+    count = na * nbx * nby
+    top_nodes = np.empty((count, 3), np.int64)
+    top_bounds = np.empty(count)
+    m = 0
+    for a in range(na):
+        for by in range(nby):
+            for bx in range(nbx):
+                ox, oy = -nx + bx * tw, -ny + by * tw
+                top_nodes[m, 0], top_nodes[m, 1], top_nodes[m, 2] = a, ox, oy
+                top_bounds[m] = _bound(pooled, top, h, w, cells, a, ox, oy)
+                m += 1
+    size = count + 4 * (top + 1)
+    stack = np.empty((size, 4), np.int64)
+    stack_bound = np.empty(size)
+    sp = 0
+    for k in np.argsort(top_bounds):
+        _push(stack, sp, top_nodes[k, 0], top_nodes[k, 1], top_nodes[k, 2], top)
+        stack_bound[sp] = top_bounds[k]
+        sp += 1
+    best, best_a, best_ox, best_oy = threshold, -1, 0, 0
+    child = np.empty((4, 3), np.int64)
+    child_bound = np.empty(4)
+    while sp > 0:
+        sp -= 1
+        a, ox, oy, level = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
+        if stack_bound[sp] <= best or _excluded(a, ox, oy, 1 << level, nx, ny, excl):
+            continue
+        if level == 0:
+            best, best_a, best_ox, best_oy = stack_bound[sp], a, ox, oy
+            continue
+        cw = 1 << (level - 1)
+        nc = 0
+        for dy in range(2):
+            for dx in range(2):
+                cx, cy = ox + dx * cw, oy + dy * cw
+                if cx <= nx and cy <= ny:
+                    child[nc, 0], child[nc, 1], child[nc, 2] = a, cx, cy
+                    child_bound[nc] = _bound(pooled, level - 1, h, w, cells, a, cx, cy)
+                    nc += 1
+        for k in np.argsort(child_bound[:nc]):
+            if child_bound[k] > best:
+                _push(stack, sp, child[k, 0], child[k, 1], child[k, 2], level - 1)
+                stack_bound[sp] = child_bound[k]
+                sp += 1
+    return best, best_a, best_ox, best_oy

@@ -1,0 +1,100 @@
+"""Branch-and-bound correlative matcher for wide windows (loop closure), after
+Cartographer's fast correlative scan matcher (Hess et al. 2016, sec. V).
+
+It maximises the same lattice score ``s`` as the real-time matcher (mean
+likelihood under the endpoints) *without* the motion prior: a loop search
+window already comes from the prior's covariance, and the caller thresholds
+the pure score. Per level ``d`` a max-pooled grid holds, for every block of
+``2^d x 2^d`` translations, the max of the cells any endpoint can reach, so a
+block's bound never under-estimates its candidates and pruning is exact: the
+best score equals the exhaustive maximum on the same discretisation.
+
+After the best, a second search skips every candidate within
+``saliency_distance`` *and* ``saliency_angle_deg`` of it; its best is the
+``second_score`` of a distinct other peak (saliency, DESIGN.md "Loop detection").
+The pose is refined and the covariance taken exhaustively over the config's
+real-time window around the best, both without the prior.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import maximum_filter1d
+
+from . import _kernels
+from .correlative import lattice_pose, refine, score_surface, surface_covariance
+from .likelihood import LikelihoodGrid
+from .search import MatcherConfig, as_points, scan_cells, search_window
+
+
+@dataclass(frozen=True, eq=False)
+class SearchResult:
+    """A wide-window match: best pose, its score and that of the best distinct other peak."""
+
+    pose: np.ndarray        # (3,) pose of the scan in the grid's frame
+    score: float            # lattice mean likelihood of the best candidate, in [0, 1]
+    second_score: float     # best score of a distinct candidate (0 if the window has none)
+    covariance: np.ndarray  # (3, 3) from the local score surface around the best
+    n_points: int           # endpoints used
+
+    @property
+    def saliency(self) -> float:
+        """How far the best peak stands above the best distinct other one."""
+        return self.score - self.second_score
+
+
+def max_pool_stack(values: np.ndarray, depth: int) -> np.ndarray:
+    """Levels ``0..depth-1`` of sliding-window maxima, ``(depth, h + W - 1, w + W - 1)`` float32
+    with ``W = 2^(depth-1)``: ``out[d, r, c] = max(values[r - 2^d + 1 : r + 1, c - 2^d + 1 : c + 1])``
+    (cells outside the grid count as 0; entries beyond ``h + 2^d - 1`` are unused)."""
+    h, w = values.shape
+    big = 1 << (depth - 1)
+    out = np.zeros((depth, h + big - 1, w + big - 1), dtype=np.float32)
+    for d in range(depth):
+        width = 1 << d
+        padded = np.zeros((h + width - 1, w + width - 1), dtype=np.float32)
+        padded[:h, :w] = values
+        origin = (width - 1) // 2  # scipy window [i - width // 2 - origin, ...] = [i - width + 1, i]
+        for axis in (0, 1):
+            padded = maximum_filter1d(padded, width, axis=axis, mode="constant", cval=0.0, origin=origin)
+        out[d, :h + width - 1, :w + width - 1] = padded
+    return out
+
+
+class BranchBoundMatcher:
+    """Wide-window matcher over one grid; the max-pooled levels are built once here."""
+
+    def __init__(self, grid: LikelihoodGrid, cfg: MatcherConfig):
+        self.grid = grid
+        self.cfg = cfg
+        self._pooled = max_pool_stack(grid.values, cfg.bnb_depth)
+
+    def match(self, points, prior, window=None) -> SearchResult | None:
+        """Best pose of scan ``points`` (scan frame) within ``window`` = half-widths
+        ``(x m, y m, theta rad)`` around ``prior`` (default: the config's window);
+        ``None`` when no candidate scores above ``cfg.min_score``."""
+        cfg, grid = self.cfg, self.grid
+        pts = as_points(points)
+        prior = np.asarray(prior, dtype=float).reshape(3)
+        win = search_window(pts, grid.resolution, cfg, window)
+        cells = scan_cells(pts, prior, win, grid.origin, grid.resolution)
+        top = min(cfg.bnb_depth - 1, math.ceil(math.log2(2 * max(win.nx, win.ny) + 1)))
+        h, w = grid.shape
+        no_exclusion = np.zeros(5)
+        score, a, ox, oy = _kernels._bnb(self._pooled, h, w, cells, win.nx, win.ny, top, cfg.min_score,
+                                         no_exclusion)
+        if a < 0:
+            return None
+        exclusion = np.array([a, ox, oy, (cfg.saliency_distance / grid.resolution) ** 2,
+                              math.radians(cfg.saliency_angle_deg) / win.angular_step])
+        second, a2, _, _ = _kernels._bnb(self._pooled, h, w, cells, win.nx, win.ny, top, -1.0, exclusion)
+        best = lattice_pose(prior, win, (a, oy + win.ny, ox + win.nx))
+        local = search_window(pts, grid.resolution, cfg)
+        _, total = score_surface(grid, pts, best, local, cfg, with_prior=False)
+        center = (local.shape[0] // 2, local.ny, local.nx)
+        covariance = surface_covariance(total, local, center, cfg)
+        pose = refine(grid, pts, best, local, cfg) if cfg.refine else best
+        return SearchResult(pose, float(score), float(second) if a2 >= 0 else 0.0, covariance, pts.shape[0])

@@ -1,0 +1,115 @@
+"""Real-time correlative scan matcher (Olson 2009): exhaustive search of a
+small ``(x, y, theta)`` window around the prior, with the covariance of the
+match from the score surface.
+
+Score of a candidate pose ``x`` (exact form)::
+
+    s(x)     = mean over endpoints of the likelihood cell under the endpoint   in [0, 1]
+    total(x) = s(x) + T * log N(x; prior, diag(sigma_xy^2, sigma_xy^2, sigma_theta^2))   (motion_prior)
+             = s(x) - T/2 * ((dx^2 + dy^2) / sigma_xy^2 + dtheta^2 / sigma_theta^2)
+
+``T`` is ``cfg.temperature``: ``s / T`` is the scan's log-likelihood in nats,
+so ``total / T`` is the log posterior (up to a constant) and the covariance
+weights are ``w_i = exp((total_i - total_max) / T)`` (DESIGN.md, Olson 2009
+sec. IV-C). The best lattice candidate maximises ``total``; ``MatchResult.score``
+is its ``s`` (without the prior); with ``cfg.refine`` the pose is then
+refined off-lattice on the bilinear likelihood.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from ..se2 import wrap
+from ..types import MatchResult
+from . import _kernels
+from .likelihood import LikelihoodGrid
+from .search import MatcherConfig, SearchWindow, as_points, log_prior, scan_cells, search_window
+
+# The 27 moves of one refinement pattern-search step, no move first (it wins ties).
+_MOVES = np.array(sorted(itertools.product((-1.0, 0.0, 1.0), repeat=3), key=lambda m: sum(map(abs, m))))
+
+
+def match(grid: LikelihoodGrid, points, prior, cfg: MatcherConfig, window=None) -> MatchResult:
+    """Match scan ``points`` ``(n, 2)`` (scan frame) against ``grid`` around pose ``prior``
+    (grid frame); ``window`` = half-widths ``(x m, y m, theta rad)``, default from ``cfg``."""
+    pts = as_points(points)
+    prior = np.asarray(prior, dtype=float).reshape(3)
+    win = search_window(pts, grid.resolution, cfg, window)
+    score, total = score_surface(grid, pts, prior, win, cfg, cfg.motion_prior)
+    best = np.unravel_index(int(np.argmax(total)), total.shape)
+    lattice = lattice_pose(prior, win, best)
+    pose = refine(grid, pts, lattice, win, cfg, prior if cfg.motion_prior else None) if cfg.refine else lattice
+    return MatchResult(pose, float(score[best]), surface_covariance(total, win, best, cfg), pts.shape[0])
+
+
+def score_surface(grid: LikelihoodGrid, pts: np.ndarray, center, win: SearchWindow, cfg: MatcherConfig,
+                  with_prior: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Scores ``s`` and totals (``s`` plus the weighted log prior centred on ``center``) of every candidate."""
+    cells = scan_cells(pts, center, win, grid.origin, grid.resolution)
+    score = _kernels._score_volume(grid.values, cells, win.nx, win.ny)
+    total = score + cfg.temperature * log_prior(win, cfg) if with_prior else score
+    return score, total
+
+
+def lattice_pose(center, win: SearchWindow, index) -> np.ndarray:
+    """Pose of the candidate at volume ``index = (a, oy, ox)``."""
+    pose = np.asarray(center, dtype=float) + win.offsets(*index)
+    pose[2] = wrap(pose[2])
+    return pose
+
+
+def surface_covariance(total: np.ndarray, win: SearchWindow, best, cfg: MatcherConfig) -> np.ndarray:
+    """Covariance of the score surface (Olson 2009, sec. IV-C; DESIGN.md).
+
+    ``w_i = exp((total_i - max total) / T)``, ``mu = sum w_i x_i / sum w_i``,
+    ``Sigma = sum w_i x_i x_i^T / sum w_i - mu mu^T`` with ``x_i`` the offsets
+    (headings relative to the best candidate), then floored so that no direction
+    has a std below ``covariance_floor`` cells (x, y) or heading steps.
+    """
+    w = np.exp((total - total.max()) / cfg.temperature).ravel()
+    a, oy, ox = np.meshgrid(np.arange(win.shape[0]), np.arange(win.shape[1]), np.arange(win.shape[2]),
+                            indexing="ij")
+    x = np.stack([ox.ravel() * win.resolution, oy.ravel() * win.resolution,
+                  win.angle_offsets[a.ravel()] - win.angle_offsets[best[0]]], axis=1)
+    w = w / w.sum()
+    mu = w @ x
+    sigma = (x * w[:, None]).T @ x - np.outer(mu, mu)
+    return floor_covariance(sigma, cfg.covariance_floor * np.array([win.resolution, win.resolution,
+                                                                    win.angular_step]))
+
+
+def floor_covariance(sigma: np.ndarray, floor_std: np.ndarray) -> np.ndarray:
+    """Raise every eigenvalue of ``sigma``, scaled by ``floor_std`` per axis, to at least 1."""
+    if not np.all(floor_std > 0):
+        return 0.5 * (sigma + sigma.T)
+    scaled = sigma / np.outer(floor_std, floor_std)
+    vals, vecs = np.linalg.eigh(0.5 * (scaled + scaled.T))
+    scaled = (vecs * np.maximum(vals, 1.0)) @ vecs.T
+    return scaled * np.outer(floor_std, floor_std)
+
+
+def refine(grid: LikelihoodGrid, pts: np.ndarray, start, win: SearchWindow, cfg: MatcherConfig,
+           prior=None) -> np.ndarray:
+    """Pattern search off the lattice: try the 26 neighbours at half a cell and half a
+    heading step, move to the best, halve the steps ``cfg.refine_levels`` times.
+
+    The objective is the bilinear mean likelihood plus, when ``prior`` is given,
+    ``T`` times its log Gaussian prior, as for the lattice score.
+    """
+    pose = np.asarray(start, dtype=float).copy()
+    step = 0.5 * np.array([win.resolution, win.resolution, win.angular_step])
+    inv_var = 1.0 / np.array([cfg.prior_sigma_xy, cfg.prior_sigma_xy, np.radians(cfg.prior_sigma_theta_deg)]) ** 2
+    for _ in range(cfg.refine_levels):
+        poses = pose + _MOVES * step
+        f = _kernels._score_poses_bilinear(grid.values, grid.origin[0], grid.origin[1], grid.resolution, pts, poses)
+        if prior is not None:
+            d = poses - prior
+            d[:, 2] = wrap(d[:, 2])
+            f = f - 0.5 * cfg.temperature * (d ** 2 @ inv_var)
+        pose = poses[int(np.argmax(f))]
+        step *= 0.5
+    pose[2] = wrap(pose[2])
+    return pose

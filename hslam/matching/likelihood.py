@@ -1,0 +1,78 @@
+"""Smoothed occupancy likelihood grid that the correlative matchers score against.
+
+Olson 2009, sec. III-A: the probability of an endpoint falls off with its
+distance to the nearest obstacle, here ``exp(-d^2 / (2 sigma^2))``, cut to 0
+beyond ``cap_sigmas * sigma``. Obstacles are the cells with ``p > 0.5``
+(log-odds ``> 0``); free and unknown cells far from obstacles read near 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+from . import _kernels
+
+
+@dataclass(frozen=True, eq=False)
+class LikelihoodGrid:
+    """Likelihood in [0, 1] per cell, ``values[iy, ix]`` float32, in the grid's frame."""
+
+    values: np.ndarray   # (h, w) float32 in [0, 1]
+    origin: np.ndarray   # (2,) world (x0, y0) of the corner of cell (0, 0)
+    resolution: float    # cell size, metres
+
+    def __post_init__(self):
+        values = np.ascontiguousarray(self.values, dtype=np.float32)
+        if values.ndim != 2:
+            raise ValueError(f"likelihood grid must be 2-D, got shape {values.shape}")
+        object.__setattr__(self, "values", values)
+        object.__setattr__(self, "origin", np.asarray(self.origin, dtype=np.float64).reshape(2))
+        object.__setattr__(self, "resolution", float(self.resolution))
+
+    @classmethod
+    def from_log_odds(cls, log_odds, origin, resolution: float, sigma: float,
+                      weighted: bool = False, cap_sigmas: float = 3.0) -> LikelihoodGrid:
+        """Blur the obstacles (``log_odds > 0``) of a log-odds grid into a likelihood.
+
+        ``weighted`` multiplies by the occupancy probability of the nearest
+        obstacle, so faint obstacles attract less than certain ones.
+        """
+        log_odds = np.asarray(log_odds, dtype=np.float64)
+        if log_odds.ndim != 2:
+            raise ValueError(f"log-odds grid must be 2-D, got shape {log_odds.shape}")
+        if not (resolution > 0 and sigma > 0 and cap_sigmas > 0):
+            raise ValueError("resolution, sigma and cap_sigmas must be positive")
+        obstacle = log_odds > 0.0
+        values = np.zeros(log_odds.shape, dtype=np.float32)
+        if obstacle.any():
+            d_cells, (iy, ix) = distance_transform_edt(~obstacle, return_indices=True)
+            d = d_cells * resolution
+            lik = np.exp(-0.5 * (d / sigma) ** 2)
+            lik[d > cap_sigmas * sigma] = 0.0
+            if weighted:
+                lik *= 1.0 / (1.0 + np.exp(-log_odds[iy, ix]))
+            values[:] = lik
+        return cls(values, origin, resolution)
+
+    @classmethod
+    def from_probability(cls, prob, origin, resolution: float, sigma: float, **kw) -> LikelihoodGrid:
+        """As :meth:`from_log_odds` for a probability grid (``p > 0.5`` is an obstacle)."""
+        p = np.clip(np.asarray(prob, dtype=np.float64), 1e-9, 1.0 - 1e-9)
+        return cls.from_log_odds(np.log(p / (1.0 - p)), origin, resolution, sigma, **kw)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.values.shape
+
+    def lookup(self, points) -> np.ndarray:
+        """Value of the cell holding each world point ``(n, 2)``; 0 outside the grid."""
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+        return _kernels._lookup_nearest(self.values, self.origin[0], self.origin[1], self.resolution, pts)
+
+    def interpolate(self, points) -> np.ndarray:
+        """Bilinear interpolation between cell centres at each world point; 0 outside."""
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+        return _kernels._lookup_bilinear(self.values, self.origin[0], self.origin[1], self.resolution, pts)
