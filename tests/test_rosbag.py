@@ -1,0 +1,217 @@
+"""Bag reader: ROS1/ROS2 round trips written with rosbags, odometry interpolation, broken bags, real bags."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import Writer as Writer2
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from hslam.errors import LogFormatError
+from hslam.io import ReaderConfig, guess_format, open_log
+from hslam.se2 import wrap
+
+TF_MSG = "geometry_msgs/TransformStamped[] transforms\n"
+N_BEAMS = 90
+
+
+def _store(ros1: bool):
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if "tf2_msgs/msg/TFMessage" not in ts.types:
+        ts.register(get_types_from_msg(TF_MSG, "tf2_msgs/msg/TFMessage"))
+    return ts
+
+
+def _truth(t):
+    """The planted odometry: linear in time, yaw crossing pi."""
+    return np.array([t, 2.0 * t, wrap(3.0 + 0.5 * t)])
+
+
+class _Msgs:
+    def __init__(self, ts):
+        self.ts, self.T = ts, ts.types
+
+    def header(self, t, frame):
+        sec = int(np.floor(t))
+        stamp = self.T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9)))
+        kw = {"seq": 0} if "seq" in self.T["std_msgs/msg/Header"].__dataclass_fields__ else {}
+        return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame, **kw)
+
+    def quat(self, yaw):
+        return self.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=np.sin(yaw / 2), w=np.cos(yaw / 2))
+
+    def scan(self, t, ranges):
+        return self.T["sensor_msgs/msg/LaserScan"](
+            header=self.header(t, "laser"), angle_min=-1.0, angle_max=1.0, angle_increment=2.0 / (N_BEAMS - 1),
+            time_increment=0.0, scan_time=0.1, range_min=0.1, range_max=30.0,
+            ranges=ranges.astype(np.float32), intensities=np.zeros(0, np.float32))
+
+    def transform(self, t, parent, child, p):
+        T = self.T
+        tr = T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=0.0),
+                                              rotation=self.quat(p[2]))
+        return T["geometry_msgs/msg/TransformStamped"](header=self.header(t, parent), child_frame_id=child,
+                                                        transform=tr)
+
+    def tf(self, t, parent, child, p):
+        return self.T["tf2_msgs/msg/TFMessage"](transforms=[self.transform(t, parent, child, p)])
+
+    def odom(self, t, p):
+        T = self.T
+        pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=0.0),
+                                           orientation=self.quat(p[2]))
+        twist = T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                                             angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0))
+        return T["nav_msgs/msg/Odometry"](
+            header=self.header(t, "odom"), child_frame_id="base_link",
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
+
+
+def _write_bag(path, ros1=True, odom="odom", scan_topics=("/scan",), n_scans=30, seed=1):
+    """Scans at 10 Hz from t=100.0, odometry at 20 Hz from t=100.12 (so two scans come first)."""
+    ts = _store(ros1)
+    m = _Msgs(ts)
+    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    writer = Writer1(path) if ros1 else Writer2(path, version=9)
+    events = [(100.0 + 0.1 * i, "scan", i) for i in range(n_scans)]
+    events += [(100.12 + 0.05 * j, odom, j) for j in range(2 * n_scans)]
+    events.sort()
+    ranges = np.random.default_rng(seed).uniform(0.5, 20.0, (n_scans, N_BEAMS))
+    with writer:
+        conns = {}
+
+        def conn(topic, typ):
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, typ, typestore=ts)
+            return conns[topic]
+
+        static = m.tf(100.0, "base_link", "laser", [0.2, 0.05, 0.1])
+        writer.write(conn("/tf_static", "tf2_msgs/msg/TFMessage"), int(99e9),
+                     ser(static, "tf2_msgs/msg/TFMessage"))
+        for t, kind, i in events:
+            ns = int(round(t * 1e9))
+            if kind == "scan":
+                for topic in scan_topics:
+                    writer.write(conn(topic, "sensor_msgs/msg/LaserScan"), ns,
+                                 ser(m.scan(t, ranges[i]), "sensor_msgs/msg/LaserScan"))
+            elif kind == "odom":
+                writer.write(conn("/odom", "nav_msgs/msg/Odometry"), ns,
+                             ser(m.odom(t, _truth(t - 100.0)), "nav_msgs/msg/Odometry"))
+            elif kind == "tf":
+                writer.write(conn("/tf", "tf2_msgs/msg/TFMessage"), ns,
+                             ser(m.tf(t, "odom", "base_link", _truth(t - 100.0)), "tf2_msgs/msg/TFMessage"))
+    return path, ranges
+
+
+def _check(path, ranges, config=None):
+    reader = open_log(path, config)
+    got = list(reader.scans())
+    assert len(got) == len(ranges)
+    for i, s in enumerate(got):
+        assert s.index == i and abs(s.stamp - (100.0 + 0.1 * i)) < 1e-6
+        np.testing.assert_allclose(s.ranges, ranges[i], rtol=1e-6)
+        q = max(s.stamp - 100.0, 0.12)  # before the first odometry: the first one
+        d = s.odom - _truth(q)
+        d[2] = wrap(d[2])
+        np.testing.assert_allclose(d, 0.0, atol=1e-6)
+        np.testing.assert_allclose(s.T_base_laser, [0.2, 0.05, 0.1], atol=1e-9)
+    np.testing.assert_allclose(got[0].angles[[0, -1]], [-1.0, 1.0], atol=1e-6)
+    assert got[0].range_max == 30.0 and got[0].range_min == pytest.approx(0.1) and got[0].pose is None
+    return reader
+
+
+def test_ros1_round_trip(tmp_path):
+    path, ranges = _write_bag(tmp_path / "a.bag")
+    assert guess_format(path) == "rosbag"
+    reader = _check(path, ranges)
+    info = reader.info().to_json()
+    assert (info["scans"], info["beams"], info["has_odometry"], info["has_poses"]) == (30, N_BEAMS, True, False)
+    assert info["duration_s"] == pytest.approx(2.9)
+
+
+def test_ros1_odometry_from_tf(tmp_path):
+    path, ranges = _write_bag(tmp_path / "tf.bag", odom="tf")
+    _check(path, ranges)
+    _check(path, ranges, ReaderConfig(odom_source="tf"))
+
+
+def test_ros2_round_trip(tmp_path):
+    path, ranges = _write_bag(tmp_path / "ros2", ros1=False)
+    assert guess_format(path) == "rosbag"
+    _check(path, ranges)
+    (db3,) = path.glob("*.db3")
+    assert guess_format(db3) == "rosbag"
+    _check(db3, ranges)
+
+
+def test_odom_time_offset_and_angle_modes(tmp_path):
+    path, _ = _write_bag(tmp_path / "a.bag")
+    s = list(open_log(path, ReaderConfig(odom_time_offset=0.01)).scans())[10]
+    np.testing.assert_allclose(s.odom[:2], _truth(1.01)[:2], atol=1e-6)
+    carmen = next(open_log(path, ReaderConfig(beam_angles="spread", fov_deg=90.0)).scans()).angles
+    np.testing.assert_allclose(carmen[[0, -1]], np.deg2rad([-45.0, 45.0]))
+
+
+def test_cut_bag(tmp_path):
+    path, _ = _write_bag(tmp_path / "a.bag")
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size * 2 // 3])
+    assert guess_format(cut) == "rosbag"
+    with pytest.raises(LogFormatError) as e:
+        list(open_log(cut).scans())
+    assert str(cut) in str(e.value)
+
+
+def test_corrupt_message_in_bag(tmp_path):
+    path, _ = _write_bag(tmp_path / "a.bag")
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2:len(data) // 2 + 200] = b"\xff" * 200  # the bag is uncompressed: hits one message
+    bad = tmp_path / "bad.bag"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(LogFormatError, match=r"bad\.bag:message \d+: cannot deserialise"):
+        list(open_log(bad, ReaderConfig(on_error="strict")).scans())
+    reader = open_log(bad)
+    assert len(list(reader.scans())) == 29 and sum(reader.stats.bad.values()) == 1
+
+
+def test_bag_without_laserscan(tmp_path):
+    ts = _store(True)
+    path = tmp_path / "odom.bag"
+    with Writer1(path) as w:
+        c = w.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ts)
+        w.write(c, 1, ts.serialize_ros1(_Msgs(ts).odom(1.0, [0, 0, 0]), "nav_msgs/msg/Odometry"))
+    with pytest.raises(LogFormatError, match=r"no sensor_msgs/LaserScan topic; topics present: /odom \(nav_msgs"):
+        list(open_log(path).scans())
+
+
+def test_several_scan_topics(tmp_path):
+    path, ranges = _write_bag(tmp_path / "two.bag", scan_topics=("/scan", "/scan2"))
+    with pytest.raises(LogFormatError, match="several LaserScan topics"):
+        list(open_log(path).scans())
+    reader = _check(path, ranges, ReaderConfig(scan_topic="/scan2"))
+    assert reader.stats.skipped["/scan (sensor_msgs/msg/LaserScan)"] == 30
+
+
+def test_real_bags(datasets):
+    for name, n, beams in [("fr079.bag", 4934, 360), ("mit-csail.bag", 1988, 361)]:
+        info = open_log(datasets / "freiburg" / name).info()
+        assert (info.scans, info.beams, info.has_odometry) == (n, [beams], True)
+    first = next(open_log(datasets / "freiburg" / "fr079.bag").scans())
+    np.testing.assert_allclose(first.T_base_laser, [0.04, 0.0, 0.0])  # /tf_static base_link -> laser
+
+
+def test_mit_csail_bag_equals_carmen_text(datasets):
+    bag = open_log(datasets / "freiburg" / "mit-csail.bag").scans()
+    clf = open_log(datasets / "freiburg" / "mit-csail.clf.gz").scans()
+    n = 0
+    for a, b in zip(bag, clf, strict=True):
+        assert a.n_beams == b.n_beams == 361
+        assert np.max(np.abs(a.ranges - b.ranges)) <= 0.01
+        assert abs(a.stamp - b.stamp) < 1e-5
+        d = a.odom - b.odom
+        d[2] = wrap(d[2])
+        assert np.max(np.abs(d)) < 1e-4
+        n += 1
+    assert n == 1988
