@@ -34,7 +34,11 @@ from .grid import OccupancyGrid
 
 @njit(cache=True)
 def _kernel(logodds, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_miss, l_min, l_max):
-    """Cast rays from cell ``(sx, sy)`` to ``ends`` (k, 2) cells; the first ``n_hits`` are returns."""
+    """Cast rays from cell ``(sx, sy)`` to ``ends`` (k, 2) cells; the first ``n_hits`` are returns.
+
+    The deltas and clamps are float64 so that a float32 cell is updated in
+    float64 and rounded once, with JIT or without (NumPy would add in float32).
+    """
     ny, nx = logodds.shape
     lo = logodds.reshape(-1)
     seen = last_scan.reshape(-1)
@@ -114,7 +118,7 @@ def insert_scan(grid: OccupancyGrid, T_grid_laser, hits, misses) -> None:
     grid.scans_inserted += 1
     cfg = grid.cfg
     _kernel(grid.logodds, grid.last_scan, np.int32(grid.scans_inserted), int(start[0]), int(start[1]), ends,
-            n_hits, cfg.l_hit - cfg.l0, cfg.l_miss - cfg.l0, cfg.l_min, cfg.l_max)
+            n_hits, *(np.float64(v) for v in (cfg.l_hit - cfg.l0, cfg.l_miss - cfg.l0, cfg.l_min, cfg.l_max)))
 
 
 def bresenham_cells(start, ends) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,57 @@
+"""``hslam map LOG -o DIR``: occupancy grid mapping with the log's given (corrected) poses."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("map", help="build an occupancy grid map from a log with corrected poses",
+                              description=__doc__.splitlines()[0].strip("`"))
+    p.add_argument("log", help="log file (CARMEN text, maybe gzipped, or a ROS bag) whose scans carry poses")
+    p.add_argument("-o", "--output", required=True, help="output directory for map.pgm, map.yaml, map.png")
+    p.add_argument("--resolution", type=float, default=None, help="cell size in metres (default 0.05)")
+    p.add_argument("--format", default="auto", choices=["auto", "carmen", "rosbag"], help="log format")
+    p.add_argument("--free-cap", type=float, default=None, help="free space marked along no-return beams, m")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+    from pathlib import Path
+
+    from ..io import ReaderConfig, open_log
+    from ..io.mapfile import write_map_server
+    from ..mapping.grid import GridConfig
+    from ..mapping.known_poses import build_map
+    from ..mapping.render import render_png
+    from ..options import from_dict
+    from ..preprocess import PreprocessConfig
+
+    grid_cfg = from_dict(GridConfig, {} if args.resolution is None else {"resolution": args.resolution}, "grid")
+    prep_cfg = from_dict(PreprocessConfig, {} if args.free_cap is None else {"free_cap": args.free_cap}, "preprocess")
+    reader = open_log(args.log, ReaderConfig(format=args.format))
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    counted = _Counter(reader.scans())
+    grid = build_map(counted, grid_cfg, prep_cfg)
+    write_map_server(grid, out)
+    render_png(grid, out / "map.png")
+    ny, nx = grid.shape
+    print(f"map: {counted.n} scans -> {out}/map.{{pgm,yaml,png}}: {nx} x {ny} cells of {grid.resolution} m "
+          f"({nx * grid.resolution:.1f} x {ny * grid.resolution:.1f} m, origin {grid.origin[0]:.2f} "
+          f"{grid.origin[1]:.2f}), {(grid.probability() > 0.65).sum()} occupied cells, {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+class _Counter:
+    """Pass scans through, counting them."""
+
+    def __init__(self, it):
+        self.it, self.n = it, 0
+
+    def __iter__(self):
+        for s in self.it:
+            self.n += 1
+            yield s
