@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import bisect
 import logging
+import math
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,7 +15,6 @@ from typing import Iterator
 import numpy as np
 
 from ..errors import LogFormatError
-from ..se2 import wrap
 from ..types import LogInfo, Scan
 from .reader_config import ReaderConfig
 
@@ -74,6 +74,12 @@ class LogReader:
                        duration_s=float(t1 - t0) if n else 0.0, has_odometry=has_odom,
                        has_poses=self.has_given_poses, skipped=self.stats.as_dict(),
                        extra={"start_stamp": float(t0) if n else None, **self.extra})
+
+
+def _wrap(a: float) -> float:
+    """Scalar angle wrap to (-pi, pi] (``se2.wrap`` without NumPy's per-call cost)."""
+    w = math.remainder(a, 2.0 * math.pi)
+    return math.pi if w == -math.pi else w
 
 
 def _spread(n: int, fov: float) -> np.ndarray:
@@ -139,7 +145,7 @@ class OdomSync:
         if self._t and t < self._t[-1]:
             return None
         if self._p:
-            yaw = self._p[-1][2] + float(wrap(yaw - self._p[-1][2]))
+            yaw = self._p[-1][2] + _wrap(yaw - self._p[-1][2])
         self._t.append(t)
         self._p.append((x, y, yaw))
         out = []
@@ -180,4 +186,4 @@ class OdomSync:
             a, b = self._p[i - 1], self._p[i]
             w = (q - t0) / (t1 - t0) if t1 > t0 else 1.0
             p = (a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2]))
-        return np.array([p[0], p[1], float(wrap(p[2]))])
+        return np.array([p[0], p[1], _wrap(p[2])])
