@@ -59,3 +59,62 @@ def save_figure(fig, path, dpi: int = 150) -> None:
     path = Path(path)
     with atomic_open(path, "wb") as f:
         fig.savefig(f, dpi=dpi, format=path.suffix.lstrip(".").lower() or "png")
+
+
+def _submap_box(grid, T_world_submap) -> np.ndarray:
+    """The closed outline of a submap's (cropped) grid in the world frame."""
+    x0, y0, x1, y1 = grid.extent
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]])
+    c, s = np.cos(T_world_submap[2]), np.sin(T_world_submap[2])
+    R = np.array([[c, -s], [s, c]])
+    return corners @ R.T + T_world_submap[:2]
+
+
+def plot_submap_boundaries(ax, world_poses, scan_submap, grids, submap_poses) -> None:
+    """The trajectory coloured by submap with each submap's grid outline (seed 001, Figure 3.24)."""
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10"]
+    for k, (g, T) in enumerate(zip(grids, submap_poses)):
+        sel = scan_submap == k
+        color = cmap(k % 10)
+        ax.plot(world_poses[sel, 0], world_poses[sel, 1], lw=0.7, color=color)
+        box = _submap_box(g, T)
+        ax.plot(box[:, 0], box[:, 1], lw=0.6, ls="--", color=color)
+        ax.plot(T[0], T[1], marker="o", ms=3, color=color)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"{len(grids)} submaps along the trajectory")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def covariance_ellipse(mean_xy, cov_xy, n_sigma: float = 3.0, n: int = 40) -> np.ndarray:
+    """Points of the ``n_sigma`` ellipse of a 2x2 covariance around ``mean_xy``."""
+    w, v = np.linalg.eigh(0.5 * (cov_xy + cov_xy.T))
+    t = np.linspace(0, 2 * np.pi, n)
+    circle = np.stack([np.cos(t), np.sin(t)], axis=1)
+    return mean_xy + (circle * (n_sigma * np.sqrt(np.maximum(w, 0.0)))) @ v.T
+
+
+def plot_loop_closing(ax_before, ax_after, result, n_sigma: float = 3.0) -> None:
+    """Before (open-loop chain) and after (EKF posterior) loop closing: trajectory,
+    submap poses with their covariance ellipses (after), and the accepted loop edges."""
+    before, after = result.world_poses(open_loop=True), result.world_poses()
+    loops = [a for a in result.loops if a.accepted]
+    for ax, poses, m, title in ((ax_before, before, result.submap_poses_open_loop, "before loop closing"),
+                                (ax_after, after, result.submap_poses, "after loop closing")):
+        ax.plot(poses[:, 0], poses[:, 1], lw=0.6, color="0.4")
+        ax.plot(m[:, 0], m[:, 1], "o", ms=3, color="tab:blue", label="submap poses")
+        for a in loops:
+            ax.plot([m[a.i, 0], m[a.j, 0]], [m[a.i, 1], m[a.j, 1]], lw=0.8, color="tab:red")
+        ax.set_title(f"{title} ({len(loops)} loop constraints)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    P = result.covariance
+    for k, m in enumerate(result.submap_poses):
+        e = covariance_ellipse(m[:2], P[3 * k:3 * k + 2, 3 * k:3 * k + 2], n_sigma)
+        ax_after.plot(e[:, 0], e[:, 1], lw=0.5, color="tab:green")
+    ax_after.plot([], [], color="tab:green", lw=0.5, label=f"{n_sigma:g}-sigma ellipses")
+    ax_after.plot([], [], color="tab:red", lw=0.8, label="loop edges")
+    ax_after.legend(loc="best", fontsize="small")

@@ -1,0 +1,149 @@
+"""Local SLAM: localise each scan in the active submap by correlative scan
+matching, insert it, and start a new submap when the policy says so.
+
+Per scan: motion prior (``hslam.odometry``) -> search window from the prior's
+covariance -> correlative match against the submap's likelihood grid ->
+insert the scan at the matched pose (``hslam.mapping.inserter``).
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import se2
+from .mapping.grid import GridConfig
+from .mapping.inserter import insert_scan
+from .mapping.submaps import Submap, SubmapConfig
+from .matching.correlative import match
+from .matching.likelihood import LikelihoodGrid
+from .matching.search import MatcherConfig
+from .options import opt
+from .preprocess import PreprocessConfig, scan_points, subsample
+from .types import Scan
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LocalConfig:
+    window_sigmas: float = opt(3.0, "search window half-width in standard deviations of the motion prior")
+    min_window_xy: float = opt(0.10, "smallest search half-width in x and y (m)")
+    max_window_xy: float = opt(0.50, "largest search half-width in x and y (m)")
+    min_window_deg: float = opt(3.0, "smallest angular search half-width (deg)")
+    max_window_deg: float = opt(15.0, "largest angular search half-width (deg)")
+    match_range: float = opt(20.0, "only the part of the submap within this distance of the robot is matched against (m)")
+    refresh_scans: int = opt(3, "rebuild the likelihood grid after this many insertions")
+    min_points: int = opt(20, "scans with fewer hit points are not matched (the prior is kept)")
+    min_score: float = opt(0.15, "matches scoring below this are rejected and the prior kept")
+    skip_first_scans: int = opt(1, "scans inserted at the prior before matching starts in a new log")
+
+
+@dataclass(frozen=True)
+class ScanRecord:
+    """What local SLAM decided for one scan."""
+
+    index: int
+    stamp: float
+    submap: int
+    T_submap_laser: np.ndarray
+    score: float
+    matched: bool
+
+
+@dataclass(frozen=True)
+class SubmapStart:
+    """A new submap began at ``T_parent_new`` in the previous submap's frame."""
+
+    parent: int
+    index: int
+    T_parent_new: np.ndarray
+    covariance: np.ndarray
+    finished: Submap  # the parent, now finished
+
+
+class LocalSLAM:
+    """The front end: one active submap, the scan matcher, the motion prior."""
+
+    def __init__(self, cfg: LocalConfig, submap_cfg: SubmapConfig, grid_cfg: GridConfig,
+                 matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig, odometry):
+        self.cfg, self.submap_cfg, self.grid_cfg = cfg, submap_cfg, grid_cfg
+        self.matcher_cfg, self.prep_cfg, self.odometry = matcher_cfg, prep_cfg, odometry
+        self.submap = Submap(0, submap_cfg, grid_cfg)
+        self.pose = np.zeros(3)              # T_submap_laser of the last scan
+        self._motion: np.ndarray | None = None
+        self._recent = collections.deque(maxlen=max(submap_cfg.seed_scans, 1))
+        self._lik: LikelihoodGrid | None = None
+        self._since_refresh = 0
+        self._lik_center = np.zeros(2)
+        self.n_scans = 0
+        self.n_unmatched = 0
+
+    # --- the likelihood grid the matcher scores against -----------------
+    def _likelihood(self) -> LikelihoodGrid:
+        far = np.hypot(*(self.pose[:2] - self._lik_center)) > self.cfg.match_range / 4
+        if self._lik is None or self._since_refresh >= self.cfg.refresh_scans or far:
+            g = self.submap.grid
+            r = self.cfg.match_range
+            (ix0, iy0), (ix1, iy1) = g.world_to_cell(self.pose[:2] - r)[0], g.world_to_cell(self.pose[:2] + r)[0]
+            ny, nx = g.shape
+            ix0, iy0 = max(ix0, 0), max(iy0, 0)
+            ix1, iy1 = min(ix1 + 1, nx), min(iy1 + 1, ny)
+            origin = g.origin + np.array([ix0, iy0]) * g.resolution
+            self._lik = LikelihoodGrid.from_log_odds(g.logodds[iy0:iy1, ix0:ix1], origin, g.resolution,
+                                                     self.matcher_cfg.smoothing_sigma)
+            self._since_refresh = 0
+            self._lik_center = self.pose[:2].copy()
+        return self._lik
+
+    def _window(self, cov: np.ndarray) -> tuple[float, float, float]:
+        """Search half-widths ``(x m, y m, theta rad)``: a few prior sigmas, clipped."""
+        c = self.cfg
+        k = c.window_sigmas
+        wxy = float(np.clip(k * np.sqrt(max(cov[0, 0], cov[1, 1])), c.min_window_xy, c.max_window_xy))
+        wth = float(np.clip(np.degrees(k * np.sqrt(cov[2, 2])), c.min_window_deg, c.max_window_deg))
+        return wxy, wxy, np.radians(wth)
+
+    def _insert(self, T_submap_laser, pts) -> None:
+        insert_scan(self.submap.grid, T_submap_laser, pts.hits, pts.misses)
+        self._since_refresh += 1
+
+    # --- one scan ---------------------------------------------------------
+    def process(self, scan: Scan) -> tuple[ScanRecord, SubmapStart | None]:
+        delta, cov = self.odometry.step(scan, self._motion)
+        prior = se2.compose(self.pose, delta)
+        pts = scan_points(scan, self.prep_cfg)
+        mpts = subsample(pts.hits, self.prep_cfg.matcher_subsample)
+        pose, score, matched = prior, 0.0, False
+        if self.n_scans >= self.cfg.skip_first_scans and mpts.shape[0] >= self.cfg.min_points:
+            res = match(self._likelihood(), mpts, prior, self.matcher_cfg, window=self._window(cov))
+            if res.score >= self.cfg.min_score:
+                pose, score, matched = res.pose, float(res.score), True
+        if not matched:
+            self.n_unmatched += 1
+        step = se2.between(self.pose, pose)
+        self._motion = step
+        self.submap.record(scan.index, step)
+        self.pose = pose
+        self._insert(pose, pts)
+        self._recent.append((pose, pts))
+        self.n_scans += 1
+        record = ScanRecord(scan.index, scan.stamp, self.submap.index, pose.copy(), score, matched)
+        start = self._start_submap() if self.submap.is_finished(pose) else None
+        return record, start
+
+    def _start_submap(self) -> SubmapStart:
+        """Begin a new submap at the current pose, seeded with the recent scans."""
+        parent = self.submap
+        T_parent_new = self.pose.copy()
+        cov = parent.successor_covariance()
+        self.submap = Submap(parent.index + 1, self.submap_cfg, self.grid_cfg)
+        for T_parent_laser, pts in self._recent:
+            self._insert(se2.between(T_parent_new, T_parent_laser), pts)
+        self._recent.clear()
+        self.pose = np.zeros(3)
+        self._lik = None
+        return SubmapStart(parent.index, self.submap.index, T_parent_new, cov, parent)

@@ -1,0 +1,88 @@
+"""Submaps: fixed-extent local log-odds grids and the rule that starts the next one.
+
+The seed's rule (seed 001, section 3.5: 160 m x 200 m grids at 0.2 m outdoors,
+a new grid when the robot comes within 40 m of the boundary) is the
+``boundary`` policy; ``distance`` (path length) and ``scan_count`` are the
+usual alternatives. A submap's frame is the laser pose at which it started;
+its grid is axis-aligned in that frame and centred on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..options import opt
+from .grid import GridConfig, OccupancyGrid
+
+
+@dataclass(frozen=True)
+class SubmapConfig:
+    policy: Literal["boundary", "distance", "scan_count"] = opt(
+        "boundary", "when a new submap starts: near the grid's boundary (seed 001), after a path length, or a scan count")
+    width: float = opt(40.0, "submap extent along its x axis (m)")
+    height: float = opt(40.0, "submap extent along its y axis (m)")
+    margin: float = opt(12.0, "boundary policy: start a new submap when the robot is this close to the boundary (m)")
+    max_distance: float = opt(20.0, "distance policy: path length per submap (m)")
+    max_scans: int = opt(400, "scan_count policy: scans per submap")
+    seed_scans: int = opt(20, "recent scans re-inserted into a new submap so the matcher never faces an empty grid")
+    drift_trans_per_m: float = opt(0.01, "std of the relative pose between consecutive submaps, per metre travelled (m/m)")
+    drift_rot_deg_per_m: float = opt(0.2, "rotation std between consecutive submaps per metre travelled (deg/m)")
+    drift_rot_deg_per_rad: float = opt(0.5, "rotation std between consecutive submaps per radian turned (deg/rad)")
+    drift_floor: float = opt(0.01, "floor of the translation std between consecutive submaps (m)")
+
+    def validate(self) -> None:
+        if self.width <= 0 or self.height <= 0:
+            raise ConfigError("submaps.width and submaps.height must be positive")
+        if self.policy == "boundary" and 2 * self.margin >= min(self.width, self.height):
+            raise ConfigError(f"submaps.margin {self.margin} leaves no room inside a "
+                              f"{self.width} x {self.height} m submap")
+        if self.seed_scans < 0 or self.max_scans < 1 or self.max_distance <= 0:
+            raise ConfigError("submaps.seed_scans >= 0, max_scans >= 1, max_distance > 0 required")
+
+
+class Submap:
+    """A local grid in its own frame plus what the policy needs to know."""
+
+    def __init__(self, index: int, cfg: SubmapConfig, grid_cfg: GridConfig):
+        self.index = index
+        self.cfg = cfg
+        nx = int(np.ceil(cfg.width / grid_cfg.resolution))
+        ny = int(np.ceil(cfg.height / grid_cfg.resolution))
+        origin = (-(nx // 2) * grid_cfg.resolution, -(ny // 2) * grid_cfg.resolution)
+        self.grid = OccupancyGrid(grid_cfg, origin, (ny, nx))
+        self.n_scans = 0          # scans localised in this submap
+        self.distance = 0.0       # path length travelled in it (m)
+        self.rotation = 0.0       # absolute rotation turned in it (rad)
+        self.first_scan = -1
+        self.last_scan = -1
+
+    def record(self, scan_index: int, step: np.ndarray) -> None:
+        """Note that scan ``scan_index`` was localised here after moving ``step``."""
+        if self.first_scan < 0:
+            self.first_scan = scan_index
+        self.last_scan = scan_index
+        self.n_scans += 1
+        self.distance += float(np.hypot(step[0], step[1]))
+        self.rotation += abs(float(step[2]))
+
+    def is_finished(self, T_submap_laser: np.ndarray) -> bool:
+        """True when the policy says the robot at ``T_submap_laser`` should start a new submap."""
+        c = self.cfg
+        if c.policy == "boundary":
+            return (abs(T_submap_laser[0]) > c.width / 2 - c.margin
+                    or abs(T_submap_laser[1]) > c.height / 2 - c.margin)
+        if c.policy == "distance":
+            return self.distance >= c.max_distance
+        return self.n_scans >= c.max_scans
+
+    def successor_covariance(self) -> np.ndarray:
+        """Covariance of the next submap's pose in this one's frame (drift over the path)."""
+        c = self.cfg
+        st = max(c.drift_trans_per_m * self.distance, c.drift_floor)
+        sr = np.radians(c.drift_rot_deg_per_m * self.distance + c.drift_rot_deg_per_rad * self.rotation)
+        sr = max(sr, np.radians(0.05))
+        return np.diag([st * st, st * st, sr * sr])

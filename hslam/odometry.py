@@ -1,0 +1,131 @@
+"""Motion priors for the local matcher: where the laser went since the last scan.
+
+Each source turns the scan stream into ``(T_prev_cur, covariance)``, the
+laser's motion since the previous scan in the previous laser frame, with a
+noise model. Sources:
+
+* ``wheel``: the log's odometry (``Scan.odom`` composed with ``T_base_laser``);
+  noise grows with translation and rotation (a Thrun et al. style model).
+* ``constant_velocity``: the last corrected motion, scaled to the time gap.
+* ``kiss_icp``: lidar-only odometry from kiss-icp on the 2D points (z = 0),
+  for logs without wheel odometry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from . import se2
+from .errors import HslamError
+from .options import opt
+from .types import Scan
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    source: Literal["auto", "wheel", "constant_velocity", "kiss_icp"] = opt(
+        "auto", "motion prior: auto = wheel odometry when the log has it, else kiss_icp")
+    trans_noise_per_m: float = opt(0.05, "std of translation error per metre travelled")
+    rot_noise_per_rad: float = opt(0.1, "std of rotation error per radian turned")
+    rot_noise_per_m: float = opt(0.02, "std of rotation error (rad) per metre travelled")
+    min_trans_sigma: float = opt(0.02, "floor of the translation std per step (m)")
+    min_rot_sigma_deg: float = opt(1.0, "floor of the rotation std per step (deg)")
+    kiss_voxel_size: float = opt(0.1, "kiss-icp voxel size (m)")
+    kiss_max_range: float = opt(30.0, "kiss-icp max range (m)")
+
+
+def motion_covariance(delta: np.ndarray, cfg: OdometryConfig) -> np.ndarray:
+    """Diagonal covariance of a motion step ``delta = (dx, dy, dtheta)``."""
+    d = float(np.hypot(delta[0], delta[1]))
+    a = abs(float(delta[2]))
+    st = max(cfg.trans_noise_per_m * d, cfg.min_trans_sigma)
+    sr = max(cfg.rot_noise_per_rad * a + cfg.rot_noise_per_m * d, np.radians(cfg.min_rot_sigma_deg))
+    return np.diag([st * st, st * st, sr * sr])
+
+
+class WheelOdometry:
+    """Laser motion from the log's odometry: ``T_odom_laser = odom (+) T_base_laser``."""
+
+    name = "wheel"
+
+    def __init__(self, cfg: OdometryConfig):
+        self.cfg = cfg
+        self._last: np.ndarray | None = None
+
+    def step(self, scan: Scan, last_motion: np.ndarray | None = None):
+        if scan.odom is None:
+            raise HslamError(f"scan {scan.index} has no odometry; use odometry.source: kiss_icp")
+        cur = se2.compose(scan.odom, scan.T_base_laser)
+        prev, self._last = self._last, cur
+        if prev is None:
+            return np.zeros(3), motion_covariance(np.zeros(3), self.cfg)
+        delta = se2.between(prev, cur)
+        return delta, motion_covariance(delta, self.cfg)
+
+
+class ConstantVelocity:
+    """The last corrected motion, scaled by the time since the last scan."""
+
+    name = "constant_velocity"
+
+    def __init__(self, cfg: OdometryConfig):
+        self.cfg = cfg
+        self._stamp: float | None = None
+        self._dt = 0.0
+
+    def step(self, scan: Scan, last_motion: np.ndarray | None = None):
+        prev, self._stamp = self._stamp, scan.stamp
+        dt = 0.0 if prev is None else max(scan.stamp - prev, 0.0)
+        if last_motion is None or self._dt <= 0.0:
+            delta = np.zeros(3)
+        else:
+            delta = np.asarray(last_motion) * min(dt / self._dt, 3.0)
+        self._dt = dt
+        cov = motion_covariance(delta, self.cfg) + np.diag([0.05**2, 0.05**2, np.radians(5.0) ** 2])
+        return delta, cov
+
+
+class KissIcpOdometry:
+    """Lidar-only odometry from kiss-icp on the scan's 2D points lifted to z = 0."""
+
+    name = "kiss_icp"
+
+    def __init__(self, cfg: OdometryConfig):
+        from kiss_icp.config import KISSConfig
+        from kiss_icp.kiss_icp import KissICP
+
+        kc = KISSConfig()
+        kc.data.max_range = cfg.kiss_max_range
+        kc.data.deskew = False
+        kc.mapping.voxel_size = cfg.kiss_voxel_size
+        kc.registration.max_num_threads = 1
+        self._icp = KissICP(kc)
+        self.cfg = cfg
+        self._last: np.ndarray | None = None
+
+    def step(self, scan: Scan, last_motion: np.ndarray | None = None):
+        from .preprocess import PreprocessConfig, scan_points
+
+        hits = scan_points(scan, PreprocessConfig(max_range=self.cfg.kiss_max_range)).hits
+        pts = np.zeros((hits.shape[0], 3))
+        pts[:, :2] = hits
+        self._icp.register_frame(pts, np.zeros(hits.shape[0]))
+        T = self._icp.last_pose
+        cur = np.array([T[0, 3], T[1, 3], np.arctan2(T[1, 0], T[0, 0])])
+        prev, self._last = self._last, cur
+        delta = np.zeros(3) if prev is None else se2.between(prev, cur)
+        return delta, motion_covariance(delta, self.cfg)
+
+
+SOURCES = {"wheel": WheelOdometry, "constant_velocity": ConstantVelocity, "kiss_icp": KissIcpOdometry}
+
+
+def make_odometry(cfg: OdometryConfig, has_odometry: bool):
+    """The configured motion source; ``auto`` picks wheel odometry when the log has it."""
+    name = cfg.source
+    if name == "auto":
+        name = "wheel" if has_odometry else "kiss_icp"
+    return SOURCES[name](cfg)
