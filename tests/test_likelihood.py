@@ -1,0 +1,120 @@
+"""Likelihood grid and lookup kernels against plain NumPy / SciPy references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.ndimage import map_coordinates
+
+from hslam.matching import _kernels
+from hslam.matching.likelihood import LikelihoodGrid
+
+RES = 0.1
+ORIGIN = np.array([-1.3, 0.7])
+
+
+def _random_log_odds(rng, shape=(23, 31), frac=0.05):
+    lo = rng.normal(-1.0, 0.5, shape)
+    hits = rng.random(shape) < frac
+    lo[hits] = rng.uniform(0.1, 3.0, hits.sum())
+    return lo
+
+
+def _reference_likelihood(lo, sigma, cap_sigmas=3.0):
+    """Brute force: distance from every cell centre to every obstacle cell centre.
+
+    Returns the unweighted likelihood and the least and greatest occupancy
+    probability among the equidistant nearest obstacles (either may be chosen)."""
+    iy, ix = np.indices(lo.shape)
+    obs_y, obs_x = np.nonzero(lo > 0)
+    d2 = (iy[..., None] - obs_y) ** 2 + (ix[..., None] - obs_x) ** 2
+    nearest = d2 == d2.min(axis=-1, keepdims=True)
+    p = 1.0 / (1.0 + np.exp(-lo[obs_y, obs_x]))
+    d = np.sqrt(d2.min(axis=-1)) * RES
+    lik = np.exp(-0.5 * (d / sigma) ** 2) * (d <= cap_sigmas * sigma)
+    return lik, np.where(nearest, p, np.inf).min(axis=-1), np.where(nearest, p, -np.inf).max(axis=-1)
+
+
+def test_from_log_odds_matches_brute_force():
+    rng = np.random.default_rng(3)
+    lo = _random_log_odds(rng)
+    lik, p_lo, p_hi = _reference_likelihood(lo, 0.15)
+    plain = LikelihoodGrid.from_log_odds(lo, ORIGIN, RES, sigma=0.15)
+    assert plain.values.dtype == np.float32
+    np.testing.assert_allclose(plain.values, lik, atol=1e-6)
+    weighted = LikelihoodGrid.from_log_odds(lo, ORIGIN, RES, sigma=0.15, weighted=True).values
+    assert np.all(weighted >= lik * p_lo - 1e-6) and np.all(weighted <= lik * p_hi + 1e-6)
+    assert np.abs(weighted - lik).max() > 0.1  # weighting changes something
+    assert plain.values.min() >= 0.0 and plain.values.max() <= 1.0
+
+
+def test_obstacles_are_one_and_far_cells_zero():
+    lo = np.full((30, 30), -2.0)
+    lo[15, 15] = 2.0
+    grid = LikelihoodGrid.from_log_odds(lo, (0.0, 0.0), RES, sigma=0.1)
+    assert grid.values[15, 15] == 1.0
+    assert grid.values[15, 16] == pytest.approx(np.exp(-0.5))
+    assert grid.values[15, 19] == 0.0  # 4 cells = 4 sigma > cap
+
+
+def test_unknown_and_empty_grids_are_zero():
+    grid = LikelihoodGrid.from_log_odds(np.zeros((5, 7)), (0.0, 0.0), RES, sigma=0.1)
+    assert not grid.values.any()
+
+
+def test_from_probability_equals_from_log_odds():
+    rng = np.random.default_rng(4)
+    lo = _random_log_odds(rng)
+    p = 1.0 / (1.0 + np.exp(-lo))
+    a = LikelihoodGrid.from_log_odds(lo, ORIGIN, RES, 0.2, weighted=True)
+    b = LikelihoodGrid.from_probability(p, ORIGIN, RES, 0.2, weighted=True)
+    np.testing.assert_allclose(a.values, b.values, atol=1e-5)
+
+
+def test_malformed_input_raises():
+    with pytest.raises(ValueError):
+        LikelihoodGrid.from_log_odds(np.zeros(5), (0, 0), RES, 0.1)
+    with pytest.raises(ValueError):
+        LikelihoodGrid.from_log_odds(np.zeros((5, 5)), (0, 0), RES, 0.0)
+    with pytest.raises(ValueError):
+        LikelihoodGrid(np.zeros((2, 2, 2)), (0, 0), RES)
+
+
+def _grid_and_points(seed=5, n=500):
+    rng = np.random.default_rng(seed)
+    values = rng.random((17, 13)).astype(np.float32)
+    grid = LikelihoodGrid(values, ORIGIN, RES)
+    lo = ORIGIN - 0.3
+    hi = ORIGIN + np.array([13, 17]) * RES + 0.3
+    return grid, rng.uniform(lo, hi, (n, 2))
+
+
+def test_nearest_lookup_matches_numpy():
+    grid, pts = _grid_and_points()
+    ix = np.floor((pts[:, 0] - ORIGIN[0]) / RES).astype(int)
+    iy = np.floor((pts[:, 1] - ORIGIN[1]) / RES).astype(int)
+    inside = (ix >= 0) & (ix < 13) & (iy >= 0) & (iy < 17)
+    ref = np.zeros(len(pts))
+    ref[inside] = grid.values[iy[inside], ix[inside]]
+    np.testing.assert_array_equal(grid.lookup(pts), ref)
+    assert (~inside).sum() > 20  # the test covers out-of-grid points
+
+
+def test_bilinear_lookup_matches_scipy():
+    grid, pts = _grid_and_points()
+    u = (pts[:, 0] - ORIGIN[0]) / RES - 0.5
+    v = (pts[:, 1] - ORIGIN[1]) / RES - 0.5
+    ref = map_coordinates(grid.values.astype(float), [v, u], order=1, mode="grid-constant", cval=0.0)
+    np.testing.assert_allclose(grid.interpolate(pts), ref, atol=1e-6)
+
+
+def test_score_poses_bilinear_matches_scipy():
+    grid, _ = _grid_and_points()
+    rng = np.random.default_rng(6)
+    scan = rng.uniform(-0.6, 0.6, (40, 2))
+    poses = np.c_[rng.uniform(-0.8, -0.1, (9, 1)), rng.uniform(1.0, 1.9, (9, 1)), rng.uniform(-3, 3, (9, 1))]
+    got = _kernels._score_poses_bilinear(grid.values, ORIGIN[0], ORIGIN[1], RES, scan, poses)
+    for pose, g in zip(poses, got):
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        world = scan @ np.array([[c, s], [-s, c]]) + pose[:2]
+        assert g == pytest.approx(grid.interpolate(world).mean(), abs=1e-12)
