@@ -6,7 +6,8 @@ Grid convention: ``values[iy, ix]``; a world point ``(x, y)`` falls in cell
 outside the grid read as 0. Scores sum float32 cell values into a float64
 accumulator over the points *in their given order* and divide by ``n``, in
 every kernel, so that exhaustive search and branch and bound produce
-bit-identical scores for the same candidate.
+bit-identical scores for the same candidate (``float()`` keeps the pure-Python
+path, ``NUMBA_DISABLE_JIT=1``, in float64 too).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def _bilinear(values, u, v):
         for di in range(2):
             i = i0 + di
             if 0 <= i < w:
-                s += wv * (fu if di else 1.0 - fu) * values[j, i]
+                s += wv * (fu if di else 1.0 - fu) * float(values[j, i])
     return s
 
 
@@ -102,7 +103,7 @@ def _score_volume(values, cells, nx, ny):
                 if row < 0 or row >= h:
                     continue
                 for k in range(klo, khi):
-                    out[a, j, k] += values[row, cx + k - nx]
+                    out[a, j, k] += float(values[row, cx + k - nx])
     return out / n
 
 
@@ -123,7 +124,7 @@ def _bound(pooled, level, h, w, cells, a, ox, oy):
         r = cells[a, i, 1] + oy + width - 1
         c = cells[a, i, 0] + ox + width - 1
         if 0 <= r < hp and 0 <= c < wp:
-            acc += pooled[level, r, c]
+            acc += float(pooled[level, r, c])
     return acc / cells.shape[1]
 
 

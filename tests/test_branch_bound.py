@@ -1,0 +1,167 @@
+"""Branch-and-bound matcher: max-pooling vs naive, exactness vs exhaustive, plant-and-recover, saliency."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from hslam.matching import _kernels
+from hslam.matching.branch_bound import BranchBoundMatcher, max_pool_stack
+from hslam.matching.correlative import match
+from hslam.matching.likelihood import LikelihoodGrid
+from hslam.matching.search import MatcherConfig, scan_cells, search_window
+from hslam.se2 import wrap
+from test_correlative import RES, c, corridor_segments, grid_of, random_free_pose, ray_cast, room_segments
+
+
+@pytest.fixture(scope="module")
+def room():
+    segs = room_segments()
+    return segs, grid_of(segs, (130, 170))[1]
+
+
+def test_max_pool_stack_matches_naive():
+    rng = np.random.default_rng(20)
+    values = rng.random((9, 14)).astype(np.float32)
+    stack = max_pool_stack(values, 4)
+    for d in range(4):
+        wd = 1 << d
+        for r in range(9 + wd - 1):
+            for col in range(14 + wd - 1):
+                block = values[max(0, r - wd + 1):r + 1, max(0, col - wd + 1):col + 1]
+                assert stack[d, r, col] == block.max()
+
+
+def _exhaustive(grid, pts, prior, win):
+    cells = scan_cells(pts, prior, win, grid.origin, grid.resolution)
+    return _kernels._score_volume(grid.values, cells, win.nx, win.ny)
+
+
+@pytest.mark.parametrize("depth", [1, 3, 7])
+def test_bnb_equals_exhaustive_on_random_grids(depth):
+    rng = np.random.default_rng(21 + depth)
+    for _ in range(8):
+        lo = np.where(rng.random((60, 70)) < 0.04, 2.0, -1.0)
+        grid = LikelihoodGrid.from_log_odds(lo, (-0.4, 0.3), RES, sigma=0.08)
+        pts = rng.uniform(-1.5, 1.5, (rng.integers(5, 60), 2))
+        prior = np.array([1.4, 1.8, rng.uniform(-3, 3)])
+        window = (rng.uniform(0, 0.6), rng.uniform(0, 0.6), rng.uniform(0, 0.3))
+        cfg = MatcherConfig(bnb_depth=depth, refine=False, angular_step_deg=2.0)
+        got = BranchBoundMatcher(grid, cfg).match(pts, prior, window)
+        vol = _exhaustive(grid, pts, prior, search_window(pts, RES, cfg, window))
+        assert got.score == vol.max()  # bit-identical, not approximately
+        best = np.unravel_index(np.argmax(vol), vol.shape)
+        assert vol[best] == got.score
+
+
+def test_second_peak_equals_exhaustive_outside_the_exclusion():
+    rng = np.random.default_rng(30)
+    lo = np.where(rng.random((80, 80)) < 0.05, 2.0, -1.0)
+    grid = LikelihoodGrid.from_log_odds(lo, (0.0, 0.0), RES, sigma=0.08)
+    cfg = MatcherConfig(refine=False, angular_step_deg=3.0, saliency_distance=0.3, saliency_angle_deg=7.0)
+    for _ in range(5):
+        pts = rng.uniform(-1.5, 1.5, (40, 2))
+        prior = np.array([2.0, 2.0, rng.uniform(-3, 3)])
+        window = (0.8, 0.7, math.radians(20))
+        got = BranchBoundMatcher(grid, cfg).match(pts, prior, window)
+        win = search_window(pts, RES, cfg, window)
+        vol = _exhaustive(grid, pts, prior, win)
+        a, oy, ox = np.unravel_index(np.argmax(vol), vol.shape)
+        ia, iy, ix = np.indices(vol.shape)
+        near = ((ix - ox) ** 2 + (iy - oy) ** 2 < (0.3 / RES) ** 2) & (np.abs(ia - a) * win.angular_step
+                                                                        < math.radians(7.0))
+        assert got.second_score == vol[~near].max()
+
+
+def test_min_score_gives_no_match(room):
+    segs, grid = room
+    truth = np.array([3.3, 3.1, 0.4])
+    pts = np.vstack([ray_cast(segs, truth), np.full((60, 2), 50.0)])  # 60 endpoints off the grid
+    assert BranchBoundMatcher(grid, MatcherConfig(min_score=0.9)).match(pts, truth) is None
+    assert BranchBoundMatcher(grid, MatcherConfig(min_score=0.8)).match(pts, truth).score > 0.8
+
+
+def test_plant_and_recover_in_a_wide_window(room):
+    """Prior up to 1.5 m and 25 deg off: the branch-and-bound pose is within 0.5 cell and 0.5 deg."""
+    segs, grid = room
+    rng = np.random.default_rng(22)
+    matcher = BranchBoundMatcher(grid, MatcherConfig())
+    window = (2.0, 2.0, math.radians(30))
+    for _ in range(12):
+        truth = random_free_pose(rng)
+        pts = ray_cast(segs, truth)
+        prior = truth + rng.uniform(-1, 1, 3) * np.array([1.5, 1.5, math.radians(25)])
+        got = matcher.match(pts, prior, window)
+        assert np.hypot(*(got.pose[:2] - truth[:2])) < 0.5 * RES
+        assert abs(math.degrees(wrap(got.pose[2] - truth[2]))) < 0.5
+        assert got.score > 0.9 and got.saliency > 0.1
+
+
+def test_narrow_bnb_agrees_with_real_time_matcher(room):
+    segs, grid = room
+    rng = np.random.default_rng(23)
+    cfg = MatcherConfig(motion_prior=False)
+    matcher = BranchBoundMatcher(grid, cfg)
+    for _ in range(10):
+        truth = random_free_pose(rng)
+        pts = ray_cast(segs, truth)
+        prior = truth + rng.uniform(-1, 1, 3) * np.array([0.12, 0.12, 0.07])
+        a, b = matcher.match(pts, prior), match(grid, pts, prior, cfg)
+        assert a.score == b.score
+        np.testing.assert_allclose(a.pose, b.pose, atol=1e-9)
+
+
+def test_periodic_corridor_has_a_strong_second_peak():
+    """Identical doors every 1.5 m: a shift by one period fits as well as the truth."""
+    segs = corridor_segments(door_every=1.5)
+    _, grid = grid_of(segs, (80, 1220))
+    truth = np.array([30.2, c(20) + 0.9, 0.1])
+    pts = ray_cast(segs, truth, max_range=5.0)
+    cfg = MatcherConfig(saliency_distance=0.5)
+    got = BranchBoundMatcher(grid, cfg).match(pts, truth + [0.1, 0.05, 0.02], (2.0, 1.0, math.radians(10)))
+    assert got.second_score > 0.9 * got.score
+    assert got.saliency < 0.05
+
+
+def test_room_peak_is_salient(room):
+    segs, grid = room
+    truth = np.array([3.3, 3.1, 0.4])
+    got = BranchBoundMatcher(grid, MatcherConfig()).match(ray_cast(segs, truth), truth, (2.0, 2.0, 0.5))
+    assert got.saliency > 0.2
+
+
+_NO_JIT_SCRIPT = textwrap.dedent("""
+    import json, math, sys
+    import numpy as np
+    sys.path.insert(0, {tests!r})
+    from test_correlative import room_segments, grid_of, ray_cast
+    from hslam.matching import BranchBoundMatcher, MatcherConfig, match
+    segs = room_segments()
+    grid = grid_of(segs, (130, 170))[1]
+    truth = np.array([3.3, 3.1, 0.4])
+    pts = ray_cast(segs, truth, n_beams=40)
+    cfg = MatcherConfig(linear_window=0.1, angular_window_deg=2.0, angular_step_deg=1.0, refine_levels=2)
+    a = match(grid, pts, truth + [0.03, -0.04, 0.01], cfg)
+    b = BranchBoundMatcher(grid, cfg).match(pts, truth + [0.03, -0.04, 0.01], (0.3, 0.3, math.radians(3)))
+    print(json.dumps([a.pose.tolist(), a.score, b.pose.tolist(), b.score, b.second_score]))
+""")
+
+
+def test_pure_python_path_agrees_with_jit():
+    tests = os.path.dirname(os.path.abspath(__file__))
+    script = _NO_JIT_SCRIPT.format(tests=tests)
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    no_jit = json.loads(out.stdout)
+    jit = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert jit.returncode == 0, jit.stderr
+    np.testing.assert_allclose(np.hstack([np.ravel(v) for v in no_jit]),
+                               np.hstack([np.ravel(v) for v in json.loads(jit.stdout)]), atol=1e-12)
