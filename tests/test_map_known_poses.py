@@ -63,8 +63,9 @@ def test_render_png_crops_and_shades(tmp_path):
     grid = build_map(_room_scans(100, 2), GridConfig(resolution=0.1), PreprocessConfig(free_cap=3.0))
     w, h = render_png(grid, tmp_path / "room.png", margin_m=0.5)
     img = np.asarray(Image.open(tmp_path / "room.png"))
-    assert img.shape == (h, w) == (grid.shape[0], grid.shape[1])  # the crop is already tight; margin clipped
-    assert img[h // 2, w // 2] > 240 and img[0, w // 2] < 30  # free inside, wall at the top row
+    assert img.shape == (h, w) == (grid.shape[0] + 10, grid.shape[1] + 10)  # observed box + 5 cells a side
+    assert img[h // 2, w // 2] > 240 and img[5, w // 2] < 30  # free inside, wall at the top row
+    assert (img[:5] == img[0, 0]).all() and 100 < img[0, 0] < 200  # mid-gray unknown margin
 
 
 def _endpoint_fraction(path, every=10):

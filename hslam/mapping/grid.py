@@ -7,7 +7,9 @@ Each cell holds ``l = log(p / (1 - p))``. A scan updates the cells it sees by
 with the inverse sensor model ``p(m|z) = p_hit`` at the end cell of a return
 and ``p_miss`` along the beam before it (``hslam.mapping.inserter``), and the
 result clamped to ``[l_min, l_max]`` so the map can still change. A new grid
-holds ``l0`` everywhere.
+holds ``l0`` everywhere. (Seed 001 prints ``+ l0`` in eq. 3.12; the prior is
+subtracted, as in Thrun et al., Probabilistic Robotics, table 9.1, so that it
+is not counted once per scan. With the default ``p0 = 0.5``, ``l0 = 0``.)
 
 Array convention: ``logodds[iy, ix]``; cell ``(ix, iy)`` covers world
 ``[x0 + ix*res, x0 + (ix+1)*res) x [y0 + iy*res, y0 + (iy+1)*res)``.

@@ -35,8 +35,9 @@ def render_png(grid: OccupancyGrid, path, margin_m: float = 0.5, scale: int = 1)
     from PIL import Image
 
     margin = int(round(margin_m / grid.resolution))
-    view = grid.crop(margin) if grid.observed.any() else grid
-    img = Image.fromarray(np.ascontiguousarray(grayscale(view)[::-1]))
+    view = grid.crop() if grid.observed.any() else grid
+    pixels = np.pad(grayscale(view)[::-1], margin, constant_values=UNKNOWN_GRAY)  # beyond the crop is unseen
+    img = Image.fromarray(np.ascontiguousarray(pixels))
     if scale > 1:
         img = img.resize((img.width * scale, img.height * scale), Image.NEAREST)
     buf = io.BytesIO()
