@@ -56,11 +56,13 @@ class CarmenWriter:
         self.flaser = carmen_flaser_ok(angles)
         self.t0 = start_stamp
         res = float(angles[1] - angles[0])
-        self.rl1 = f"ROBOTLASER1 0 {angles[0]:.9f} {res * (len(angles) - 1):.9f} {res:.9f} {max_range:.3f} 0.01 0"
+        self.rl1 = (f"ROBOTLASER1 0 {angles[0]:.12f} {res * (len(angles) - 1):.12f} {res:.12f} "
+                    f"{max_range:.3f} 0.01 0")
         for line in header.splitlines():
             f.write(f"# {line}\n")
         f.write(f"# {'FLASER' if self.flaser else 'ROBOTLASER1'} lines; pose fields = wheel odometry; "
                 "laser at the base origin\n")
+        f.write(f"PARAM robot_frontlaser_offset 0.000000 {HOST} 0.000000\n")
 
     def write(self, frame) -> None:
         x, y, th = frame.odom

@@ -13,7 +13,7 @@ world:
     - {rect: [20, -1.5, 35, 0], step: [95, 72], count: [6, 5]}         # shop fronts on south facades
     - {rect: [-1.5, 30, 0, 42], step: [95, 72], count: [6, 5]}         # porches on west facades
     - {rect: [52, 60, 60, 61.2], step: [95, 72], count: [6, 5]}        # kiosks on north facades
-    - {rect: [81, 14, 82.8, 18.5], step: [95, 24], count: [5, 15]}     # parked cars
+    - {rect: [81, 6, 82.8, 10.5], step: [95, 24], count: [5, 15]}      # parked cars
     - {rect: [93.5, 5, 94, 5.5], step: [95, 24], count: [5, 15]}       # posts
     - {rect: [10, 61, 10.6, 61.6], step: [95, 72], count: [6, 4]}      # trees on north sidewalks
     - {rect: [45, 61, 45.6, 61.6], step: [95, 72], count: [6, 4]}
@@ -27,16 +27,16 @@ motion:
   turn_rate_deg: 60.0
   corner_radius: 6.0
 odometry: {trans_noise: 0.03, rot_noise: 0.02, rot_per_trans_noise: 0.002, scale_bias: 0.004,
-           turn_bias: 0.008, drift_deg_per_m: 0.01}
+           turn_bias: 0.005, drift_deg_per_m: 0.003}
 moving_objects:
   enabled: false
-  objects:
+  objects:   # lanes 3-4 m beside the street centres, clear of parked cars and kiosks
     - {id: 0, shape: box, size: [4.5, 1.8], speed: 8.0, loop: true,
-       waypoints: [[91.5, 70], [178.5, 70], [178.5, 134], [91.5, 134]]}
+       waypoints: [[91, 69.5], [179, 69.5], [179, 134.5], [91, 134.5]]}
     - {id: 1, shape: box, size: [4.5, 1.8], speed: 7.0, loop: true,
-       waypoints: [[273.5, 2], [273.5, 206], [-3.5, 206], [-3.5, 2]]}
+       waypoints: [[60, -9.5], [273.5, -9.5], [273.5, 206.5], [-11, 206.5], [-11, -9.5]]}
     - {id: 2, shape: box, size: [12.0, 2.5], speed: 5.0, loop: true,
-       waypoints: [[471.5, 62], [471.5, 286], [186.5, 286], [186.5, 62]]}
+       waypoints: [[471.5, 69], [471.5, 285], [186.5, 285], [186.5, 69]]}
     - {id: 3, shape: circle, radius: 0.3, speed: 1.4, waypoints: [[100, 62], [170, 62]]}
-    - {id: 4, shape: circle, radius: 0.3, speed: 1.3, waypoints: [[189, 80], [189, 130]]}
-    - {id: 5, shape: circle, radius: 0.3, speed: 1.5, waypoints: [[290, 137], [360, 137]], start_delay: 60}
+    - {id: 4, shape: circle, radius: 0.3, speed: 1.3, waypoints: [[189.5, 80], [189.5, 130]]}
+    - {id: 5, shape: circle, radius: 0.3, speed: 1.5, waypoints: [[290, 133.5], [360, 133.5]], start_delay: 60}
