@@ -65,7 +65,8 @@ def test_second_peak_equals_exhaustive_outside_the_exclusion():
     rng = np.random.default_rng(30)
     lo = np.where(rng.random((80, 80)) < 0.05, 2.0, -1.0)
     grid = LikelihoodGrid.from_log_odds(lo, (0.0, 0.0), RES, sigma=0.08)
-    cfg = MatcherConfig(refine=False, angular_step_deg=3.0, saliency_distance=0.3, saliency_angle_deg=7.0)
+    cfg = MatcherConfig(refine=False, angular_step_deg=3.0, saliency_distance=0.3, saliency_angle_deg=7.0,
+                        saliency_margin=1.0)
     for _ in range(5):
         pts = rng.uniform(-1.5, 1.5, (40, 2))
         prior = np.array([2.0, 2.0, rng.uniform(-3, 3)])
@@ -101,7 +102,7 @@ def test_plant_and_recover_in_a_wide_window(room):
         got = matcher.match(pts, prior, window)
         assert np.hypot(*(got.pose[:2] - truth[:2])) < 0.5 * RES
         assert abs(math.degrees(wrap(got.pose[2] - truth[2]))) < 0.5
-        assert got.score > 0.9 and got.saliency > 0.1
+        assert got.score > 0.9 and got.saliency > 0.1  # the room has no look-alike within the window
 
 
 def test_narrow_bnb_agrees_with_real_time_matcher(room):
@@ -133,8 +134,11 @@ def test_periodic_corridor_has_a_strong_second_peak():
 def test_room_peak_is_salient(room):
     segs, grid = room
     truth = np.array([3.3, 3.1, 0.4])
-    got = BranchBoundMatcher(grid, MatcherConfig()).match(ray_cast(segs, truth), truth, (2.0, 2.0, 0.5))
-    assert got.saliency > 0.2
+    pts = ray_cast(segs, truth)
+    exact = BranchBoundMatcher(grid, MatcherConfig(saliency_margin=1.0)).match(pts, truth, (2.0, 2.0, 0.5))
+    assert exact.saliency > 0.2
+    capped = BranchBoundMatcher(grid, MatcherConfig(saliency_margin=0.1)).match(pts, truth, (2.0, 2.0, 0.5))
+    assert capped.saliency == pytest.approx(0.1)
 
 
 _NO_JIT_SCRIPT = textwrap.dedent("""

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
+from scipy.ndimage import map_coordinates
 
 from hslam.errors import ConfigError
 from hslam.matching import _kernels
 from hslam.matching.correlative import floor_covariance, match
 from hslam.matching.likelihood import LikelihoodGrid
-from hslam.matching.search import MatcherConfig, angular_step, scan_cells, search_window
+from hslam.matching.search import MatcherConfig, angular_step, rotated_scans, scan_cells, search_window
 from hslam.options import describe, from_dict
 from hslam.se2 import wrap
 
@@ -101,6 +103,46 @@ def test_score_volume_matches_numpy():
             for k, ox in enumerate(range(-nx, nx + 1)):
                 ref = padded[cells[a, :, 1] + oy + 10, cells[a, :, 0] + ox + 10].mean()
                 assert got[a, j, k] == pytest.approx(ref, abs=1e-12)
+
+
+def test_discretize_kernel_matches_numpy():
+    rng = np.random.default_rng(14)
+    pts = rng.uniform(-5, 5, (50, 2))
+    angles = rng.uniform(-4, 4, 9)
+    got = _kernels._discretize(pts, angles, 1.3, -0.7, -2.0, 0.4, RES)
+    ref = np.floor((rotated_scans(pts, angles) + [1.3, -0.7] - [-2.0, 0.4]) / RES)
+    np.testing.assert_array_equal(got, ref)
+
+
+def _numpy_refine(grid, pts, start, step, levels, prior, inv_var, weight):
+    """Reference pattern search on SciPy bilinear interpolation."""
+    moves = np.array(sorted(itertools.product((-1, 0, 1), repeat=3), key=lambda m: sum(map(abs, m))))
+    pose = np.array(start, dtype=float)
+    for _ in range(levels):
+        f = []
+        for cand in pose + moves * step:
+            cs, sn = np.cos(cand[2]), np.sin(cand[2])
+            world = pts @ np.array([[cs, sn], [-sn, cs]]) + cand[:2]
+            u, v = (world / grid.resolution - 0.5).T
+            lik = map_coordinates(grid.values.astype(float), [v, u], order=1, mode="grid-constant").mean()
+            d = cand - prior
+            d[2] = wrap(d[2])
+            f.append(lik - 0.5 * weight * (inv_var @ d ** 2))
+        pose = (pose + moves * step)[int(np.argmax(f))]
+        step = step / 2
+    return pose
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.05])
+def test_refine_kernel_matches_numpy(room, weight):
+    segs, grid = room
+    truth = np.array([3.31, 3.12, 0.41])
+    pts = ray_cast(segs, truth, n_beams=90)
+    start, prior = np.array([3.3, 3.1, 0.4]), np.array([3.35, 3.05, 0.45])
+    step, inv_var = np.array([0.025, 0.025, 0.002]), np.array([100.0, 100.0, 130.0])
+    got = _kernels._refine(grid.values, 0.0, 0.0, RES, pts, start, step, 4, prior, inv_var, weight)
+    np.testing.assert_allclose(got, _numpy_refine(grid, pts, start, step, 4, prior, inv_var, weight), atol=1e-12)
+    assert np.hypot(*(got[:2] - truth[:2])) < 0.5 * RES
 
 
 def test_angular_step_follows_olson():

@@ -108,13 +108,13 @@ def test_bilinear_lookup_matches_scipy():
     np.testing.assert_allclose(grid.interpolate(pts), ref, atol=1e-6)
 
 
-def test_score_poses_bilinear_matches_scipy():
+def test_score_pose_bilinear_matches_scipy():
     grid, _ = _grid_and_points()
     rng = np.random.default_rng(6)
     scan = rng.uniform(-0.6, 0.6, (40, 2))
     poses = np.c_[rng.uniform(-0.8, -0.1, (9, 1)), rng.uniform(1.0, 1.9, (9, 1)), rng.uniform(-3, 3, (9, 1))]
-    got = _kernels._score_poses_bilinear(grid.values, ORIGIN[0], ORIGIN[1], RES, scan, poses)
-    for pose, g in zip(poses, got):
+    for pose in poses:
+        g = _kernels._score_pose_bilinear(grid.values, ORIGIN[0], ORIGIN[1], RES, scan, *pose)
         c, s = np.cos(pose[2]), np.sin(pose[2])
         world = scan @ np.array([[c, s], [-s, c]]) + pose[:2]
         assert g == pytest.approx(grid.interpolate(world).mean(), abs=1e-12)

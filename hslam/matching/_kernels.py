@@ -63,20 +63,59 @@ def _lookup_bilinear(values, x0, y0, res, pts):
 
 
 @njit(cache=True)
-def _score_poses_bilinear(values, x0, y0, res, pts, poses):
-    """Mean bilinear likelihood of the scan ``pts`` (scan frame) at each pose ``(x, y, theta)``
+def _score_pose_bilinear(values, x0, y0, res, pts, x, y, theta):
+    """Mean bilinear likelihood of the scan ``pts`` (scan frame) at pose ``(x, y, theta)``
     of the grid frame: the continuous score of sub-cell refinement."""
-    n = pts.shape[0]
-    out = np.empty(poses.shape[0])
-    for k in range(poses.shape[0]):
-        c = math.cos(poses[k, 2])
-        s = math.sin(poses[k, 2])
-        acc = 0.0
-        for i in range(n):
-            x = poses[k, 0] + c * pts[i, 0] - s * pts[i, 1]
-            y = poses[k, 1] + s * pts[i, 0] + c * pts[i, 1]
-            acc += _bilinear(values, (x - x0) / res - 0.5, (y - y0) / res - 0.5)
-        out[k] = acc / n
+    c = math.cos(theta)
+    s = math.sin(theta)
+    acc = 0.0
+    for i in range(pts.shape[0]):
+        px = x + c * pts[i, 0] - s * pts[i, 1]
+        py = y + s * pts[i, 0] + c * pts[i, 1]
+        acc += _bilinear(values, (px - x0) / res - 0.5, (py - y0) / res - 0.5)
+    return acc / pts.shape[0]
+
+
+@njit(cache=True)
+def _refine(values, x0, y0, res, pts, start, step, levels, prior, inv_var, weight):
+    """Pattern search for the best off-lattice pose: from ``start`` try the 26
+    neighbours at ``step`` (x, y, theta), move to the best, halve the step, ``levels`` times.
+
+    Objective: bilinear mean likelihood ``- weight / 2 * sum(inv_var * (pose - prior)^2)``
+    (heading difference wrapped), the continuous form of the lattice total.
+    """
+    pose = start.copy()
+    st = step.copy()
+    for _ in range(levels):
+        best = pose.copy()
+        best_f = -np.inf
+        for k in range(27):
+            # Move 0 is "stay" (wins ties); the rest enumerate {-1, 0, 1}^3.
+            m = (k + 13) % 27
+            cand = pose + np.array([m // 9 - 1, (m // 3) % 3 - 1, m % 3 - 1]) * st
+            f = _score_pose_bilinear(values, x0, y0, res, pts, cand[0], cand[1], cand[2])
+            if weight > 0.0:
+                dt = (cand[2] - prior[2] + math.pi) % (2.0 * math.pi) - math.pi
+                f -= 0.5 * weight * (inv_var[0] * (cand[0] - prior[0]) ** 2
+                                     + inv_var[1] * (cand[1] - prior[1]) ** 2 + inv_var[2] * dt * dt)
+            if f > best_f:
+                best, best_f = cand, f
+        pose = best
+        st = st * 0.5
+    return pose
+
+
+@njit(cache=True)
+def _discretize(pts, angles, tx, ty, x0, y0, res):
+    """Cells ``(ix, iy)`` of the scan rotated by each heading and moved by ``(tx, ty)``:
+    ``(A, n, 2)`` int32, the scan rotated once per heading (Olson 2009, sec. IV-A)."""
+    out = np.empty((angles.shape[0], pts.shape[0], 2), np.int32)
+    for a in range(angles.shape[0]):
+        c = math.cos(angles[a])
+        s = math.sin(angles[a])
+        for i in range(pts.shape[0]):
+            out[a, i, 0] = math.floor((c * pts[i, 0] - s * pts[i, 1] + tx - x0) / res)
+            out[a, i, 1] = math.floor((s * pts[i, 0] + c * pts[i, 1] + ty - y0) / res)
     return out
 
 
@@ -146,36 +185,43 @@ def _push(stack, sp, a, ox, oy, level):
 
 
 @njit(cache=True)
-def _bnb(pooled, h, w, cells, nx, ny, top, threshold, excl):
-    """Depth-first branch and bound over ``(a, ox, oy)`` (Hess et al. 2016, Algorithm 3).
-
-    Blocks of ``2^top`` offsets per axis are scored by ``_bound``, visited best
-    first, and split into four children until level 0; a node whose bound does
-    not exceed the best score so far (initially ``threshold``) is pruned, so
-    the result equals the exhaustive maximum. Candidates inside the exclusion
-    zone ``excl`` (see ``_excluded``) are skipped: the distinct-peak search.
-    Returns ``(score, a, ox, oy)``, with ``a = -1`` when nothing beats ``threshold``.
-    """
+def _top_nodes(pooled, h, w, cells, nx, ny, top):
+    """The coarsest nodes: blocks of ``2^top`` x ``2^top`` offsets tiling ``[-nx, nx] x [-ny, ny]``
+    at every heading, as ``(a, ox, oy)`` rows sorted by ascending bound, and those bounds."""
     na = cells.shape[0]
     tw = 1 << top
     nbx = (2 * nx + tw) // tw
     nby = (2 * ny + tw) // tw
-    count = na * nbx * nby
-    top_nodes = np.empty((count, 3), np.int64)
-    top_bounds = np.empty(count)
+    nodes = np.empty((na * nbx * nby, 3), np.int64)
+    bounds = np.empty(na * nbx * nby)
     m = 0
     for a in range(na):
         for by in range(nby):
             for bx in range(nbx):
                 ox, oy = -nx + bx * tw, -ny + by * tw
-                top_nodes[m, 0], top_nodes[m, 1], top_nodes[m, 2] = a, ox, oy
-                top_bounds[m] = _bound(pooled, top, h, w, cells, a, ox, oy)
+                nodes[m, 0], nodes[m, 1], nodes[m, 2] = a, ox, oy
+                bounds[m] = _bound(pooled, top, h, w, cells, a, ox, oy)
                 m += 1
-    size = count + 4 * (top + 1)
+    order = np.argsort(bounds)
+    return nodes[order], bounds[order]
+
+
+@njit(cache=True)
+def _bnb(pooled, h, w, cells, nx, ny, top, top_nodes, top_bounds, threshold, excl):
+    """Depth-first branch and bound over ``(a, ox, oy)`` (Hess et al. 2016, Algorithm 3).
+
+    The nodes of ``_top_nodes`` (level ``top``) are visited best first and split
+    into four children until level 0; a node whose bound does not exceed the
+    best score so far (initially ``threshold``) is pruned, so the result equals
+    the exhaustive maximum. Candidates inside the exclusion zone ``excl`` (see
+    ``_excluded``) are skipped: the distinct-peak search. Returns
+    ``(score, a, ox, oy)``, with ``a = -1`` when nothing beats ``threshold``.
+    """
+    size = top_nodes.shape[0] + 4 * (top + 1)
     stack = np.empty((size, 4), np.int64)
     stack_bound = np.empty(size)
     sp = 0
-    for k in np.argsort(top_bounds):
+    for k in range(top_nodes.shape[0]):
         _push(stack, sp, top_nodes[k, 0], top_nodes[k, 1], top_nodes[k, 2], top)
         stack_bound[sp] = top_bounds[k]
         sp += 1

@@ -12,6 +12,10 @@ best score equals the exhaustive maximum on the same discretisation.
 After the best, a second search skips every candidate within
 ``saliency_distance`` *and* ``saliency_angle_deg`` of it; its best is the
 ``second_score`` of a distinct other peak (saliency, DESIGN.md "Loop detection").
+That search prunes at ``score - saliency_margin`` (a low second peak is costly
+to find exactly under loose coarse bounds and does not matter), so
+``second_score = max(best distinct score, score - saliency_margin, 0)`` and
+the saliency ``score - second_score`` is exact up to ``saliency_margin``.
 The pose is refined and the covariance taken exhaustively over the config's
 real-time window around the best, both without the prior.
 """
@@ -36,7 +40,7 @@ class SearchResult:
 
     pose: np.ndarray        # (3,) pose of the scan in the grid's frame
     score: float            # lattice mean likelihood of the best candidate, in [0, 1]
-    second_score: float     # best score of a distinct candidate (0 if the window has none)
+    second_score: float     # max(best distinct score, score - saliency_margin, 0)
     covariance: np.ndarray  # (3, 3) from the local score surface around the best
     n_points: int           # endpoints used
 
@@ -80,21 +84,30 @@ class BranchBoundMatcher:
         pts = as_points(points)
         prior = np.asarray(prior, dtype=float).reshape(3)
         win = search_window(pts, grid.resolution, cfg, window)
-        cells = scan_cells(pts, prior, win, grid.origin, grid.resolution)
-        top = min(cfg.bnb_depth - 1, math.ceil(math.log2(2 * max(win.nx, win.ny) + 1)))
-        h, w = grid.shape
-        no_exclusion = np.zeros(5)
-        score, a, ox, oy = _kernels._bnb(self._pooled, h, w, cells, win.nx, win.ny, top, cfg.min_score,
-                                         no_exclusion)
-        if a < 0:
+        found = self._search(scan_cells(pts, prior, win, grid.origin, grid.resolution), win)
+        if found is None:
             return None
-        exclusion = np.array([a, ox, oy, (cfg.saliency_distance / grid.resolution) ** 2,
-                              math.radians(cfg.saliency_angle_deg) / win.angular_step])
-        second, a2, _, _ = _kernels._bnb(self._pooled, h, w, cells, win.nx, win.ny, top, -1.0, exclusion)
+        score, second, (a, ox, oy) = found
         best = lattice_pose(prior, win, (a, oy + win.ny, ox + win.nx))
         local = search_window(pts, grid.resolution, cfg)
         _, total = score_surface(grid, pts, best, local, cfg, with_prior=False)
-        center = (local.shape[0] // 2, local.ny, local.nx)
-        covariance = surface_covariance(total, local, center, cfg)
+        covariance = surface_covariance(total, local, (local.shape[0] // 2, local.ny, local.nx), cfg)
         pose = refine(grid, pts, best, local, cfg) if cfg.refine else best
-        return SearchResult(pose, float(score), float(second) if a2 >= 0 else 0.0, covariance, pts.shape[0])
+        return SearchResult(pose, score, second, covariance, pts.shape[0])
+
+    def _search(self, cells: np.ndarray, win) -> tuple[float, float, tuple[int, int, int]] | None:
+        """``(score, second_score, (a, ox, oy))`` of the best candidate, or ``None`` below ``min_score``.
+        Both searches share the coarsest level's bounds."""
+        cfg = self.cfg
+        h, w = self.grid.shape
+        top = min(cfg.bnb_depth - 1, math.ceil(math.log2(2 * max(win.nx, win.ny) + 1)))
+        search = (self._pooled, h, w, cells, win.nx, win.ny, top,
+                  *_kernels._top_nodes(self._pooled, h, w, cells, win.nx, win.ny, top))
+        score, a, ox, oy = _kernels._bnb(*search, cfg.min_score, np.zeros(5))
+        if a < 0:
+            return None
+        exclusion = np.array([a, ox, oy, (cfg.saliency_distance / self.grid.resolution) ** 2,
+                              math.radians(cfg.saliency_angle_deg) / win.angular_step])
+        floor = max(score - cfg.saliency_margin, 0.0)
+        second, a2, _, _ = _kernels._bnb(*search, floor, exclusion)
+        return float(score), float(second) if a2 >= 0 else floor, (int(a), int(ox), int(oy))

@@ -18,8 +18,6 @@ refined off-lattice on the bilinear likelihood.
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
 from ..se2 import wrap
@@ -27,10 +25,6 @@ from ..types import MatchResult
 from . import _kernels
 from .likelihood import LikelihoodGrid
 from .search import MatcherConfig, SearchWindow, as_points, log_prior, scan_cells, search_window
-
-# The 27 moves of one refinement pattern-search step, no move first (it wins ties).
-_MOVES = np.array(sorted(itertools.product((-1.0, 0.0, 1.0), repeat=3), key=lambda m: sum(map(abs, m))))
-
 
 def match(grid: LikelihoodGrid, points, prior, cfg: MatcherConfig, window=None) -> MatchResult:
     """Match scan ``points`` ``(n, 2)`` (scan frame) against ``grid`` around pose ``prior``
@@ -97,19 +91,13 @@ def refine(grid: LikelihoodGrid, pts: np.ndarray, start, win: SearchWindow, cfg:
     heading step, move to the best, halve the steps ``cfg.refine_levels`` times.
 
     The objective is the bilinear mean likelihood plus, when ``prior`` is given,
-    ``T`` times its log Gaussian prior, as for the lattice score.
+    ``T`` times its log Gaussian prior, as for the lattice total.
     """
-    pose = np.asarray(start, dtype=float).copy()
     step = 0.5 * np.array([win.resolution, win.resolution, win.angular_step])
     inv_var = 1.0 / np.array([cfg.prior_sigma_xy, cfg.prior_sigma_xy, np.radians(cfg.prior_sigma_theta_deg)]) ** 2
-    for _ in range(cfg.refine_levels):
-        poses = pose + _MOVES * step
-        f = _kernels._score_poses_bilinear(grid.values, grid.origin[0], grid.origin[1], grid.resolution, pts, poses)
-        if prior is not None:
-            d = poses - prior
-            d[:, 2] = wrap(d[:, 2])
-            f = f - 0.5 * cfg.temperature * (d ** 2 @ inv_var)
-        pose = poses[int(np.argmax(f))]
-        step *= 0.5
+    weight = 0.0 if prior is None else cfg.temperature
+    center = np.zeros(3) if prior is None else np.asarray(prior, dtype=float)
+    pose = _kernels._refine(grid.values, grid.origin[0], grid.origin[1], grid.resolution, pts,
+                            np.asarray(start, dtype=float), step, cfg.refine_levels, center, inv_var, weight)
     pose[2] = wrap(pose[2])
     return pose

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..options import opt
+from . import _kernels
 
 
 @dataclass(frozen=True)
@@ -39,13 +40,15 @@ class MatcherConfig:
     min_score: float = opt(0.0, "branch and bound reports no match unless the best score exceeds this")
     saliency_distance: float = opt(0.5, "a distinct other peak is at least this far from the best, metres ...")
     saliency_angle_deg: float = opt(10.0, "... or at least this many degrees from the best heading")
+    saliency_margin: float = opt(0.2, "the distinct-peak search stops this far below the best score (caps saliency)")
 
     def __post_init__(self):
         self.validate()
 
     def validate(self):
         positive = ["linear_window", "smoothing_sigma", "prior_sigma_xy", "prior_sigma_theta_deg",
-                    "temperature", "min_angular_step_deg", "saliency_distance", "saliency_angle_deg"]
+                    "temperature", "min_angular_step_deg", "saliency_distance", "saliency_angle_deg",
+                    "saliency_margin"]
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"matcher.{name} must be positive, got {getattr(self, name)}")
@@ -113,22 +116,19 @@ def search_window(points: np.ndarray, resolution: float, cfg: MatcherConfig, win
 
 
 def rotated_scans(points: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """The scan rotated by each heading: ``(A, n, 2)``, computed once per heading."""
+    """The scan rotated by each heading, ``(A, n, 2)`` (NumPy form; ``scan_cells`` fuses it with
+    the discretisation in a kernel)."""
     c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
     x, y = points[None, :, 0], points[None, :, 1]
     return np.stack([c * x - s * y, s * x + c * y], axis=-1)
 
 
-def discretize(rotated: np.ndarray, translation, origin, resolution: float) -> np.ndarray:
-    """Cells ``(ix, iy)`` (int32, ``(A, n, 2)``) of the rotated scans moved by ``translation``."""
-    world = rotated + np.asarray(translation, dtype=float)[:2]
-    return np.ascontiguousarray(np.floor((world - np.asarray(origin, dtype=float)) / resolution), dtype=np.int32)
-
-
 def scan_cells(points: np.ndarray, center, win: SearchWindow, origin, resolution: float) -> np.ndarray:
-    """Discretised scans of every heading of ``win`` around pose ``center``."""
+    """Cells ``(ix, iy)`` (int32, ``(A, n, 2)``) of the scan rotated to every heading of ``win``
+    around pose ``center`` and moved to its position: ``floor((R p + t - origin) / resolution)``."""
     angles = float(center[2]) + win.angle_offsets
-    return discretize(rotated_scans(points, angles), center[:2], origin, resolution)
+    return _kernels._discretize(points, angles, float(center[0]), float(center[1]),
+                                float(origin[0]), float(origin[1]), float(resolution))
 
 
 def log_prior(win: SearchWindow, cfg: MatcherConfig) -> np.ndarray:
