@@ -15,7 +15,7 @@ from hslam.matching.correlative import floor_covariance, match
 from hslam.matching.likelihood import LikelihoodGrid
 from hslam.matching.search import MatcherConfig, angular_step, rotated_scans, scan_cells, search_window
 from hslam.options import describe, from_dict
-from hslam.se2 import wrap
+from hslam.se2 import transform_points, wrap
 
 RES = 0.05
 
@@ -112,6 +112,8 @@ def test_discretize_kernel_matches_numpy():
     got = _kernels._discretize(pts, angles, 1.3, -0.7, -2.0, 0.4, RES)
     ref = np.floor((rotated_scans(pts, angles) + [1.3, -0.7] - [-2.0, 0.4]) / RES)
     np.testing.assert_array_equal(got, ref)
+    far = _kernels._discretize(np.array([[1e12, -1e12]]), np.zeros(1), 0.0, 0.0, 0.0, 0.0, RES)
+    np.testing.assert_array_equal(far[0, 0], [10 ** 9, -10 ** 9])
 
 
 def _numpy_refine(grid, pts, start, step, levels, prior, inv_var, weight):
@@ -265,3 +267,44 @@ def test_scan_cells_discretise_rotated_points():
     cells = scan_cells(pts, np.array([1.0, 1.0, 0.0]), win, (0.0, 0.0), RES)
     mid = win.angle_offsets.shape[0] // 2
     np.testing.assert_array_equal(cells[mid], [[40, 20], [20, 60]])
+
+
+def _hits(scan):
+    ok = (scan.ranges > scan.range_min) & (scan.ranges < min(scan.range_max, 40.0)) & np.isfinite(scan.ranges)
+    return np.c_[scan.ranges[ok] * np.cos(scan.angles[ok]), scan.ranges[ok] * np.sin(scan.angles[ok])]
+
+
+@pytest.mark.realdata
+def test_real_intel_scans_match_the_corrected_poses(datasets):
+    """Intel (corrected log): match each scan against the endpoints of the 15 scans before it,
+    placed at their corrected poses, from a prior up to 12 cm / 4 deg off; the match must land on
+    the corrected pose (itself good to a couple of cm). Branch and bound from 1 m / 20 deg off too."""
+    from hslam.io.carmen import CarmenReader
+    from hslam.matching.branch_bound import BranchBoundMatcher
+
+    scans = list(itertools.islice(CarmenReader(datasets / "corrected" / "intel-corrected.log.gz").scans(), 400))
+    rng = np.random.default_rng(40)
+    cfg = MatcherConfig()
+    err, prior_err, bnb_err = [], [], []
+    for k in range(20, 400, 5):
+        world = np.vstack([transform_points(s.pose, _hits(s)) for s in scans[k - 15:k]])
+        x0, y0 = scans[k].pose[:2] - 15.0
+        ix, iy = np.floor((world - (x0, y0)) / RES).astype(int).T
+        ok = (ix >= 0) & (ix < 600) & (iy >= 0) & (iy < 600)
+        lo = np.full((600, 600), -1.0)
+        lo[iy[ok], ix[ok]] = 2.0
+        grid = LikelihoodGrid.from_log_odds(lo, (x0, y0), RES, cfg.smoothing_sigma)
+        truth, pts = scans[k].pose, _hits(scans[k])
+        prior = truth + rng.uniform(-1, 1, 3) * np.array([0.12, 0.12, math.radians(4)])
+        got = match(grid, pts, prior, cfg).pose
+        err.append([np.hypot(*(got[:2] - truth[:2])), abs(wrap(got[2] - truth[2]))])
+        prior_err.append(np.hypot(*(prior[:2] - truth[:2])))
+        if k % 25 == 0:
+            far = truth + rng.uniform(-1, 1, 3) * np.array([1.0, 1.0, math.radians(20)])
+            got = BranchBoundMatcher(grid, cfg).match(pts, far, (1.2, 1.2, math.radians(25))).pose
+            bnb_err.append(np.hypot(*(got[:2] - truth[:2])))
+    err = np.array(err)
+    assert np.median(err[:, 0]) < 0.035 and np.percentile(err[:, 0], 90) < 0.06
+    assert np.median(err[:, 0]) < 0.3 * np.median(prior_err)
+    assert np.degrees(np.median(err[:, 1])) < 0.5 and np.degrees(err[:, 1].max()) < 2.0
+    assert np.median(bnb_err) < 0.035 and max(bnb_err) < 0.1

@@ -114,8 +114,10 @@ def _discretize(pts, angles, tx, ty, x0, y0, res):
         c = math.cos(angles[a])
         s = math.sin(angles[a])
         for i in range(pts.shape[0]):
-            out[a, i, 0] = math.floor((c * pts[i, 0] - s * pts[i, 1] + tx - x0) / res)
-            out[a, i, 1] = math.floor((s * pts[i, 0] + c * pts[i, 1] + ty - y0) / res)
+            u = (c * pts[i, 0] - s * pts[i, 1] + tx - x0) / res
+            v = (s * pts[i, 0] + c * pts[i, 1] + ty - y0) / res
+            out[a, i, 0] = math.floor(min(max(u, -1e9), 1e9))  # far outside stays outside in int32
+            out[a, i, 1] = math.floor(min(max(v, -1e9), 1e9))
     return out
 
 

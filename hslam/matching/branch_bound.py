@@ -69,7 +69,9 @@ def max_pool_stack(values: np.ndarray, depth: int) -> np.ndarray:
 
 
 class BranchBoundMatcher:
-    """Wide-window matcher over one grid; the max-pooled levels are built once here."""
+    """Wide-window matcher over one grid; the max-pooled levels are built once here
+    (``bnb_depth`` float32 copies of the grid, each grown by ``2^(bnb_depth-1) - 1`` cells:
+    crop a submap to what it observed before building one)."""
 
     def __init__(self, grid: LikelihoodGrid, cfg: MatcherConfig):
         self.grid = grid

@@ -26,6 +26,7 @@ from . import _kernels
 from .likelihood import LikelihoodGrid
 from .search import MatcherConfig, SearchWindow, as_points, log_prior, scan_cells, search_window
 
+
 def match(grid: LikelihoodGrid, points, prior, cfg: MatcherConfig, window=None) -> MatchResult:
     """Match scan ``points`` ``(n, 2)`` (scan frame) against ``grid`` around pose ``prior``
     (grid frame); ``window`` = half-widths ``(x m, y m, theta rad)``, default from ``cfg``."""
