@@ -40,6 +40,8 @@ class LocalConfig:
     min_points: int = opt(20, "scans with fewer hit points are not matched (the prior is kept)")
     min_score: float = opt(0.15, "matches scoring below this are rejected and the prior kept")
     skip_first_scans: int = opt(1, "scans inserted at the prior before matching starts in a new log")
+    still_trans: float = opt(0.002, "odometry steps shorter than this (m) and ...")
+    still_rot_deg: float = opt(0.05, "... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing")
 
 
 @dataclass(frozen=True)
@@ -81,6 +83,7 @@ class LocalSLAM:
         self._lik_center = np.zeros(2)
         self.n_scans = 0
         self.n_unmatched = 0
+        self.n_still = 0
 
     # --- the likelihood grid the matcher scores against -----------------
     def _likelihood(self) -> LikelihoodGrid:
@@ -114,6 +117,8 @@ class LocalSLAM:
     # --- one scan ---------------------------------------------------------
     def process(self, scan: Scan) -> tuple[ScanRecord, SubmapStart | None]:
         delta, cov = self.odometry.step(scan, self._motion)
+        if self.n_scans and self.odometry.name == "wheel" and self._still(delta):
+            return self._keep(scan)
         prior = se2.compose(self.pose, delta)
         pts = scan_points(scan, self.prep_cfg)
         mpts = subsample(pts.hits, self.prep_cfg.matcher_subsample)
@@ -134,6 +139,22 @@ class LocalSLAM:
         record = ScanRecord(scan.index, scan.stamp, self.submap.index, pose.copy(), score, matched)
         start = self._start_submap() if self.submap.is_finished(pose) else None
         return record, start
+
+    def recent_hits(self, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The last ``n`` scans of the active submap as ``(T_submap_laser, hits)``."""
+        return [(T, pts.hits) for T, pts in list(self._recent)[-n:]]
+
+    def _still(self, delta) -> bool:
+        return bool(np.hypot(delta[0], delta[1]) < self.cfg.still_trans
+                    and abs(delta[2]) < np.radians(self.cfg.still_rot_deg))
+
+    def _keep(self, scan: Scan) -> tuple[ScanRecord, None]:
+        """A standing robot: its pose stays, the map is not fed the same view again."""
+        self._motion = np.zeros(3)
+        self.submap.record(scan.index, self._motion)
+        self.n_scans += 1
+        self.n_still += 1
+        return ScanRecord(scan.index, scan.stamp, self.submap.index, self.pose.copy(), 0.0, False), None
 
     def _start_submap(self) -> SubmapStart:
         """Begin a new submap at the current pose, seeded with the recent scans."""

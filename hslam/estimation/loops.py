@@ -43,6 +43,9 @@ class LoopConfig:
     sigma_deg: float = opt(0.5, "floor of the loop measurement std in heading (deg)")
     pair_cooldown_scans: int = opt(50, "after an accepted loop between two submaps, wait this many scans to add another")
     origin_sigma: float = opt(1e-3, "prior std of the first submap's pose (m, and rad)")
+    angular_step_deg: float = opt(0.5, "heading step of the loop search (deg); the best is refined off-lattice")
+    cloud_subsample: float = opt(0.1, "voxel size thinning the query cloud (m)")
+    max_cached: int = opt(16, "branch-and-bound grids kept in memory (least recently used dropped)")
 
 
 @dataclass(frozen=True)

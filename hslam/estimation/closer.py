@@ -1,0 +1,131 @@
+"""The loop closer: proposes candidate old submaps from the EKF's prediction,
+verifies them with the branch-and-bound matcher, and applies the accepted
+ones as gated EKF updates (see ``hslam.estimation.loops`` for the rules).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import logging
+
+import numpy as np
+
+from .. import se2
+from ..mapping.grid import OccupancyGrid
+from ..matching.branch_bound import BranchBoundMatcher
+from ..matching.likelihood import LikelihoodGrid
+from ..matching.search import MatcherConfig
+from ..preprocess import PreprocessConfig, subsample
+from .ekf import SubmapEKF
+from .loops import LoopAttempt, LoopConfig, relative_cloud, search_window
+
+log = logging.getLogger(__name__)
+
+
+class LoopCloser:
+    """Loop detection and closing against the finished submaps."""
+
+    def __init__(self, cfg: LoopConfig, matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig):
+        self.cfg = cfg
+        self.matcher_cfg = dataclasses.replace(matcher_cfg, angular_step_deg=cfg.angular_step_deg)
+        self.prep_cfg = prep_cfg
+        self.grids: dict[int, OccupancyGrid] = {}
+        self._matchers: collections.OrderedDict[int, BranchBoundMatcher] = collections.OrderedDict()
+        self._last_accepted: dict[tuple[int, int], int] = {}
+        self.attempts: list[LoopAttempt] = []
+        self._since = 0
+
+    def add_submap(self, index: int, grid: OccupancyGrid) -> None:
+        """A submap finished: it becomes a loop candidate."""
+        self.grids[index] = grid
+
+    def _matcher(self, i: int) -> BranchBoundMatcher:
+        m = self._matchers.pop(i, None)
+        if m is None:
+            g = self.grids[i]
+            lik = LikelihoodGrid.from_log_odds(g.logodds, g.origin, g.resolution, self.matcher_cfg.smoothing_sigma)
+            m = BranchBoundMatcher(lik, self.matcher_cfg)
+        self._matchers[i] = m
+        while len(self._matchers) > self.cfg.max_cached:
+            self._matchers.popitem(last=False)
+        return m
+
+    def _candidates(self, j: int, T_j_laser, ekf: SubmapEKF) -> list[tuple[float, int, np.ndarray, np.ndarray]]:
+        """``(distance, i, predicted T_i_laser, its covariance)`` of the submaps the robot may be in."""
+        out = []
+        reach = self.cfg.reach
+        for i, g in self.grids.items():
+            if i > j - self.cfg.min_submap_gap:
+                continue
+            z_hat, S = ekf.predict_relative(i, j)
+            T_i_laser = se2.compose(z_hat, T_j_laser)
+            x0, y0, x1, y1 = g.extent
+            sigma = float(np.sqrt(max(S[0, 0], S[1, 1])))
+            slack = reach + self.cfg.window_sigmas * sigma
+            px, py = T_i_laser[:2]
+            if not (x0 - slack <= px <= x1 + slack and y0 - slack <= py <= y1 + slack):
+                continue
+            if not self._observed_near(g, T_i_laser[:2], reach):
+                continue
+            Ja, _ = se2.compose_jacobians(z_hat, T_j_laser)
+            out.append((float(np.hypot(*(T_i_laser[:2] - g.origin - 0.5 * np.array([x1 - x0, y1 - y0])))),
+                        i, T_i_laser, Ja @ S @ Ja.T))
+        out.sort(key=lambda c: c[0])
+        return out[: self.cfg.max_candidates]
+
+    @staticmethod
+    def _observed_near(g: OccupancyGrid, xy, reach: float) -> bool:
+        c = g.world_to_cell(xy)[0]
+        r = int(np.ceil(reach / g.resolution))
+        ny, nx = g.shape
+        x0, x1 = max(c[0] - r, 0), min(c[0] + r + 1, nx)
+        y0, y1 = max(c[1] - r, 0), min(c[1] + r + 1, ny)
+        return x0 < x1 and y0 < y1 and bool(g.last_scan[y0:y1, x0:x1].any())
+
+    def step(self, rec, local, ekf: SubmapEKF) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
+        """Try to close loops after scan ``rec``; returns the accepted ``(i, j, z, R)``."""
+        self._since += 1
+        cfg = self.cfg
+        if self._since < cfg.every_scans or local.submap.n_scans < cfg.min_active_scans or not self.grids:
+            return []
+        self._since = 0
+        j, T_j_laser = rec.submap, rec.T_submap_laser
+        candidates = self._candidates(j, T_j_laser, ekf)
+        if not candidates:
+            return []
+        cloud = subsample(relative_cloud(local.recent_hits(cfg.cloud_scans), T_j_laser), cfg.cloud_subsample)
+        if cloud.shape[0] < 20:
+            return []
+        accepted = []
+        for _, i, T_i_laser, cov in candidates:
+            last = self._last_accepted.get((i, j))
+            if last is not None and rec.index - last < cfg.pair_cooldown_scans:
+                continue
+            attempt = self._verify(rec.index, i, j, T_i_laser, cov, cloud, T_j_laser, ekf)
+            self.attempts.append(attempt)
+            if attempt.accepted:
+                self._last_accepted[(i, j)] = rec.index
+                accepted.append((i, j, attempt.z, attempt.covariance))
+                log.info("loop %d -> %d accepted at scan %d (score %.2f, saliency %.2f)",
+                         i, j, rec.index, attempt.score, attempt.saliency)
+        return accepted
+
+    def _verify(self, scan, i, j, T_i_laser, cov, cloud, T_j_laser, ekf) -> LoopAttempt:
+        cfg = self.cfg
+        res = self._matcher(i).match(cloud, T_i_laser, window=search_window(cov, cfg))
+        nothing = np.zeros(3)
+        if res is None:
+            return LoopAttempt(scan, i, j, nothing, np.eye(3), 0.0, 0.0, np.nan, False, "no match")
+        z = se2.compose(res.pose, se2.inverse(T_j_laser))
+        Ja, _ = se2.compose_jacobians(res.pose, se2.inverse(T_j_laser))
+        floor = np.diag([cfg.sigma_xy ** 2, cfg.sigma_xy ** 2, np.radians(cfg.sigma_deg) ** 2])
+        R = Ja @ res.covariance @ Ja.T + floor
+        saliency = res.saliency / max(res.score, 1e-9)
+        if res.score < cfg.min_score:
+            return LoopAttempt(scan, i, j, z, R, res.score, saliency, np.nan, False, "low score")
+        if saliency < cfg.min_saliency:
+            return LoopAttempt(scan, i, j, z, R, res.score, saliency, np.nan, False, "ambiguous")
+        g = ekf.update_relative(i, j, z, R, cfg.gate_probability)
+        return LoopAttempt(scan, i, j, z, R, res.score, saliency, g.mahalanobis2, g.accepted,
+                           "accepted" if g.accepted else "gate")
