@@ -253,3 +253,29 @@ def _bnb(pooled, h, w, cells, nx, ny, top, top_nodes, top_bounds, threshold, exc
                 stack_bound[sp] = child_bound[k]
                 sp += 1
     return best, best_a, best_ox, best_oy
+
+
+@njit(cache=True)
+def _splat_likelihood(log_odds, kernel, radius, out):
+    """``out[c] = max over obstacle cells o (log-odds > 0) of kernel[o - c]``.
+
+    With ``kernel = exp(-d^2 / (2 sigma^2))`` cut at ``radius`` cells this is
+    the likelihood of the nearest obstacle (Olson 2009, sec. III-A), at a cost
+    proportional to the obstacle cells rather than the whole grid.
+    """
+    h, w = log_odds.shape
+    for iy in range(h):
+        for ix in range(w):
+            if log_odds[iy, ix] <= 0.0:
+                continue
+            for dy in range(-radius, radius + 1):
+                y = iy + dy
+                if y < 0 or y >= h:
+                    continue
+                for dx in range(-radius, radius + 1):
+                    x = ix + dx
+                    if x < 0 or x >= w:
+                        continue
+                    k = kernel[dy + radius, dx + radius]
+                    if k > out[y, x]:
+                        out[y, x] = k

@@ -40,11 +40,14 @@ class LikelihoodGrid:
         ``weighted`` multiplies by the occupancy probability of the nearest
         obstacle, so faint obstacles attract less than certain ones.
         """
-        log_odds = np.asarray(log_odds, dtype=np.float64)
+        log_odds = np.asarray(log_odds)
         if log_odds.ndim != 2:
             raise ValueError(f"log-odds grid must be 2-D, got shape {log_odds.shape}")
         if not (resolution > 0 and sigma > 0 and cap_sigmas > 0):
             raise ValueError("resolution, sigma and cap_sigmas must be positive")
+        if not weighted:
+            return cls(_splat(log_odds, resolution, sigma, cap_sigmas), origin, resolution)
+        log_odds = log_odds.astype(np.float64)
         obstacle = log_odds > 0.0
         values = np.zeros(log_odds.shape, dtype=np.float32)
         if obstacle.any():
@@ -76,3 +79,22 @@ class LikelihoodGrid:
         """Bilinear interpolation between cell centres at each world point; 0 outside."""
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
         return _kernels._lookup_bilinear(self.values, self.origin[0], self.origin[1], self.resolution, pts)
+
+
+def _splat(log_odds, resolution: float, sigma: float, cap_sigmas: float) -> np.ndarray:
+    """Unweighted likelihood by splatting a Gaussian kernel around each obstacle cell.
+
+    Equal to ``exp(-d^2 / (2 sigma^2))`` of the distance to the nearest obstacle
+    (cut beyond ``cap_sigmas * sigma``), but costs O(obstacles * kernel) instead
+    of a distance transform of the whole grid: the real-time matcher rebuilds it
+    every few scans.
+    """
+    radius = int(np.floor(cap_sigmas * sigma / resolution + 1e-9))
+    d = np.arange(-radius, radius + 1) * resolution
+    d2 = d[None, :] ** 2 + d[:, None] ** 2
+    kernel = np.exp(-0.5 * d2 / sigma ** 2)
+    kernel[d2 > (cap_sigmas * sigma) ** 2 * (1 + 1e-9)] = 0.0
+    lo = np.ascontiguousarray(log_odds, dtype=np.float32)
+    out = np.zeros(lo.shape, dtype=np.float32)
+    _kernels._splat_likelihood(lo, kernel.astype(np.float32), radius, out)
+    return out
