@@ -28,7 +28,9 @@ class LoopCloser:
 
     def __init__(self, cfg: LoopConfig, matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig):
         self.cfg = cfg
-        self.matcher_cfg = dataclasses.replace(matcher_cfg, angular_step_deg=cfg.angular_step_deg)
+        # min_score lets branch and bound prune every node that cannot reach acceptance
+        self.matcher_cfg = dataclasses.replace(matcher_cfg, angular_step_deg=cfg.angular_step_deg,
+                                               min_score=cfg.min_score)
         self.prep_cfg = prep_cfg
         self.grids: dict[int, OccupancyGrid] = {}
         self._matchers: collections.OrderedDict[int, BranchBoundMatcher] = collections.OrderedDict()
@@ -75,6 +77,16 @@ class LoopCloser:
         return out[: self.cfg.max_candidates]
 
     @staticmethod
+    def _overlap(g: OccupancyGrid, T_i_laser, cloud) -> float:
+        """Fraction of the cloud that falls on cells grid ``g`` observed, at the predicted pose."""
+        cells = g.world_to_cell(se2.transform_points(T_i_laser, cloud))
+        inside = g.contains(cells)
+        if not inside.any():
+            return 0.0
+        c = cells[inside]
+        return float(np.count_nonzero(g.last_scan[c[:, 1], c[:, 0]] > 0)) / cloud.shape[0]
+
+    @staticmethod
     def _observed_near(g: OccupancyGrid, xy, reach: float) -> bool:
         c = g.world_to_cell(xy)[0]
         r = int(np.ceil(reach / g.resolution))
@@ -101,6 +113,8 @@ class LoopCloser:
         for _, i, T_i_laser, cov in candidates:
             last = self._last_accepted.get((i, j))
             if last is not None and rec.index - last < cfg.pair_cooldown_scans:
+                continue
+            if self._overlap(self.grids[i], T_i_laser, cloud) < cfg.min_overlap:
                 continue
             attempt = self._verify(rec.index, i, j, T_i_laser, cov, cloud, T_j_laser, ekf)
             self.attempts.append(attempt)

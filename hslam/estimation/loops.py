@@ -30,6 +30,7 @@ class LoopConfig:
     min_active_scans: int = opt(10, "the active submap needs this many scans before it closes loops")
     cloud_scans: int = opt(10, "recent scans stacked into the query cloud")
     max_candidates: int = opt(3, "candidates verified per attempt (the most likely first)")
+    min_overlap: float = opt(0.5, "verify only candidates that observed this fraction of the cloud at the predicted pose")
     reach: float = opt(2.0, "a candidate must have observed cells within this distance of the robot (m)")
     window_sigmas: float = opt(3.0, "search half-width in sigmas of the predicted relative pose")
     min_window_xy: float = opt(0.5, "smallest loop search half-width in x, y (m)")
