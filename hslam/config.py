@@ -66,3 +66,26 @@ def load_config(path: str | Path | None = None) -> Config:
 def dump_config(cfg: Config) -> str:
     """The resolved config as YAML (what a run actually used)."""
     return yaml.safe_dump(to_dict(cfg), sort_keys=False)
+
+
+def documented_yaml(cfg: Config | None = None) -> str:
+    """The config as YAML with every key's one-line description as a comment."""
+    from dataclasses import fields, is_dataclass
+
+    cfg = cfg or Config()
+    lines = []
+
+    def emit(obj, indent: str) -> None:
+        for f in fields(obj):
+            value = getattr(obj, f.name)
+            doc = f.metadata.get("doc", "")
+            if is_dataclass(value):
+                lines.append(f"{indent}{f.name}:  # {doc}")
+                emit(value, indent + "  ")
+            else:
+                text = yaml.safe_dump(value, default_flow_style=True).strip()
+                text = text[:-4].strip() if text.endswith("\n...") else text.replace("\n...", "")
+                lines.append(f"{indent}{f.name}: {text}  # {doc}")
+
+    emit(cfg, "")
+    return "\n".join(lines) + "\n"

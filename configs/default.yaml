@@ -1,0 +1,110 @@
+# hslam default config: every key with its default and meaning.
+# Works on indoor logs hslam has never seen; beam angles and ranges come from the log.
+reader:  # log readers
+  format: auto  # log format; auto = guess from the file's content (gzip/text CARMEN, ROS1 magic, ROS2 dir/.db3/.mcap)
+  on_error: skip  # bad records: skip = warn, count in stats and go on; strict = raise at the first one
+  beam_angles: log  # beam angles: log = from the message (FLASER has none: means carmen); carmen = 180/181 beams 1 deg apart, 360/361 beams 0.5 deg apart, from -90 deg; spread = evenly over fov_deg
+  fov_deg: 180.0  # field of view in degrees for beam_angles=spread (and carmen with other beam counts)
+  no_return_range: 80.0  # readings at or above this (or at/above the message's range_max) are no-return misses, metres
+  scan_topic: null  # bags: LaserScan topic; null = the only one (an error lists them if several)
+  laser: front  # CARMEN: which laser to yield; front = FLASER/ROBOTLASER1/RAWLASER1, rear = RLASER/ROBOTLASER2/RAWLASER2
+  odom_source: auto  # bags: odometry from nav_msgs/Odometry (odom), from /tf odom->base (tf), or auto = odom if present
+  odom_time_offset: 0.0  # seconds added to a scan's stamp before odometry is looked up there
+  laser_offset: null  # T_base_laser [x, y, theta]; null = from the log (/tf_static base->laser, PARAM robot_frontlaser_offset)
+  given_poses: auto  # CARMEN: are FLASER pose fields a given (corrected) path? auto = yes if they differ from the odometry fields somewhere or the log carries NEFF records (written by SLAM, not by robots)
+  max_pending: 2000  # scans buffered while waiting for odometry past their stamp; beyond it the oldest gets the last odometry
+preprocess:  # ranges to points
+  max_range: null  # crop returns beyond this (m) to misses; null = keep every return
+  free_cap: 10.0  # how far free space is marked along no-return beams (m)
+  no_return: null  # readings >= this are no-returns even below the scan's range_max (m); null = range_max
+  matcher_subsample: 0.05  # voxel size for thinning the matcher's points (m); 0 = keep all
+grid:  # log-odds occupancy grids (seed 001, eqs. 3.12-3.13)
+  resolution: 0.05  # cell size (m)
+  p_hit: 0.7  # p(occupied | a return ends in the cell)
+  p_miss: 0.4  # p(occupied | a beam passes through the cell)
+  p0: 0.5  # prior occupancy probability of an unseen cell
+  l_min: -2.0  # lower clamp of a cell's log-odds
+  l_max: 3.5  # upper clamp of a cell's log-odds
+  grow_chunk: 10.0  # a growing grid (mapping with known poses) extends by at least this much (m)
+matcher:  # correlative scan matcher
+  linear_window: 0.15  # half-width of the x and y search window around the prior, metres
+  angular_window_deg: 5.0  # half-width of the heading search window around the prior, degrees
+  angular_step_deg: 0.0  # heading step in degrees; 0 = automatic, arccos(1 - r^2 / (2 d_max^2))
+  min_angular_step_deg: 0.1  # lower bound on the automatic heading step, degrees
+  smoothing_sigma: 0.05  # std of the likelihood blur around obstacles, metres
+  weight_by_occupancy: false  # scale the likelihood by the nearest obstacle's occupancy probability
+  motion_prior: true  # add temperature * log Gaussian motion prior to the real-time score
+  prior_sigma_xy: 0.1  # std of the motion prior in x and y, metres
+  prior_sigma_theta_deg: 5.0  # std of the motion prior in heading, degrees
+  temperature: 0.05  # mean-likelihood score per nat: log posterior = score / T + log prior
+  covariance_floor: 0.5  # covariance std floor as a fraction of a cell (x, y) and of the heading step
+  refine: true  # refine the best lattice pose off-lattice on the bilinear likelihood
+  refine_levels: 4  # halvings of the refinement pattern search (first step half a cell)
+  bnb_depth: 7  # branch-and-bound levels; the coarsest block is 2^(depth-1) cells wide
+  min_score: 0.0  # branch and bound reports no match unless the best score exceeds this
+  saliency_distance: 0.5  # a distinct other peak is at least this far from the best, metres ...
+  saliency_angle_deg: 10.0  # ... or at least this many degrees from the best heading
+  saliency_margin: 0.2  # the distinct-peak search stops this far below the best score (caps saliency)
+local:  # local SLAM: search windows, match acceptance
+  window_sigmas: 3.0  # search window half-width in standard deviations of the motion prior
+  min_window_xy: 0.1  # smallest search half-width in x and y (m)
+  max_window_xy: 0.5  # largest search half-width in x and y (m)
+  min_window_deg: 3.0  # smallest angular search half-width (deg)
+  max_window_deg: 15.0  # largest angular search half-width (deg)
+  match_range: 20.0  # only the part of the submap within this distance of the robot is matched against (m)
+  refresh_scans: 3  # rebuild the likelihood grid after this many insertions
+  min_points: 20  # scans with fewer hit points are not matched (the prior is kept)
+  min_score: 0.15  # matches scoring below this are rejected and the prior kept
+  skip_first_scans: 1  # scans inserted at the prior before matching starts in a new log
+  still_trans: 0.002  # odometry steps shorter than this (m) and ...
+  still_rot_deg: 0.05  # ... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing
+submaps:  # submap extent and lifecycle
+  policy: boundary  # when a new submap starts: near the grid's boundary (seed 001), after a path length, or a scan count
+  width: 40.0  # submap extent along its x axis (m)
+  height: 40.0  # submap extent along its y axis (m)
+  margin: 12.0  # boundary policy: start a new submap when the robot is this close to the boundary (m)
+  max_distance: 20.0  # distance policy: path length per submap (m)
+  max_scans: 400  # scan_count policy: scans per submap
+  seed_scans: 20  # recent scans re-inserted into a new submap so the matcher never faces an empty grid
+  drift_trans_per_m: 0.01  # std of the relative pose between consecutive submaps, per metre travelled (m/m)
+  drift_rot_deg_per_m: 0.2  # rotation std between consecutive submaps per metre travelled (deg/m)
+  drift_rot_deg_per_rad: 0.5  # rotation std between consecutive submaps per radian turned (deg/rad)
+  drift_floor: 0.01  # floor of the translation std between consecutive submaps (m)
+odometry:  # motion prior
+  source: auto  # motion prior: auto = wheel odometry when the log has it, else kiss_icp
+  trans_noise_per_m: 0.05  # std of translation error per metre travelled
+  rot_noise_per_rad: 0.1  # std of rotation error per radian turned
+  rot_noise_per_m: 0.02  # std of rotation error (rad) per metre travelled
+  min_trans_sigma: 0.02  # floor of the translation std per step (m)
+  min_rot_sigma_deg: 1.0  # floor of the rotation std per step (deg)
+  kiss_voxel_size: 0.1  # kiss-icp voxel size (m)
+  kiss_max_range: 30.0  # kiss-icp max range (m)
+loops:  # loop detection and the global EKF
+  enabled: true  # detect and close loops (hslam run --no-loops turns it off)
+  every_scans: 10  # try to close loops every this many scans
+  min_submap_gap: 2  # candidates are submaps at least this many before the active one
+  min_active_scans: 10  # the active submap needs this many scans before it closes loops
+  cloud_scans: 10  # recent scans stacked into the query cloud
+  max_candidates: 3  # candidates verified per attempt (the most likely first)
+  min_overlap: 0.5  # verify only candidates that observed this fraction of the cloud at the predicted pose
+  reach: 2.0  # a candidate must have observed cells within this distance of the robot (m)
+  window_sigmas: 3.0  # search half-width in sigmas of the predicted relative pose
+  min_window_xy: 0.5  # smallest loop search half-width in x, y (m)
+  max_window_xy: 6.0  # largest loop search half-width in x, y (m)
+  min_window_deg: 5.0  # smallest loop search half-width in heading (deg)
+  max_window_deg: 30.0  # largest loop search half-width in heading (deg)
+  min_score: 0.55  # accept a loop only when the mean likelihood of the cloud is at least this
+  min_saliency: 0.08  # accept only when (best - best distinct other) / best is at least this
+  gate_probability: 0.999  # chi-square (3 dof) gate of the innovation
+  sigma_xy: 0.03  # floor of the loop measurement std in x, y (m)
+  sigma_deg: 0.5  # floor of the loop measurement std in heading (deg)
+  pair_cooldown_scans: 50  # after an accepted loop between two submaps, wait this many scans to add another
+  origin_sigma: 0.001  # prior std of the first submap's pose (m, and rad)
+  angular_step_deg: 0.5  # heading step of the loop search (deg); the best is refined off-lattice
+  cloud_subsample: 0.1  # voxel size thinning the query cloud (m)
+  max_cached: 16  # branch-and-bound grids kept in memory (least recently used dropped)
+output:  # what hslam run writes
+  mosaic_resolution: null  # cell size of the mosaic (m); null = the submaps' cell size
+  write_submaps: true  # write every submap (log-odds crop and world pose) to DIR/submaps/
+  figures: true  # write the figures (submap boundaries, before/after loop closing)
+  progress: true  # show a progress bar on a terminal
