@@ -28,6 +28,8 @@ class SubmapConfig:
     margin: float = opt(12.0, "boundary policy: start a new submap when the robot is this close to the boundary (m)")
     max_distance: float = opt(20.0, "distance policy: path length per submap (m)")
     max_scans: int = opt(400, "scan_count policy: scans per submap")
+    max_path: float = opt(0.0, "any policy: also start a new submap after this path length (m), bounding the drift "
+                               "a rigid submap carries; 0 = off")
     seed_scans: int = opt(20, "recent scans re-inserted into a new submap so the matcher never faces an empty grid")
     drift_trans_per_m: float = opt(0.01, "std of the relative pose between consecutive submaps, per metre travelled (m/m)")
     drift_rot_deg_per_m: float = opt(0.2, "rotation std between consecutive submaps per metre travelled (deg/m)")
@@ -72,6 +74,8 @@ class Submap:
     def is_finished(self, T_submap_laser: np.ndarray) -> bool:
         """True when the policy says the robot at ``T_submap_laser`` should start a new submap."""
         c = self.cfg
+        if c.max_path > 0 and self.distance >= c.max_path:
+            return True
         if c.policy == "boundary":
             return (abs(T_submap_laser[0]) > c.width / 2 - c.margin
                     or abs(T_submap_laser[1]) > c.height / 2 - c.margin)

@@ -1,0 +1,31 @@
+# City-scale outdoor driving (the seed's Navlab11 values): 160 m x 200 m
+# submaps at 0.2 m, a new one 40 m from the boundary; a 50-80 m laser.
+grid:
+  resolution: 0.2
+submaps:
+  policy: boundary
+  width: 160.0
+  height: 200.0
+  margin: 40.0
+  seed_scans: 30
+  drift_trans_per_m: 0.005
+  drift_rot_deg_per_m: 0.05
+preprocess:
+  max_range: 75.0
+  free_cap: 40.0
+  matcher_subsample: 0.2
+matcher:
+  smoothing_sigma: 0.2
+local:
+  match_range: 60.0
+  min_window_xy: 0.4
+  max_window_xy: 1.5
+  min_window_deg: 2.0
+  max_window_deg: 10.0
+loops:
+  every_scans: 20
+  cloud_subsample: 0.4
+  min_window_xy: 1.0
+  max_window_xy: 20.0
+  sigma_xy: 0.1
+  reach: 10.0
