@@ -87,7 +87,7 @@ class Pipeline:
                 edges.append((start.parent, start.index, start.T_parent_new, start.covariance))
                 grids.append(start.finished.grid.crop(margin=2))
                 if closer is not None:
-                    closer.add_submap(start.parent, grids[-1])
+                    closer.add_submap(start.parent, grids[-1], start.covariance)
             if closer is not None:
                 accepted = closer.step(rec, local, ekf)
                 edges.extend(accepted)

@@ -37,10 +37,13 @@ class LoopCloser:
         self._last_accepted: dict[tuple[int, int], int] = {}
         self.attempts: list[LoopAttempt] = []
         self._since = 0
+        self._drift: dict[int, np.ndarray] = {}
 
-    def add_submap(self, index: int, grid: OccupancyGrid) -> None:
-        """A submap finished: it becomes a loop candidate."""
+    def add_submap(self, index: int, grid: OccupancyGrid, drift: np.ndarray) -> None:
+        """A submap finished: it becomes a loop candidate. ``drift`` is the covariance of
+        its internal drift (a rigid submap cannot correct it; loops against it inherit it)."""
         self.grids[index] = grid
+        self._drift[index] = drift
 
     def _matcher(self, i: int) -> BranchBoundMatcher:
         m = self._matchers.pop(i, None)
@@ -116,7 +119,8 @@ class LoopCloser:
                 continue
             if self._overlap(self.grids[i], T_i_laser, cloud) < cfg.min_overlap:
                 continue
-            attempt = self._verify(rec.index, i, j, T_i_laser, cov, cloud, T_j_laser, ekf)
+            drift = self._drift[i] + local.submap.successor_covariance()
+            attempt = self._verify(rec.index, i, j, T_i_laser, cov, cloud, T_j_laser, ekf, drift)
             self.attempts.append(attempt)
             if attempt.accepted:
                 self._last_accepted[(i, j)] = rec.index
@@ -125,7 +129,7 @@ class LoopCloser:
                          i, j, rec.index, attempt.score, attempt.saliency)
         return accepted
 
-    def _verify(self, scan, i, j, T_i_laser, cov, cloud, T_j_laser, ekf) -> LoopAttempt:
+    def _verify(self, scan, i, j, T_i_laser, cov, cloud, T_j_laser, ekf, drift) -> LoopAttempt:
         cfg = self.cfg
         res = self._matcher(i).match(cloud, T_i_laser, window=search_window(cov, cfg))
         nothing = np.zeros(3)
@@ -134,7 +138,7 @@ class LoopCloser:
         z = se2.compose(res.pose, se2.inverse(T_j_laser))
         Ja, _ = se2.compose_jacobians(res.pose, se2.inverse(T_j_laser))
         floor = np.diag([cfg.sigma_xy ** 2, cfg.sigma_xy ** 2, np.radians(cfg.sigma_deg) ** 2])
-        R = Ja @ res.covariance @ Ja.T + floor
+        R = Ja @ res.covariance @ Ja.T + floor + self.cfg.drift_weight * drift
         saliency = res.saliency / max(res.score, 1e-9)
         if res.score < cfg.min_score:
             return LoopAttempt(scan, i, j, z, R, res.score, saliency, np.nan, False, "low score")

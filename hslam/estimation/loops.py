@@ -42,6 +42,7 @@ class LoopConfig:
     gate_probability: float = opt(0.999, "chi-square (3 dof) gate of the innovation")
     sigma_xy: float = opt(0.03, "floor of the loop measurement std in x, y (m)")
     sigma_deg: float = opt(0.5, "floor of the loop measurement std in heading (deg)")
+    drift_weight: float = opt(1.0, "how much of both submaps' internal drift covariance is added to a loop's covariance")
     pair_cooldown_scans: int = opt(50, "after an accepted loop between two submaps, wait this many scans to add another")
     origin_sigma: float = opt(1e-3, "prior std of the first submap's pose (m, and rad)")
     angular_step_deg: float = opt(0.5, "heading step of the loop search (deg); the best is refined off-lattice")

@@ -28,7 +28,7 @@ class SubmapConfig:
     margin: float = opt(12.0, "boundary policy: start a new submap when the robot is this close to the boundary (m)")
     max_distance: float = opt(20.0, "distance policy: path length per submap (m)")
     max_scans: int = opt(400, "scan_count policy: scans per submap")
-    max_path: float = opt(0.0, "any policy: also start a new submap after this path length (m), bounding the drift "
+    max_path: float = opt(15.0, "any policy: also start a new submap after this path length (m), bounding the drift "
                                "a rigid submap carries; 0 = off")
     seed_scans: int = opt(20, "recent scans re-inserted into a new submap so the matcher never faces an empty grid")
     drift_trans_per_m: float = opt(0.01, "std of the relative pose between consecutive submaps, per metre travelled (m/m)")
