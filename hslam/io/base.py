@@ -1,5 +1,6 @@
 """What every log reader shares: the ``LogReader`` base, its error policy and
-statistics, beam angle conventions, and the streaming odometry interpolator.
+statistics, the ``ScanGuard`` every scan passes before it is yielded, beam
+angle conventions, and the streaming odometry interpolator.
 """
 
 from __future__ import annotations
@@ -22,17 +23,28 @@ log = logging.getLogger("hslam.io")
 
 _WARN_LIMIT = 5  # warnings per problem kind before the reader goes quiet
 
+# An odometry step between consecutive scans longer than JUMP_M + JUMP_SPEED * dt, or turning
+# more than JUMP_RAD + JUMP_TURN_RATE * dt, is a jump (a reset or a corrupt record), not motion.
+# The real Freiburg logs step at most 1.2 m / 1.5 rad between scans.
+JUMP_M = 2.0
+JUMP_SPEED = 10.0      # m/s
+JUMP_RAD = math.pi / 2
+JUMP_TURN_RATE = 4.0   # rad/s
+REORDER_SCANS = 8      # scans held back to put slightly out-of-order stamps back in order
+
 
 @dataclass
 class ReadStats:
     """Counts filled while a reader iterates: skipped message types and bad records."""
 
     skipped: Counter = field(default_factory=Counter)  # message type -> count
-    bad: Counter = field(default_factory=Counter)      # problem kind -> count
+    bad: Counter = field(default_factory=Counter)      # problem kind -> count (skipped or repaired)
+    notes: Counter = field(default_factory=Counter)    # kept as they are, with a warning
 
     def as_dict(self) -> dict[str, int]:
         out = dict(sorted(self.skipped.items()))
         out.update({f"bad {k}": v for k, v in sorted(self.bad.items())})
+        out.update({f"note {k}": v for k, v in sorted(self.notes.items())})
         return out
 
 
@@ -51,16 +63,23 @@ class LogReader:
     def scans(self) -> Iterator[Scan]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def bad(self, where, kind: str, what: str) -> None:
+    def bad(self, where, kind: str, what: str, action: str = "skipped") -> None:
         """A bad record: raise in strict mode, else warn (the first few times) and count."""
         if self.config.on_error == "strict":
             raise LogFormatError(self.path, where, what)
-        self.stats.bad[kind] += 1
-        n = self.stats.bad[kind]
+        self._warn(self.stats.bad, where, kind, f"{what}; {action}")
+
+    def note(self, where, kind: str, what: str) -> None:
+        """Something odd but usable: warn (the first few times) and count, in either mode."""
+        self._warn(self.stats.notes, where, kind, what)
+
+    def _warn(self, counter: Counter, where, kind: str, what: str) -> None:
+        counter[kind] += 1
+        n = counter[kind]
         if n <= _WARN_LIMIT:
             loc = f"{self.path}:{where}" if where is not None else str(self.path)
             more = " (further ones counted silently)" if n == _WARN_LIMIT else ""
-            log.warning("%s: %s; skipped%s", loc, what, more)
+            log.warning("%s: %s%s", loc, what, more)
 
     def info(self) -> LogInfo:
         """Iterate the log once and summarise it."""
@@ -187,3 +206,127 @@ class OdomSync:
             w = (q - t0) / (t1 - t0) if t1 > t0 else 1.0
             p = (a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2]))
         return np.array([p[0], p[1], _wrap(p[2])])
+
+
+def _between(a, b) -> tuple[float, float, float]:
+    """Scalar ``se2.between``: pose ``b`` in the frame of pose ``a``."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return c * dx + s * dy, -s * dx + c * dy, _wrap(b[2] - a[2])
+
+
+def _compose(a, b) -> np.ndarray:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], _wrap(a[2] + b[2])])
+
+
+class ScanGuard:
+    """What every scan passes between a reader's records and the ``Scan``s it yields.
+
+    * a scan with a non-finite stamp, odometry, pose or beam angle, or with no
+      readings, is bad (skipped);
+    * stamps must increase: up to ``REORDER_SCANS`` scans are held back, so
+      slightly out-of-order stamps are re-sorted (a note); a stamp equal to one
+      already seen, or behind scans already yielded, is bad (skipped); a stamp
+      ahead of the ``REORDER_SCANS`` scans that follow it is bad (skipped);
+    * a change of the beam count is a note;
+    * an odometry jump (``JUMP_*``) is bad: the step is replaced by the previous
+      step scaled to the time between the scans (constant velocity), and all
+      later odometry is shifted to continue from there.
+
+    Scans are numbered in the order they are yielded.
+    """
+
+    def __init__(self, reader: LogReader):
+        self.reader = reader
+        self._held: list = []      # [stamp, arrival, kwargs, odom, where, overtaken], sorted by stamp
+        self._arrivals = 0
+        self._last_stamp = -math.inf
+        self._last_arrival = -1
+        self._n = 0
+        self._beams = None
+        self._odo = None           # (stamp, raw odom, fixed odom, step, dt) of the last scan yielded
+        self._fix = None           # T_fixed_raw once a jump was bridged
+
+    def push(self, kwargs: dict, odom, where) -> list[Scan]:
+        """Offer one scan (``Scan`` fields but index and odom); returns the scans ready to yield."""
+        what = self._invalid(kwargs, odom)
+        if what:
+            self.reader.bad(where, "scan", what)
+            return []
+        t = kwargs["stamp"]
+        repeat = t == self._last_stamp or any(h[0] == t for h in self._held)
+        if repeat or t < self._last_stamp:
+            what = "repeats a stamp already seen" if repeat else \
+                f"goes back behind scans already passed on (stamp {self._last_stamp:.6f})"
+            self.reader.bad(where, "stamp", f"stamp {t:.6f} {what}")
+            return []
+        for h in self._held:
+            h[5] += h[0] > t
+        bisect.insort(self._held, [t, self._arrivals, kwargs, odom, where, 0], key=lambda h: h[0])
+        self._arrivals += 1
+        if self._held[-1][5] >= REORDER_SCANS:
+            h = self._held.pop()
+            self.reader.bad(h[4], "stamp", f"stamp {h[0]:.6f} is ahead of the {REORDER_SCANS} scans after it")
+        out = []
+        while len(self._held) > REORDER_SCANS:
+            out.append(self._yield(self._held.pop(0)))
+        return out
+
+    def flush(self) -> list[Scan]:
+        """The scans still held (end of log)."""
+        out = [self._yield(h) for h in self._held]
+        self._held.clear()
+        return out
+
+    @property
+    def count(self) -> int:
+        return self._n
+
+    @staticmethod
+    def _invalid(kwargs: dict, odom) -> str | None:
+        if kwargs["ranges"].shape[0] == 0:
+            return "empty scan (0 readings)"
+        if not math.isfinite(kwargs["stamp"]):
+            return f"stamp is {kwargs['stamp']}"
+        for name, v in (("odometry", odom), ("pose", kwargs.get("pose"))):
+            if v is not None and not np.isfinite(v).all():
+                return f"{name} {np.array2string(np.asarray(v), precision=3)} is not finite"
+        if not np.isfinite(kwargs["angles"]).all() or not np.isfinite(kwargs["T_base_laser"]).all():
+            return "beam angles or laser offset not finite"
+        return None
+
+    def _yield(self, h) -> Scan:
+        t, arrival, kwargs, odom, where = h[:5]
+        if arrival < self._last_arrival:
+            self.reader.note(where, "stamp order", f"stamp {t:.6f} is after a later scan's; re-sorted")
+        self._last_arrival = max(self._last_arrival, arrival)
+        n = kwargs["ranges"].shape[0]
+        if self._beams is not None and n != self._beams:
+            self.reader.note(where, "beam count", f"{n} beams after {self._beams} before; kept")
+        self._beams = n
+        if odom is not None:
+            odom = self._odometry(t, odom, where)
+        self._last_stamp = t
+        self._n += 1
+        return Scan(index=self._n - 1, odom=odom, **kwargs)
+
+    def _odometry(self, t: float, raw: np.ndarray, where) -> np.ndarray:
+        fixed = raw if self._fix is None else _compose(self._fix, raw)
+        step, dt = None, 0.0
+        if self._odo is not None:
+            t0, raw0, fixed0, step0, dt0 = self._odo
+            dt = t - t0
+            step = _between(raw0, raw)
+            dist, turn = math.hypot(step[0], step[1]), abs(step[2])
+            if dist > JUMP_M + JUMP_SPEED * dt or turn > JUMP_RAD + JUMP_TURN_RATE * dt:
+                self.reader.bad(where, "odometry jump", f"odometry jumps {dist:.2f} m / {math.degrees(turn):.1f} deg "
+                                f"in {dt:.3f} s", action="bridged at the previous step's velocity")
+                k = min(dt / dt0, 3.0) if step0 is not None and dt0 > 0 else 0.0
+                step = (0.0, 0.0, 0.0) if step0 is None else tuple(k * v for v in step0)
+                fixed = _compose(fixed0, step)
+                c, s = math.cos(raw[2]), math.sin(raw[2])   # T_fixed_raw = fixed (+) (-) raw
+                inv = (-c * raw[0] - s * raw[1], s * raw[0] - c * raw[1], -raw[2])
+                self._fix = _compose(fixed, inv)
+        self._odo = (t, raw, fixed, step, dt)
+        return fixed

@@ -17,6 +17,7 @@ interpolated from the ODOM lines (``OdomSync``, bounded look-ahead).
 from __future__ import annotations
 
 import gzip
+import re
 import zlib
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -26,7 +27,7 @@ import numpy as np
 from ..errors import LogFormatError
 from ..se2 import between, wrap
 from ..types import Scan
-from .base import AngleCache, LogReader, OdomSync, ReadStats
+from .base import AngleCache, LogReader, OdomSync, ReadStats, ScanGuard
 
 # Laser record types each ``ReaderConfig.laser`` choice reads.
 LASERS = {
@@ -37,6 +38,7 @@ _ALL_LASERS = frozenset(("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2",
                          "RAWLASER1", "RAWLASER2", "RAWLASER3", "RAWLASER4"))
 _OFFSET_PARAM = {"front": "robot_frontlaser_offset", "rear": "robot_rearlaser_offset"}
 _POSE_TOL = 1e-9
+_RECORD_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*$")  # what a record type looks like
 
 
 def _open_text(path: Path):
@@ -106,6 +108,8 @@ def _parse_odom(parts):
     if len(parts) != 10:
         raise ValueError(f"ODOM: expected 10 fields, found {len(parts)}")
     v = _floats(parts[1:4] + parts[7:8])
+    if not np.isfinite(v).all():
+        raise ValueError(f"ODOM: pose or stamp not finite ({' '.join(parts[1:4] + parts[7:8])})")
     return v[3], v[0], v[1], v[2]
 
 
@@ -123,19 +127,19 @@ class CarmenReader(LogReader):
         self._offset = None if cfg.laser_offset is None else np.asarray(cfg.laser_offset, float)
         self._param_offset = np.array([0.0, 0.0, np.pi if cfg.laser == "rear" else 0.0])
         self._sync = OdomSync(cfg.odom_time_offset, cfg.max_pending)
+        guard = ScanGuard(self)
         self._poses_differ = self._neff = False
-        n = 0
         for lineno, line in self._lines():
-            for kwargs, odom in self._record(line, lineno):
-                yield self._scan(n, kwargs, odom)
-                n += 1
-        for kwargs, odom in self._sync.flush():
-            yield self._scan(n, kwargs, odom)
-            n += 1
-        if n == 0:
+            for (kwargs, where), odom in self._record(line, lineno):
+                yield from guard.push(kwargs, odom, where)
+        for (kwargs, where), odom in self._sync.flush():
+            yield from guard.push(kwargs, odom, where)
+        yield from guard.flush()
+        if guard.count == 0:
             kinds = ", ".join(sorted(self.stats.skipped)) or "none"
+            bad = "".join(f", {v} bad {k}" for k, v in sorted(self.stats.bad.items()))
             raise LogFormatError(self.path, None, f"no {'/'.join(self._wanted)} laser messages "
-                                                  f"(record types found: {kinds})")
+                                                  f"(record types found: {kinds}{bad})")
         self.has_given_poses = {"yes": True, "no": False}.get(
             cfg.given_poses, self._locked in ("FLASER", "RLASER") and (self._poses_differ or self._neff))
         self.extra = {"laser_record": self._locked}
@@ -150,7 +154,8 @@ class CarmenReader(LogReader):
                 except StopIteration:
                     return
                 except (EOFError, OSError, zlib.error) as e:
-                    self.bad(lineno + 1, "gzip", f"gzip stream is cut or corrupt ({e})")
+                    self.bad(lineno + 1, "gzip", f"gzip stream is cut or corrupt ({e})",
+                             action="the rest of the log is lost")
                     return
                 lineno += 1
                 yield lineno, line
@@ -165,20 +170,24 @@ class CarmenReader(LogReader):
             return []
         try:
             if kind in _ALL_LASERS:
-                return self._laser(kind, parts)
+                return self._laser(kind, parts, lineno)
             if kind == "ODOM":
                 return self._odom(parts)
             if kind == "PARAM":
                 self._param(parts)
                 return []
         except ValueError as e:
-            self.bad(lineno, kind, str(e))
+            cut = "" if line.endswith("\n") else " (the last line is cut: no newline at the end of the file)"
+            self.bad(lineno, kind, f"{e}{cut}")
+            return []
+        if not _RECORD_WORD.match(kind):
+            self._warn(self.stats.skipped, lineno, "garbage line", f"not a CARMEN record ({line[:30]!r}); skipped")
             return []
         self._neff = self._neff or kind == "NEFF"
         self.stats.skipped[kind] += 1
         return []
 
-    def _laser(self, kind: str, parts: list[str]) -> list:
+    def _laser(self, kind: str, parts: list[str], lineno: int) -> list:
         if kind not in self._wanted or (self._locked is not None and kind != self._locked):
             self.stats.skipped[kind] += 1
             return []
@@ -196,8 +205,8 @@ class CarmenReader(LogReader):
                       range_max=min(rmax, max_range) if max_range and max_range > 0 else rmax,
                       pose=pose, T_base_laser=T_base_laser)
         if odom is not None:
-            return [(kwargs, odom)]
-        return self._sync.add_scan(kwargs["stamp"], kwargs)
+            return [((kwargs, lineno), odom)]
+        return self._sync.add_scan(kwargs["stamp"], (kwargs, lineno))
 
     def _odom(self, parts: list[str]) -> list:
         t, x, y, yaw = _parse_odom(parts)
@@ -213,9 +222,6 @@ class CarmenReader(LogReader):
         if parts[1] == _OFFSET_PARAM[self.config.laser]:
             self._param_offset[0] = _floats(parts[2:3])[0]
         self.stats.skipped["PARAM"] += 1
-
-    def _scan(self, index: int, kwargs: dict, odom) -> Scan:
-        return Scan(index=index, odom=odom, **kwargs)
 
 
 def _fmt(values) -> str:

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import LogFormatError
 from ..types import Scan
-from .base import AngleCache, LogReader, OdomSync, ReadStats
+from .base import AngleCache, LogReader, OdomSync, ReadStats, ScanGuard
 
 SCAN_TYPES = ("sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan")
 ODOM_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/Odometry")
@@ -69,8 +69,12 @@ class BagReader(LogReader):
         try:
             reader = _open_anyreader(self.path)
             reader.open()
-        except (AnyReaderError, OSError, ValueError, KeyError, EOFError) as e:
-            raise LogFormatError(self.path, None, f"cannot open bag: {e}") from None
+        except LogFormatError:
+            raise
+        except Exception as e:  # rosbags raises many kinds on cut or corrupt bags
+            hint = " (a cut ROS1 bag has lost its index: `rosbag reindex` may recover it)" \
+                if isinstance(e, AnyReaderError) else ""
+            raise LogFormatError(self.path, None, f"cannot open bag: {type(e).__name__}: {e}{hint}") from None
         try:
             yield from self._stream(reader)
         finally:
@@ -80,7 +84,7 @@ class BagReader(LogReader):
         scan_c, odom_c, tf_c, static_c = self._connections(reader)
         T_base_laser = self._static_offset(reader, static_c)
         sync = OdomSync(self.config.odom_time_offset, self.config.max_pending)
-        angles, n, i = AngleCache(self.config), 0, -1
+        angles, guard, i = AngleCache(self.config), ScanGuard(self), -1
         wanted = {c.id for c in scan_c}
         messages = reader.messages(connections=scan_c + odom_c + tf_c)
         while True:
@@ -99,15 +103,18 @@ class BagReader(LogReader):
                 continue
             if conn.id in wanted:
                 stamp, kwargs = self._scan_kwargs(msg, angles, T_base_laser)
-                released = sync.add_scan(stamp, kwargs) if odom_c or tf_c else [(kwargs, None)]
+                item = (kwargs, f"message {i}")
+                released = sync.add_scan(stamp, item) if odom_c or tf_c else [(item, None)]
             else:
-                released = self._odometry(msg, sync)
-            for kwargs, odom in released:
-                yield Scan(index=n, odom=odom, **kwargs)
-                n += 1
-        for kwargs, odom in sync.flush():
-            yield Scan(index=n, odom=odom, **kwargs)
-            n += 1
+                released = self._odometry(msg, sync, f"message {i}")
+            for (kwargs, where), odom in released:
+                yield from guard.push(kwargs, odom, where)
+        for (kwargs, where), odom in sync.flush():
+            yield from guard.push(kwargs, odom, where)
+        yield from guard.flush()
+        if guard.count == 0:
+            bad = ", ".join(f"{v} bad {k}" for k, v in sorted(self.stats.bad.items())) or "none read"
+            raise LogFormatError(self.path, None, f"no usable LaserScan messages on {scan_c[0].topic} ({bad})")
         self.extra = {"scan_topic": scan_c[0].topic, "odom_topics": sorted({c.topic for c in odom_c + tf_c})}
 
     def _connections(self, reader):
@@ -143,11 +150,14 @@ class BagReader(LogReader):
         """T_base_laser from the config or the first base -> laser transform in /tf_static."""
         if self.config.laser_offset is not None:
             return np.asarray(self.config.laser_offset, dtype=float)
-        if static_c:
-            for conn, _, raw in reader.messages(connections=static_c):
+        try:
+            for conn, _, raw in reader.messages(connections=static_c) if static_c else ():
                 for tf in reader.deserialize(raw, conn.msgtype).transforms:
                     if tf.header.frame_id in BASE_FRAMES:
                         return _xyyaw(tf.transform)
+        except Exception as e:  # a cut or corrupt bag
+            self.bad("/tf_static", "/tf_static", f"cannot read the laser offset ({type(e).__name__}: {e})",
+                     action="laser offset taken as zero")
         return np.zeros(3)
 
     def _scan_kwargs(self, msg, angles: AngleCache, T_base_laser) -> tuple[float, dict]:
@@ -155,22 +165,27 @@ class BagReader(LogReader):
         ranges = np.asarray(msg.ranges, dtype=np.float64)
         rmax = min(float(msg.range_max), self.config.no_return_range) if msg.range_max > 0 \
             else self.config.no_return_range
-        kwargs = dict(stamp=stamp, ranges=ranges, range_max=rmax, range_min=float(msg.range_min),
+        rmin = float(msg.range_min) if math.isfinite(msg.range_min) else 0.0
+        kwargs = dict(stamp=stamp, ranges=ranges, range_max=rmax, range_min=rmin,
                       angles=angles.get(ranges.shape[0], float(msg.angle_min), float(msg.angle_increment)),
                       T_base_laser=T_base_laser)
         return stamp, kwargs
 
-    def _odometry(self, msg, sync: OdomSync) -> list:
+    def _odometry(self, msg, sync: OdomSync, where: str) -> list:
         if hasattr(msg, "transforms"):
             for tf in msg.transforms:
                 if tf.header.frame_id == ODOM_FRAME and tf.child_frame_id in BASE_FRAMES:
                     p = _xyyaw(tf.transform)
-                    return self._add_odom(sync, _stamp(tf.header), p[0], p[1], p[2])
+                    return self._add_odom(sync, where, _stamp(tf.header), p[0], p[1], p[2])
             return []
         pose = msg.pose.pose
-        return self._add_odom(sync, _stamp(msg.header), pose.position.x, pose.position.y, _yaw(pose.orientation))
+        return self._add_odom(sync, where, _stamp(msg.header), pose.position.x, pose.position.y,
+                              _yaw(pose.orientation))
 
-    def _add_odom(self, sync: OdomSync, t, x, y, yaw) -> list:
+    def _add_odom(self, sync: OdomSync, where: str, t, x, y, yaw) -> list:
+        if not all(math.isfinite(v) for v in (t, x, y, yaw)):
+            self.bad(where, "odometry", f"odometry not finite (t={t}, x={x}, y={y}, yaw={yaw})")
+            return []
         out = sync.add_odom(t, float(x), float(y), yaw)
         if out is None:
             self.stats.skipped["odometry out of order"] += 1
