@@ -26,7 +26,7 @@ from hslam.types import Trajectory
 REPO = Path(__file__).resolve().parents[1]
 SCANS = 800  # about one lap of the west block: the first loops close near scan 600
 
-# Measured on office --scans 800 --seed 0 (see the report of this test's author):
+# Measured on office --scans 800 --seed 0 (pytest -s prints the ATE figures):
 # SLAM 0.032 m aligned ATE, open loop 0.045 m, wheel odometry 0.74 m; occupied mosaic
 # cells 0.023 m (median) / 0.065 m (95 %) from the true walls.
 ATE_MAX = 0.08
