@@ -31,6 +31,8 @@ JUMP_SPEED = 10.0      # m/s
 JUMP_RAD = math.pi / 2
 JUMP_TURN_RATE = 4.0   # rad/s
 REORDER_SCANS = 8      # scans held back to put slightly out-of-order stamps back in order
+GAP_S, GAP_PERIODS = 5.0, 20.0  # a pause longer than both of these between scans is a time gap (a note)
+STALE_ODOM_S = 1.0     # scans this long after the last odometry message get it anyway (a note)
 
 
 @dataclass
@@ -157,6 +159,7 @@ class OdomSync:
         self._p: deque = deque(maxlen=history)  # (x, y, yaw unwrapped)
         self._pending: deque = deque()
         self.overflows = 0
+        self.stale = 0
 
     def add_odom(self, t: float, x: float, y: float, yaw: float) -> list:
         """Record odometry; returns the ``(item, odom)`` pairs it releases.
@@ -187,10 +190,18 @@ class OdomSync:
         return out
 
     def flush(self) -> list:
-        """Release every waiting scan (end of log)."""
+        """Release every waiting scan (end of log). ``stale`` counts the ones more than
+        ``STALE_ODOM_S`` past the last odometry message (they get it anyway)."""
         out = [(item, self._at(q)) for q, item in self._pending]
+        self.stale = sum(q > self._t[-1] + STALE_ODOM_S for q, _ in self._pending) if self._t else 0
         self._pending.clear()
         return out
+
+    def note_stale(self, reader: "LogReader") -> None:
+        """Tell ``reader`` about the scans ``flush`` gave stale odometry."""
+        if self.stale:
+            reader.note(None, "stale odometry", f"{self.stale} scans at the end come more than {STALE_ODOM_S} s "
+                                                f"after the last odometry ({self._t[-1]:.6f}) and got it anyway")
 
     def _at(self, q: float) -> np.ndarray | None:
         if not self._t:
@@ -229,7 +240,8 @@ class ScanGuard:
       slightly out-of-order stamps are re-sorted (a note); a stamp equal to one
       already seen, or behind scans already yielded, is bad (skipped); a stamp
       ahead of the ``REORDER_SCANS`` scans that follow it is bad (skipped);
-    * a change of the beam count is a note;
+    * a change of the beam count, or a pause of over ``GAP_S`` and
+      ``GAP_PERIODS`` scan periods, is a note;
     * an odometry jump (``JUMP_*``) is bad: the step is replaced by the previous
       step scaled to the time between the scans (constant velocity), and all
       later odometry is shifted to continue from there.
@@ -245,14 +257,15 @@ class ScanGuard:
         self._last_arrival = -1
         self._n = 0
         self._beams = None
+        self._period = None        # running mean of the time between scans
         self._odo = None           # (stamp, raw odom, fixed odom, step, dt) of the last scan yielded
         self._fix = None           # T_fixed_raw once a jump was bridged
 
     def push(self, kwargs: dict, odom, where) -> list[Scan]:
         """Offer one scan (``Scan`` fields but index and odom); returns the scans ready to yield."""
-        what = self._invalid(kwargs, odom)
-        if what:
-            self.reader.bad(where, "scan", what)
+        problem = self._invalid(kwargs, odom)
+        if problem:
+            self.reader.bad(where, *problem)
             return []
         t = kwargs["stamp"]
         repeat = t == self._last_stamp or any(h[0] == t for h in self._held)
@@ -284,16 +297,17 @@ class ScanGuard:
         return self._n
 
     @staticmethod
-    def _invalid(kwargs: dict, odom) -> str | None:
+    def _invalid(kwargs: dict, odom) -> tuple[str, str] | None:
+        """``(kind, what)`` of what makes a scan unusable, or None."""
         if kwargs["ranges"].shape[0] == 0:
-            return "empty scan (0 readings)"
+            return "empty scan", "empty scan (0 readings)"
         if not math.isfinite(kwargs["stamp"]):
-            return f"stamp is {kwargs['stamp']}"
+            return "non-finite scan", f"stamp is {kwargs['stamp']}"
         for name, v in (("odometry", odom), ("pose", kwargs.get("pose"))):
             if v is not None and not np.isfinite(v).all():
-                return f"{name} {np.array2string(np.asarray(v), precision=3)} is not finite"
+                return "non-finite scan", f"{name} {np.array2string(np.asarray(v), precision=3)} is not finite"
         if not np.isfinite(kwargs["angles"]).all() or not np.isfinite(kwargs["T_base_laser"]).all():
-            return "beam angles or laser offset not finite"
+            return "non-finite scan", "beam angles or laser offset not finite"
         return None
 
     def _yield(self, h) -> Scan:
@@ -303,13 +317,24 @@ class ScanGuard:
         self._last_arrival = max(self._last_arrival, arrival)
         n = kwargs["ranges"].shape[0]
         if self._beams is not None and n != self._beams:
-            self.reader.note(where, "beam count", f"{n} beams after {self._beams} before; kept")
+            self.reader.note(where, "beam count", f"{n} beams, the scan before had {self._beams}; kept")
         self._beams = n
+        self._gap(t, where)
         if odom is not None:
             odom = self._odometry(t, odom, where)
         self._last_stamp = t
         self._n += 1
         return Scan(index=self._n - 1, odom=odom, **kwargs)
+
+    def _gap(self, t: float, where) -> None:
+        """Note a pause of over ``GAP_S`` and ``GAP_PERIODS`` typical scan periods (a running mean)."""
+        if self._last_stamp == -math.inf:
+            return
+        dt = t - self._last_stamp
+        if self._period is not None and dt > GAP_S and dt > GAP_PERIODS * self._period:
+            self.reader.note(where, "time gap", f"no scan for {dt:.2f} s ({dt / self._period:.0f} scan periods)")
+        else:
+            self._period = dt if self._period is None else 0.9 * self._period + 0.1 * dt
 
     def _odometry(self, t: float, raw: np.ndarray, where) -> np.ndarray:
         fixed = raw if self._fix is None else _compose(self._fix, raw)

@@ -134,6 +134,7 @@ class CarmenReader(LogReader):
                 yield from guard.push(kwargs, odom, where)
         for (kwargs, where), odom in self._sync.flush():
             yield from guard.push(kwargs, odom, where)
+        self._sync.note_stale(self)
         yield from guard.flush()
         if guard.count == 0:
             kinds = ", ".join(sorted(self.stats.skipped)) or "none"

@@ -111,6 +111,7 @@ class BagReader(LogReader):
                 yield from guard.push(kwargs, odom, where)
         for (kwargs, where), odom in sync.flush():
             yield from guard.push(kwargs, odom, where)
+        sync.note_stale(self)
         yield from guard.flush()
         if guard.count == 0:
             bad = ", ".join(f"{v} bad {k}" for k, v in sorted(self.stats.bad.items())) or "none read"
