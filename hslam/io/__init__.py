@@ -2,6 +2,47 @@
 
 Every reader streams: ``LogReader.scans()`` yields ``hslam.types.Scan`` one by
 one and never loads the log whole.
+
+Bad logs. ``reader.on_error: skip`` (the default) warns ``FILE:LINE: what`` (or
+``FILE:message N``) for the first five of each kind, counts them in
+``reader.stats`` (``hslam info`` shows them under ``skipped``) and goes on;
+``strict`` raises ``LogFormatError`` at the first *bad* record (``hslam``
+prints ``hslam: error: FILE:LINE: what``, exit 2). *Notes* warn in both modes.
+Fatal cases exit 2 in both modes, and ``hslam run`` then writes nothing.
+
+===================================  ===================================================
+case                                 behaviour
+===================================  ===================================================
+empty file, random bytes, directory  fatal: "empty file" / "unknown log format"
+  without metadata.yaml
+no usable laser record at all        fatal: "no FLASER/... laser messages (record types
+  (incl. all scans empty or bad)       found: ..., N bad ...)"
+cut bag, bag without LaserScan       fatal: "cannot open bag" (hint: rosbag reindex) /
+                                       "no sensor_msgs/LaserScan topic; topics present"
+truncated or malformed record        bad: skipped ("... (the last line is cut ...)")
+non-numeric field, NaN/inf odometry  bad: skipped (ODOM records, scans, bag odometry)
+  pose, stamp or PARAM offset
+garbage line (no record type word)   skipped and warned, counted as "garbage line"
+unknown record type                  skipped silently, counted under its name
+NaN, -inf, negative, zero ranges     kept; ``hslam.preprocess`` drops those readings
++inf or >= range_max ranges          kept; no-return misses (free space, no hit)
+empty scan (n = 0)                   bad: skipped
+beam count changes mid-log           note: kept (angles per count)
+stamps slightly out of order         note: up to ``REORDER_SCANS`` scans re-sorted
+repeated stamp, stamp behind scans   bad: skipped
+  already yielded
+stamp ahead of the 8 scans after it  bad: skipped (a single forward spike)
+odometry jump (step over ``JUMP_M``  bad: bridged -- the step is the previous step
+  + ``JUMP_SPEED``*dt or ``JUMP_RAD``   scaled to dt (constant velocity) and all later
+  + ``JUMP_TURN_RATE``*dt)              odometry is shifted to continue from there
+pause over ``GAP_S`` and 20 periods   note: kept; odometry covers the gap
+scans after the odometry ends        note: they get the last odometry
+cut gzip stream                      bad: the scans before the cut are read, "the rest
+                                       of the log is lost"
+corrupt bag message                  bad: skipped (a cut chunk ends the log)
+===================================  ===================================================
+
+The limits (``JUMP_*``, ``REORDER_SCANS``, ``GAP_*``) live in ``hslam.io.base``.
 """
 
 from __future__ import annotations

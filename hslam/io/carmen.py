@@ -221,7 +221,10 @@ class CarmenReader(LogReader):
         if len(parts) < 3:
             raise ValueError("PARAM: expected a name and a value")
         if parts[1] == _OFFSET_PARAM[self.config.laser]:
-            self._param_offset[0] = _floats(parts[2:3])[0]
+            x = _floats(parts[2:3])[0]
+            if not np.isfinite(x):
+                raise ValueError(f"PARAM {parts[1]}: {parts[2]} is not finite")
+            self._param_offset[0] = x
         self.stats.skipped["PARAM"] += 1
 
 
