@@ -20,7 +20,7 @@ from .mapping.inserter import insert_scan
 from .mapping.submaps import Submap, SubmapConfig
 from .matching.correlative import match
 from .matching.likelihood import LikelihoodGrid
-from .matching.search import MatcherConfig
+from .matching.search import MatcherConfig, window_from_covariance
 from .options import opt
 from .preprocess import PreprocessConfig, scan_points, subsample
 from .types import Scan
@@ -105,10 +105,8 @@ class LocalSLAM:
     def _window(self, cov: np.ndarray) -> tuple[float, float, float]:
         """Search half-widths ``(x m, y m, theta rad)``: a few prior sigmas, clipped."""
         c = self.cfg
-        k = c.window_sigmas
-        wxy = float(np.clip(k * np.sqrt(max(cov[0, 0], cov[1, 1])), c.min_window_xy, c.max_window_xy))
-        wth = float(np.clip(np.degrees(k * np.sqrt(cov[2, 2])), c.min_window_deg, c.max_window_deg))
-        return wxy, wxy, np.radians(wth)
+        return window_from_covariance(cov, c.window_sigmas, c.min_window_xy, c.max_window_xy,
+                                      c.min_window_deg, c.max_window_deg)
 
     def _insert(self, T_submap_laser, pts) -> None:
         insert_scan(self.submap.grid, T_submap_laser, pts.hits, pts.misses)

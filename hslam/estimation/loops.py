@@ -13,12 +13,12 @@ otherwise), and passes the chi-square gate. Precision before recall.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .. import se2
+from ..matching.search import window_from_covariance
 from ..options import opt
 
 
@@ -68,10 +68,8 @@ class LoopAttempt:
 
 def search_window(cov: np.ndarray, cfg: LoopConfig) -> tuple[float, float, float]:
     """Half-widths ``(x, y, theta rad)`` from the predicted covariance, clipped."""
-    k = cfg.window_sigmas
-    wxy = float(np.clip(k * math.sqrt(max(cov[0, 0], cov[1, 1], 0.0)), cfg.min_window_xy, cfg.max_window_xy))
-    wth = float(np.clip(math.degrees(k * math.sqrt(max(cov[2, 2], 0.0))), cfg.min_window_deg, cfg.max_window_deg))
-    return wxy, wxy, math.radians(wth)
+    return window_from_covariance(cov, cfg.window_sigmas, cfg.min_window_xy, cfg.max_window_xy,
+                                  cfg.min_window_deg, cfg.max_window_deg)
 
 
 def relative_cloud(recent, T_submap_laser_now) -> np.ndarray:

@@ -139,3 +139,13 @@ def log_prior(win: SearchWindow, cfg: MatcherConfig) -> np.ndarray:
     st = math.radians(cfg.prior_sigma_theta_deg)
     return -0.5 * ((dx[None, None, :] ** 2 + dy[None, :, None] ** 2) / cfg.prior_sigma_xy ** 2
                    + (win.angle_offsets[:, None, None] / st) ** 2)
+
+
+def window_from_covariance(cov, n_sigma: float, min_xy: float, max_xy: float,
+                           min_deg: float, max_deg: float) -> tuple[float, float, float]:
+    """Search half-widths ``(x m, y m, theta rad)``: ``n_sigma`` standard deviations of a
+    pose covariance, clipped to ``[min, max]`` (wide for an uncertain prior, narrow otherwise)."""
+    cov = np.asarray(cov, dtype=float)
+    wxy = float(np.clip(n_sigma * math.sqrt(max(cov[0, 0], cov[1, 1], 0.0)), min_xy, max_xy))
+    wth = float(np.clip(math.degrees(n_sigma * math.sqrt(max(cov[2, 2], 0.0))), min_deg, max_deg))
+    return wxy, wxy, math.radians(wth)
