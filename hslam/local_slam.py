@@ -115,7 +115,7 @@ class LocalSLAM:
     # --- one scan ---------------------------------------------------------
     def process(self, scan: Scan) -> tuple[ScanRecord, SubmapStart | None]:
         delta, cov = self.odometry.step(scan, self._motion)
-        if self.n_scans and self.odometry.name == "wheel" and self._still(delta):
+        if self.n_scans and getattr(self.odometry, "measures_standstill", False) and self._still(delta):
             return self._keep(scan)
         prior = se2.compose(self.pose, delta)
         pts = scan_points(scan, self.prep_cfg)
@@ -160,9 +160,11 @@ class LocalSLAM:
         T_parent_new = self.pose.copy()
         cov = parent.successor_covariance()
         self.submap = Submap(parent.index + 1, self.submap_cfg, self.grid_cfg)
-        for T_parent_laser, pts in self._recent:
-            self._insert(se2.between(T_parent_new, T_parent_laser), pts)
-        self._recent.clear()
+        # the recent scans move into the new frame: they seed its grid and stay the recent scans
+        moved = [(se2.between(T_parent_new, T_parent_laser), pts) for T_parent_laser, pts in self._recent]
+        self._recent = collections.deque(moved, maxlen=self._recent.maxlen)
+        for T_new_laser, pts in moved:
+            self._insert(T_new_laser, pts)
         self.pose = np.zeros(3)
         self._lik = None
         return SubmapStart(parent.index, self.submap.index, T_parent_new, cov, parent)

@@ -50,6 +50,7 @@ class WheelOdometry:
     """Laser motion from the log's odometry: ``T_odom_laser = odom (+) T_base_laser``."""
 
     name = "wheel"
+    measures_standstill = True  # zero odometry means the robot stood still
 
     def __init__(self, cfg: OdometryConfig):
         self.cfg = cfg

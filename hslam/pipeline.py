@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from dataclasses import dataclass, field
@@ -15,6 +16,7 @@ import numpy as np
 from . import se2
 from .config import Config
 from .estimation.ekf import SubmapEKF
+from .errors import HslamError
 from .estimation.loops import LoopAttempt
 from .local_slam import LocalSLAM
 from .mapping.grid import OccupancyGrid
@@ -58,7 +60,6 @@ class Pipeline:
         scans = iter(reader.scans())
         first = next(scans, None)
         if first is None:
-            from .errors import HslamError
             raise HslamError(f"{reader.path}: the log has no scans")
         odometry = make_odometry(cfg.odometry, has_odometry=first.odom is not None)
         local = LocalSLAM(cfg.local, cfg.submaps, cfg.grid, cfg.matcher, cfg.preprocess, odometry)
@@ -72,11 +73,7 @@ class Pipeline:
             closer = LoopCloser(cfg.loops, cfg.matcher, cfg.preprocess)
         stamps, ids, poses = [], [], []
 
-        def scans_from_first():
-            yield first
-            yield from scans
-
-        for scan in scans_from_first():
+        for scan in itertools.chain([first], scans):
             rec, start = local.process(scan)
             stamps.append(rec.stamp)
             ids.append(rec.submap)

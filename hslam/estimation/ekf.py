@@ -106,9 +106,14 @@ class SubmapEKF:
         return H
 
     def predict_relative(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
-        """Predicted ``T_i_j = (-) m_i (+) m_j`` and its covariance ``H P H^T``."""
-        H = self._jacobian(i, j)
-        return se2.between(self.pose(i), self.pose(j)), H @ self._kf.P @ H.T
+        """Predicted ``T_i_j = (-) m_i (+) m_j`` and its covariance ``H P H^T``, from the
+        four 3x3 blocks of ``P`` that ``H`` touches (no dense 3 x 3k Jacobian)."""
+        mi, mj = self.pose(i), self.pose(j)
+        Ji, Jj = se2.between_jacobians(mi, mj)
+        Pij = self.covariance(i, j)
+        S = Ji @ self.covariance(i) @ Ji.T + Jj @ self.covariance(j) @ Jj.T
+        S += Ji @ Pij @ Jj.T + Jj @ Pij.T @ Ji.T
+        return se2.between(mi, mj), S
 
     def gate(self, i: int, j: int, z, R, probability: float = 0.999) -> GateResult:
         """Chi-square test (3 dof) of measurement ``z`` of ``T_i_j`` with covariance ``R``."""

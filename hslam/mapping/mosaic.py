@@ -8,6 +8,8 @@ with nearest-cell lookup (each world cell centre is mapped into the submap).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from .. import se2
@@ -30,7 +32,7 @@ def mosaic(submaps: list[tuple[OccupancyGrid, np.ndarray]], cfg: GridConfig,
     hi = np.max([b[1] for b in boxes], axis=0)
     origin = np.floor(lo / res) * res
     shape = (int(np.ceil((hi[1] - origin[1]) / res)) + 1, int(np.ceil((hi[0] - origin[0]) / res)) + 1)
-    out = OccupancyGrid(GridConfig(**{**_cfg_dict(cfg), "resolution": res}), origin, shape)
+    out = OccupancyGrid(dataclasses.replace(cfg, resolution=res), origin, shape)
     acc = np.zeros(shape, dtype=np.float32)
     seen = np.zeros(shape, dtype=bool)
     for (g, T), (blo, bhi) in zip(submaps, boxes):
@@ -38,12 +40,6 @@ def mosaic(submaps: list[tuple[OccupancyGrid, np.ndarray]], cfg: GridConfig,
     out.logodds[:] = np.clip(cfg.l0 + acc, cfg.l_min, cfg.l_max)
     out.last_scan[seen] = 1
     return out
-
-
-def _cfg_dict(cfg: GridConfig) -> dict:
-    from dataclasses import asdict
-
-    return asdict(cfg)
 
 
 def _blend(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi) -> None:
