@@ -19,6 +19,8 @@ def register(sub) -> None:
                    help="motion prior (overrides odometry.source)")
     p.add_argument("--ground-truth", type=Path, metavar="TUM",
                    help="TUM ground truth (e.g. from hslam sim): adds ATE, NEES and loop precision/recall to report.json")
+    p.add_argument("--relations", type=Path, metavar="FILE",
+                   help="Freiburg relations file: adds the Kuemmerle et al. 2009 metric to report.json")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
@@ -36,64 +38,42 @@ def _configure(args):
     return cfg
 
 
-def _ground_truth(result, truth, path) -> dict:
-    from ..errors import HslamError
-    from ..eval.consistency import ground_truth_report
-
-    try:
-        return ground_truth_report(result, truth)
-    except ValueError as e:
-        raise HslamError(f"{path}: {e}") from None
-
-
 def main(args: argparse.Namespace) -> int:
-    import resource
     import sys
-    import time
 
-    from ..io import open_log
-    from ..outputs import write_all, write_report
-    from ..pipeline import Pipeline
+    from ..job import run_job
 
     cfg = _configure(args)
     out = args.output or Path("out") / args.log.name.split(".")[0]
-    reader = open_log(args.log, cfg.reader)
-    truth = None
-    if args.ground_truth is not None:
-        from ..io.trajectory import read_tum
-        truth = read_tum(args.ground_truth)  # read first: a bad file fails before the run, not after
     bar = None
     if cfg.output.progress and not args.quiet and sys.stderr.isatty():
         from tqdm import tqdm
         bar = tqdm(unit="scan", desc=args.log.name, file=sys.stderr)
-    t0 = time.perf_counter()
     try:
-        result = Pipeline(cfg, loops=not args.no_loops).run(reader, progress=bar.update if bar else None)
+        report = run_job(args.log, cfg, out, loops=not args.no_loops, ground_truth=args.ground_truth,
+                         relations=args.relations, progress=bar.update if bar else None)
     finally:
         if bar is not None:
             bar.close()
-    t_slam = time.perf_counter() - t0
-    files = write_all(out, result, cfg)
-    wall = time.perf_counter() - t0
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    report = {
-        "log": str(args.log), "format": reader.format, "loops_enabled": not args.no_loops,
-        **result.counts, **result.timings,
-        "wall_s": wall, "outputs_s": wall - t_slam, "peak_rss_mb": peak_mb, **files,
-    }
-    if truth is not None:
-        report["ground_truth"] = _ground_truth(result, truth, args.ground_truth)
-    write_report(out, report)
-    rows = [("scans", f"{result.counts['scans']}"), ("submaps", f"{result.counts['submaps']}"),
-            ("unmatched scans", f"{result.counts['unmatched']}"),
-            ("loops accepted / rejected", f"{result.counts['loops_accepted']} / {result.counts['loops_rejected']}"),
-            ("wall time", f"{wall:.1f} s"), ("scans/s (SLAM)", f"{result.timings['scans_per_s']:.0f}"),
-            ("peak memory", f"{peak_mb:.0f} MB"), ("output", str(out))]
-    if truth is not None:
+    _print_table(report, out)
+    return 0
+
+
+def _print_table(report: dict, out: Path) -> None:
+    rows = [("scans", f"{report['scans']}"), ("submaps", f"{report['submaps']}"),
+            ("unmatched scans", f"{report['unmatched']}"),
+            ("loops accepted / rejected", f"{report['loops_accepted']} / {report['loops_rejected']}"),
+            ("wall time", f"{report['wall_s']:.1f} s"), ("scans/s (SLAM)", f"{report['scans_per_s']:.0f}"),
+            ("peak memory", f"{report['peak_rss_mb']:.0f} MB")]
+    if "ground_truth" in report:
         g = report["ground_truth"]
-        rows.insert(-1, ("ATE open loop / closed", f"{g['ate_open_loop']['rmse_aligned']:.3f} / "
-                                                   f"{g['ate_closed']['rmse_aligned']:.3f} m (aligned)"))
+        rows.append(("ATE open loop / closed", f"{g['ate_open_loop']['rmse_aligned']:.3f} / "
+                                               f"{g['ate_closed']['rmse_aligned']:.3f} m (aligned)"))
+    if "relations" in report:
+        a, s = report["relations"]["all"], report["relations"]["span10"]
+        rows.append(("relations: all / <= 10 s", f"{a['trans_abs_mean']:.4f} / {s['trans_abs_mean']:.4f} m, "
+                                                 f"missing {a['missing']}"))
+    rows.append(("output", str(out)))
     w = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"{k:<{w}}  {v}")
-    return 0
