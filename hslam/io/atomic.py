@@ -24,7 +24,7 @@ def atomic_open(path, mode: str = "w", **kwargs):
             yield f
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, _default_mode())
+        os.chmod(tmp, _MODE)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -42,8 +42,13 @@ def atomic_write_bytes(path, data: bytes) -> None:
         f.write(data)
 
 
+
 def _default_mode() -> int:
-    """The mode a plain ``open()`` would give a new file (0666 minus the umask), not mkstemp's 0600."""
+    """The mode a plain ``open()`` would give a new file (0666 minus the umask), not mkstemp's 0600.
+    Read once at import: reading the umask means setting it, which is not thread-safe."""
     umask = os.umask(0)
     os.umask(umask)
     return (stat.S_IRUSR | stat.S_IWUSR | stat.S_IRGRP | stat.S_IWGRP | stat.S_IROTH | stat.S_IWOTH) & ~umask
+
+
+_MODE = _default_mode()
