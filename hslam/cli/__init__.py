@@ -21,6 +21,7 @@ SUBCOMMANDS = {
     "info": "hslam.cli.info",
     "eval": "hslam.cli.eval",
     "sim": "hslam.cli.sim",
+    "batch": "hslam.cli.batch",
 }
 
 

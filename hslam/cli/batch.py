@@ -1,0 +1,107 @@
+"""``hslam batch MANIFEST -o DIR [--workers N] [--scheduler ADDR] [--dry-run]``: many runs on Dask.
+
+Exit status: 0 when every job is ok (or was finished by an earlier batch),
+1 when some job failed (the others still run; see DIR/results.csv), 2 on a
+bad manifest or an unreachable scheduler.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser("batch", help="run logs x configs (x parameter sweep) from a manifest on Dask",
+                       description="Run every job of MANIFEST (see hslam.batch for its keys) with hslam run in a "
+                                   "subprocess on a Dask cluster; write DIR/runs/<job id>/, DIR/results.csv, "
+                                   "DIR/results.json and DIR/summary.png. Jobs finished by an earlier batch "
+                                   "into DIR are skipped. Exit 0: all ok; 1: some job failed; 2: bad manifest.")
+    p.add_argument("manifest", type=Path, help="batch manifest (YAML)")
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="local cluster: worker processes, one run each at a time (default: %(default)s)")
+    p.add_argument("--scheduler", metavar="ADDR", help="existing Dask scheduler (tcp://HOST:PORT) instead of a "
+                                                       "local cluster; its workers must see the same files")
+    p.add_argument("--dry-run", action="store_true", help="list the jobs and what would run; run nothing")
+    p.set_defaults(func=main)
+
+
+def _connect(args):
+    """A context manager yielding a Dask client for ``--scheduler`` or a new local cluster."""
+    import logging
+
+    from dask.distributed import Client, LocalCluster
+
+    from ..errors import HslamError
+
+    if not args.verbose:  # distributed logs its cluster's life at INFO
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+
+    @contextlib.contextmanager
+    def connect():
+        if args.scheduler:
+            try:
+                client = Client(args.scheduler, timeout=10)
+            except OSError as e:
+                raise HslamError(f"--scheduler {args.scheduler}: cannot connect ({e})") from None
+            with client:
+                yield client
+        else:
+            with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                              dashboard_address=":0") as cluster, Client(cluster) as client:
+                yield client
+
+    return connect
+
+
+def main(args: argparse.Namespace) -> int:
+    import sys
+    import time
+
+    from ..batch import finished_report, job_dir, load_manifest, run_batch
+    from ..errors import ConfigError
+
+    if args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: must be at least 1")
+    manifest = load_manifest(args.manifest)
+    if args.dry_run:
+        for job in manifest.jobs:
+            state = "done, skip" if finished_report(job, args.output) is not None else "run"
+            print(f"{state:<10}  {job.id}  ->  {job_dir(args.output, job)}")
+        return 0
+    bar = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+        bar = tqdm(unit="job", desc="hslam batch", file=sys.stderr)
+    t0 = time.perf_counter()
+    try:
+        rows = run_batch(manifest, args.output, _connect(args), on_done=(lambda job, o: bar.update(1)) if bar else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    _print_table(rows)
+    counts = {s: sum(r["status"] == s for r in rows) for s in ("ok", "skipped-done", "failed")}
+    print(f"{len(rows)} jobs: {counts['ok']} ok, {counts['skipped-done']} skipped (finished before), "
+          f"{counts['failed']} failed; {time.perf_counter() - t0:.1f} s; results in {args.output / 'results.csv'}")
+    return 1 if counts["failed"] else 0
+
+
+def _fmt(value, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def _print_table(rows: list[dict]) -> None:
+    header = ("job", "status", "rel all [m]", "rel 10s [m]", "ATE [m]", "loops a/r", "wall [s]", "scans/s", "MB",
+              "error")
+    table = [header]
+    for r in rows:
+        loops = "-" if r["loops_accepted"] is None else f"{r['loops_accepted']}/{r['loops_rejected']}"
+        table.append((r["id"], r["status"], _fmt(r["rel_all_trans_mean_m"], ".4f"),
+                      _fmt(r["rel_span10_trans_mean_m"], ".4f"), _fmt(r["ate_closed_m"], ".3f"), loops,
+                      _fmt(r["wall_s"], ".1f"), _fmt(r["scans_per_s"], ".0f"), _fmt(r["peak_rss_mb"], ".0f"),
+                      r["error"]))
+    widths = [max(len(str(row[i])) for row in table) for i in range(len(header) - 1)]
+    for row in table:
+        print("  ".join(f"{c:<{w}}" for c, w in zip(row, widths)) + "  " + row[-1])
