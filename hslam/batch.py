@@ -146,15 +146,15 @@ def _configs(data, base: Path) -> list[tuple[str, dict]]:
     return entries
 
 
-def _set_dotted(data: dict, key: str, value) -> dict:
+def _set_dotted(data: dict, key: str, value, full: str = "") -> dict:
     """A copy of nested ``data`` with dotted ``key`` set to ``value``."""
     head, _, rest = key.partition(".")
     if not rest:
         return {**data, head: value}
     inner = data.get(head)
     if not isinstance(inner, dict):
-        raise ConfigError(f"sweep.{key}: {head} is not a config section")
-    return {**data, head: _set_dotted(inner, rest, value)}
+        raise ConfigError(f"sweep.{full or key}: {head} is not a config section")
+    return {**data, head: _set_dotted(inner, rest, value, full or key)}
 
 
 def _sweep_points(data) -> list[tuple[tuple[str, object], ...]]:
