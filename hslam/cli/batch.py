@@ -74,7 +74,8 @@ def main(args: argparse.Namespace) -> int:
     bar = None
     if sys.stderr.isatty():
         from tqdm import tqdm
-        bar = tqdm(unit="job", desc="hslam batch", file=sys.stderr)
+        todo = sum(finished_report(job, args.output) is None for job in manifest.jobs)
+        bar = tqdm(total=todo, unit="job", desc="hslam batch", file=sys.stderr)
     t0 = time.perf_counter()
     try:
         rows = run_batch(manifest, args.output, _connect(args), on_done=(lambda job, o: bar.update(1)) if bar else None)
