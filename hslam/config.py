@@ -17,7 +17,9 @@ from .errors import ConfigError
 from .estimation.loops import LoopConfig
 from .io.reader_config import ReaderConfig
 from .local_slam import LocalConfig
+from .mapping.dynamic import DynamicConfig
 from .mapping.grid import GridConfig
+from .mapping.store import StoreConfig
 from .mapping.submaps import SubmapConfig
 from .matching.search import MatcherConfig
 from .odometry import OdometryConfig
@@ -41,8 +43,10 @@ class Config:
     matcher: MatcherConfig = opt(MatcherConfig(), "correlative scan matcher")
     local: LocalConfig = opt(LocalConfig(), "local SLAM: search windows, match acceptance")
     submaps: SubmapConfig = opt(SubmapConfig(), "submap extent and lifecycle")
+    dynamic: DynamicConfig = opt(DynamicConfig(), "moving-object layer (seed 001, Figure 3.25)")
     odometry: OdometryConfig = opt(OdometryConfig(), "motion prior")
     loops: LoopConfig = opt(LoopConfig(), "loop detection and the global EKF")
+    store: StoreConfig = opt(StoreConfig(), "finished submaps: memory budget and spilling")
     output: OutputConfig = opt(OutputConfig(), "what hslam run writes")
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import se2
+from .mapping.dynamic import DynamicConfig, stationary_view
 from .mapping.grid import GridConfig
 from .mapping.inserter import insert_scan
 from .mapping.submaps import Submap, SubmapConfig
@@ -71,8 +72,9 @@ class LocalSLAM:
     """The front end: one active submap, the scan matcher, the motion prior."""
 
     def __init__(self, cfg: LocalConfig, submap_cfg: SubmapConfig, grid_cfg: GridConfig,
-                 matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig, odometry):
+                 matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig, odometry, dynamic: DynamicConfig | None = None):
         self.cfg, self.submap_cfg, self.grid_cfg = cfg, submap_cfg, grid_cfg
+        self.dynamic = dynamic if dynamic is not None and dynamic.enabled else None  # moving-object layer
         self.matcher_cfg, self.prep_cfg, self.odometry = matcher_cfg, prep_cfg, odometry
         self.submap = Submap(0, submap_cfg, grid_cfg)
         self.pose = np.zeros(3)              # T_submap_laser of the last scan
@@ -96,8 +98,10 @@ class LocalSLAM:
             ix0, iy0 = max(ix0, 0), max(iy0, 0)
             ix1, iy1 = min(ix1 + 1, nx), min(iy1 + 1, ny)
             origin = g.origin + np.array([ix0, iy0]) * g.resolution
-            self._lik = LikelihoodGrid.from_log_odds(g.logodds[iy0:iy1, ix0:ix1], origin, g.resolution,
-                                                     self.matcher_cfg.smoothing_sigma)
+            lo = g.logodds[iy0:iy1, ix0:ix1]
+            if self.dynamic is not None and g.moving is not None:  # the matcher sees stationary objects only
+                lo = stationary_view(lo, g.moving[iy0:iy1, ix0:ix1], self.dynamic, self.grid_cfg.l0)
+            self._lik = LikelihoodGrid.from_log_odds(lo, origin, g.resolution, self.matcher_cfg.smoothing_sigma)
             self._since_refresh = 0
             self._lik_center = self.pose[:2].copy()
         return self._lik
@@ -109,7 +113,7 @@ class LocalSLAM:
                                       c.min_window_deg, c.max_window_deg)
 
     def _insert(self, T_submap_laser, pts) -> None:
-        insert_scan(self.submap.grid, T_submap_laser, pts.hits, pts.misses)
+        insert_scan(self.submap.grid, T_submap_laser, pts.hits, pts.misses, self.dynamic)
         self._since_refresh += 1
 
     # --- one scan ---------------------------------------------------------

@@ -16,6 +16,7 @@ from .io.atomic import atomic_open, atomic_write_text
 from .io.g2o import write_g2o
 from .io.mapfile import write_map_server
 from .io.trajectory import write_kitti, write_tum
+from .mapping.dynamic import filtered_mosaic
 from .mapping.mosaic import mosaic
 from .mapping.render import render_png
 from .pipeline import RunResult
@@ -44,7 +45,12 @@ def write_submaps(out: Path, result: RunResult) -> None:
 
 def write_mosaic(out: Path, result: RunResult, cfg: Config, name: str = "map", open_loop: bool = False):
     poses = result.submap_poses_open_loop if open_loop else result.submap_poses
-    grid = mosaic(list(zip(result.grids, poses)), cfg.grid, cfg.output.mosaic_resolution)
+    pairs = list(zip(result.grids, poses))
+    if cfg.dynamic.enabled:  # moving objects filtered out of the map, drawn apart (seed 001, Figure 3.25)
+        grid = filtered_mosaic(pairs, cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution)
+        render_png(grid, out / f"{name}_moving.png", legend="seed")
+    else:
+        grid = mosaic(pairs, cfg.grid, cfg.output.mosaic_resolution)
     write_map_server(grid, out, name)
     render_png(grid, out / f"{name}.png")
     return grid

@@ -8,19 +8,23 @@ from __future__ import annotations
 
 import itertools
 import logging
+import pickle
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from . import se2
 from .config import Config
-from .estimation.ekf import SubmapEKF
 from .errors import HslamError
+from .estimation.closer import LoopCloser
+from .estimation.ekf import SubmapEKF
 from .estimation.loops import LoopAttempt
 from .local_slam import LocalSLAM
-from .mapping.grid import OccupancyGrid
+from .mapping.store import SubmapStore
 from .odometry import make_odometry
+from .types import Scan
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +39,7 @@ class RunResult:
     submap_poses: np.ndarray      # (k, 3) EKF posterior T_world_submap
     submap_poses_open_loop: np.ndarray  # (k, 3) the chain before any loop update
     covariance: np.ndarray        # (3k, 3k) EKF covariance
-    grids: list[OccupancyGrid]    # submap grids, cropped to what they observed
+    grids: SubmapStore            # submap grids, cropped to what they observed (a sequence)
     edges: list[tuple[int, int, np.ndarray, np.ndarray]]  # (i, j, z, R): odometry chain + accepted loops
     loops: list[LoopAttempt]
     counts: dict = field(default_factory=dict)
@@ -47,60 +51,127 @@ class RunResult:
         return se2.compose(m[self.scan_submap], self.T_submap_laser)
 
 
-class Pipeline:
-    """Hierarchical submap SLAM over one log."""
+@dataclass
+class _State:
+    """Everything a run carries from scan to scan: what a checkpoint holds."""
 
-    def __init__(self, cfg: Config, loops: bool = True):
+    local: LocalSLAM
+    ekf: SubmapEKF
+    store: SubmapStore
+    closer: LoopCloser | None
+    chain: list = field(default_factory=lambda: [np.zeros(3)])
+    edges: list = field(default_factory=list)
+    stamps: list = field(default_factory=list)
+    ids: list = field(default_factory=list)
+    poses: list = field(default_factory=list)
+    slam_s: float = 0.0
+
+
+CHECKPOINT = "state.pkl"
+
+
+class Pipeline:
+    """Hierarchical submap SLAM over one log.
+
+    With ``checkpoint_dir`` and ``checkpoint_every > 0`` the run writes its state
+    there atomically every ``checkpoint_every`` scans (finished submaps are
+    written once, into ``checkpoint_dir/submaps``); ``run(..., resume=True)``
+    continues from the last checkpoint and ends exactly as a run left alone.
+    """
+
+    def __init__(self, cfg: Config, loops: bool = True, checkpoint_dir: Path | None = None,
+                 checkpoint_every: int = 0):
         self.cfg = cfg
         self.loops_enabled = loops and cfg.loops.enabled
+        self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
+        self.checkpoint_every = checkpoint_every if checkpoint_dir is not None else 0
 
-    def run(self, reader, progress=None) -> RunResult:
+    def _start(self, first: Scan) -> _State:
         cfg = self.cfg
-        t0 = time.perf_counter()
-        scans = iter(reader.scans())
-        first = next(scans, None)
-        if first is None:
-            raise HslamError(f"{reader.path}: the log has no scans")
         odometry = make_odometry(cfg.odometry, has_odometry=first.odom is not None)
+        if self.checkpoint_every and not getattr(odometry, "checkpointable", True):
+            raise HslamError(f"checkpoints are not supported with odometry.source {odometry.name}")
         local = LocalSLAM(cfg.local, cfg.submaps, cfg.grid, cfg.matcher, cfg.preprocess, odometry)
         ekf = SubmapEKF(origin_sigma=(cfg.loops.origin_sigma,) * 3)
-        chain = [np.zeros(3)]
-        grids: list[OccupancyGrid] = []
-        edges = []
-        closer = None
-        if self.loops_enabled:
-            from .estimation.closer import LoopCloser
-            closer = LoopCloser(cfg.loops, cfg.matcher, cfg.preprocess)
-        stamps, ids, poses = [], [], []
+        spill = (self.checkpoint_dir / "submaps") if self.checkpoint_every else cfg.store.spill_dir
+        store = SubmapStore(cfg.grid, cfg.store.budget_mb, spill)
+        closer = LoopCloser(cfg.loops, cfg.matcher, cfg.preprocess, store) if self.loops_enabled else None
+        return _State(local, ekf, store, closer)
 
-        for scan in itertools.chain([first], scans):
-            rec, start = local.process(scan)
-            stamps.append(rec.stamp)
-            ids.append(rec.submap)
-            poses.append(rec.T_submap_laser)
-            if start is not None:
-                ekf.add_submap(start.parent, start.T_parent_new, start.covariance)
-                chain.append(se2.compose(chain[start.parent], start.T_parent_new))
-                edges.append((start.parent, start.index, start.T_parent_new, start.covariance))
-                grids.append(start.finished.grid.crop(margin=2))
-                if closer is not None:
-                    closer.add_submap(start.parent, grids[-1], start.covariance)
-            if closer is not None:
-                accepted = closer.step(rec, local, ekf)
-                edges.extend(accepted)
+    def _checkpoint(self, state: _State) -> None:
+        from .io.atomic import atomic_open
+
+        with atomic_open(self.checkpoint_dir / CHECKPOINT, "wb") as f:
+            pickle.dump({"version": 1, "scans": len(state.stamps), "state": state}, f,
+                        protocol=pickle.HIGHEST_PROTOCOL)
+
+    def _resume(self) -> _State:
+        path = self.checkpoint_dir / CHECKPOINT
+        try:
+            with open(path, "rb") as f:
+                data = pickle.load(f)
+        except FileNotFoundError:
+            raise HslamError(f"{path}: no checkpoint to resume from") from None
+        except (pickle.UnpicklingError, EOFError, AttributeError) as e:
+            raise HslamError(f"{path}: unreadable checkpoint ({e})") from None
+        return data["state"]
+
+    def run(self, reader, progress=None, resume: bool = False) -> RunResult:
+        t0 = time.perf_counter()
+        scans = iter(reader.scans())
+        if resume:
+            state = self._resume()
+            scans = itertools.islice(scans, len(state.stamps), None)
+        else:
+            first = next(scans, None)
+            if first is None:
+                raise HslamError(f"{reader.path}: the log has no scans")
+            state = self._start(first)
+            scans = itertools.chain([first], scans)
+        if progress is not None and state.stamps:
+            progress(len(state.stamps))
+        slam_before = state.slam_s
+        for scan in scans:
+            self._step(state, scan)
+            if self.checkpoint_every and len(state.stamps) % self.checkpoint_every == 0:
+                state.slam_s = slam_before + time.perf_counter() - t0
+                self._checkpoint(state)
             if progress is not None:
                 progress(1)
-        grids.append(local.submap.grid.crop(margin=2))
-        elapsed = time.perf_counter() - t0
-        n = len(stamps)
+        state.slam_s = slam_before + time.perf_counter() - t0
+        return self._result(state, reader)
+
+    @staticmethod
+    def _step(state: _State, scan: Scan) -> None:
+        rec, start = state.local.process(scan)
+        state.stamps.append(rec.stamp)
+        state.ids.append(rec.submap)
+        state.poses.append(rec.T_submap_laser)
+        if start is not None:
+            state.ekf.add_submap(start.parent, start.T_parent_new, start.covariance)
+            state.chain.append(se2.compose(state.chain[start.parent], start.T_parent_new))
+            state.edges.append((start.parent, start.index, start.T_parent_new, start.covariance))
+            state.store.append(start.finished.grid.crop(margin=2))
+            if state.closer is not None:
+                state.closer.add_submap(start.parent, start.covariance)
+        if state.closer is not None:
+            state.edges.extend(state.closer.step(rec, state.local, state.ekf))
+
+    @staticmethod
+    def _result(state: _State, reader) -> RunResult:
+        store, closer, local = state.store, state.closer, state.local
+        store.append(local.submap.grid.crop(margin=2))
+        n = len(state.stamps)
+        attempts = closer.attempts if closer is not None else []
         return RunResult(
-            stamps=np.asarray(stamps), scan_submap=np.asarray(ids, dtype=np.int64),
-            T_submap_laser=np.asarray(poses).reshape(n, 3), submap_poses=ekf.poses(),
-            submap_poses_open_loop=np.asarray(chain), covariance=ekf.P, grids=grids, edges=edges,
-            loops=list(closer.attempts) if closer is not None else [],
-            counts={"scans": n, "submaps": len(grids), "unmatched": local.n_unmatched,
-                    "loops_accepted": sum(a.accepted for a in closer.attempts) if closer else 0,
-                    "loops_rejected": sum(not a.accepted for a in closer.attempts) if closer else 0,
+            stamps=np.asarray(state.stamps), scan_submap=np.asarray(state.ids, dtype=np.int64),
+            T_submap_laser=np.asarray(state.poses).reshape(n, 3), submap_poses=state.ekf.poses(),
+            submap_poses_open_loop=np.asarray(state.chain), covariance=state.ekf.P, grids=store,
+            edges=state.edges, loops=list(attempts),
+            counts={"scans": n, "submaps": len(store), "unmatched": local.n_unmatched,
+                    "loops_accepted": sum(a.accepted for a in attempts),
+                    "loops_rejected": sum(not a.accepted for a in attempts),
+                    "submaps_spilled": store.spills, "submaps_loaded": store.loads,
                     "reader_skipped": reader.stats.as_dict()},
-            timings={"slam_s": elapsed, "scans_per_s": n / elapsed if elapsed > 0 else float("nan")},
+            timings={"slam_s": state.slam_s, "scans_per_s": n / state.slam_s if state.slam_s > 0 else float("nan")},
         )

@@ -83,6 +83,7 @@ class OccupancyGrid:
             raise ValueError(f"grid shape must be positive, got {shape}")
         self.logodds = np.full((ny, nx), cfg.l0, dtype=np.float32)
         self.last_scan = np.zeros((ny, nx), dtype=np.int32)
+        self.moving: np.ndarray | None = None  # moving-object evidence (hslam.mapping.dynamic), when kept
         self.growable = bool(growable)
         self.scans_inserted = 0
 
@@ -146,6 +147,7 @@ class OccupancyGrid:
         widths = ((pad[0], pad[1]), (pad[2], pad[3]))
         self.logodds = np.pad(self.logodds, widths, constant_values=np.float32(self.cfg.l0))
         self.last_scan = np.pad(self.last_scan, widths, constant_values=0)
+        self.moving = None if self.moving is None else np.pad(self.moving, widths, constant_values=0)
         self.origin = self.origin - np.array([pad[2], pad[0]]) * self.resolution
         return True
 
@@ -160,5 +162,6 @@ class OccupancyGrid:
         out = OccupancyGrid(self.cfg, self.origin + np.array([x0, y0]) * self.resolution, (y1 - y0, x1 - x0))
         out.logodds[:] = self.logodds[y0:y1, x0:x1]
         out.last_scan[:] = self.last_scan[y0:y1, x0:x1]
+        out.moving = None if self.moving is None else self.moving[y0:y1, x0:x1].copy()
         out.scans_inserted = self.scans_inserted
         return out

@@ -33,21 +33,25 @@ from .grid import OccupancyGrid
 
 
 @njit(cache=True)
-def _kernel(logodds, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_miss, l_min, l_max):
+def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_miss, l_min, l_max, dyn):
     """Cast rays from cell ``(sx, sy)`` to ``ends`` (k, 2) cells; the first ``n_hits`` are returns.
 
     The deltas and clamps are float64 so that a float32 cell is updated in
     float64 and rounded once, with JIT or without (NumPy would add in float32).
+    ``moving`` is None (no moving-object layer: that branch is compiled out)
+    or the flattened layer, updated by the rule of ``hslam.mapping.dynamic`` with
+    ``dyn = (free_below, occupied_above, moving_max)``.
     """
     ny, nx = logodds.shape
     lo = logodds.reshape(-1)
+    mv = moving
     seen = last_scan.reshape(-1)
     for k in range(n_hits):
         ex, ey = ends[k, 0], ends[k, 1]
         i = ey * nx + ex
         if 0 <= ex < nx and 0 <= ey < ny and seen[i] != stamp:
             seen[i] = stamp
-            lo[i] = min(l_max, max(l_min, lo[i] + d_hit))
+            _hit_cell(lo, mv, i, d_hit, l_min, l_max, dyn)
     start_inside = 0 <= sx < nx and 0 <= sy < ny
     for k in range(ends.shape[0]):
         ex, ey = ends[k, 0], ends[k, 1]
@@ -60,20 +64,42 @@ def _kernel(logodds, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_miss, l_mi
             du, dv, step_u, step_v = ady, adx, sty, stx
         steps = du if k >= n_hits else du - 1  # a miss frees its cap cell, a hit not its end cell
         if start_inside and 0 <= ex < nx and 0 <= ey < ny:
-            _free_ray(lo, seen, stamp, sy * nx + sx, du, dv, step_u, step_v, steps, d_miss, l_min, l_max)
+            _free_ray(lo, mv, seen, stamp, sy * nx + sx, du, dv, step_u, step_v, steps, d_miss, l_min, l_max, dyn)
         else:
-            _free_ray_clipped(lo, seen, stamp, sx, sy, nx, ny, adx >= ady, stx, 1 if dy > 0 else -1,
-                              du, dv, steps, d_miss, l_min, l_max)
+            _free_ray_clipped(lo, mv, seen, stamp, sx, sy, nx, ny, adx >= ady, stx, 1 if dy > 0 else -1,
+                              du, dv, steps, d_miss, l_min, l_max, dyn)
 
 
 @njit(cache=True, inline="always")
-def _free_ray(lo, seen, stamp, i, du, dv, step_u, step_v, steps, d_miss, l_min, l_max):
-    """Bresenham walk over flat cell indices; both ends inside the grid, so every cell is."""
+def _hit_cell(lo, mv, i, d_hit, l_min, l_max, dyn):
+    """A return ends in cell ``i``: moved in if it was confidently free, fading moving evidence if occupied."""
+    if mv is None:
+        lo[i] = min(l_max, max(l_min, lo[i] + d_hit))
+        return
+    l, m = lo[i], mv[i]
+    if l < dyn[0]:
+        m = min(m + 1.0, dyn[2])
+    elif l > dyn[1]:
+        m = max(m - 1.0, 0.0)
+    mv[i] = m
+    lo[i] = min(l_max, max(l_min, l + d_hit / (1.0 + m)))
+
+
+@njit(cache=True, inline="always")
+def _free_ray(lo, mv, seen, stamp, i, du, dv, step_u, step_v, steps, d_miss, l_min, l_max, dyn):
+    """Bresenham walk over flat cell indices; both ends inside the grid, so every cell is.
+
+    The per-cell update is written out here, not called: numba does not
+    reduce an inlined call taking ``mv`` to plain loads and stores (it ran 4x slower).
+    """
     err = du
     for _ in range(steps + 1):
         if seen[i] != stamp:
             seen[i] = stamp
-            lo[i] = min(l_max, max(l_min, lo[i] + d_miss))
+            l = lo[i]
+            if mv is not None and l > dyn[1]:  # moved out (hslam.mapping.dynamic)
+                mv[i] = min(mv[i] + 1.0, dyn[2])
+            lo[i] = min(l_max, max(l_min, l + d_miss))
         err += 2 * dv
         i += step_u
         if err >= 2 * du:
@@ -82,13 +108,18 @@ def _free_ray(lo, seen, stamp, i, du, dv, step_u, step_v, steps, d_miss, l_min, 
 
 
 @njit(cache=True)
-def _free_ray_clipped(lo, seen, stamp, x, y, nx, ny, x_major, stx, sty, du, dv, steps, d_miss, l_min, l_max):
+def _free_ray_clipped(lo, mv, seen, stamp, x, y, nx, ny, x_major, stx, sty, du, dv, steps, d_miss, l_min, l_max,
+                      dyn):
     """The same walk in ``(x, y)`` with a bounds check per cell, for rays leaving a fixed grid."""
     err = du
     for _ in range(steps + 1):
-        if 0 <= x < nx and 0 <= y < ny and seen[y * nx + x] != stamp:
-            seen[y * nx + x] = stamp
-            lo[y * nx + x] = min(l_max, max(l_min, lo[y * nx + x] + d_miss))
+        i = y * nx + x
+        if 0 <= x < nx and 0 <= y < ny and seen[i] != stamp:
+            seen[i] = stamp
+            l = lo[i]
+            if mv is not None and l > dyn[1]:  # moved out
+                mv[i] = min(mv[i] + 1.0, dyn[2])
+            lo[i] = min(l_max, max(l_min, l + d_miss))
         err += 2 * dv
         bump = err >= 2 * du
         if bump:
@@ -112,13 +143,28 @@ def _prepare(grid: OccupancyGrid, T_grid_laser, hits, misses):
     return cells[-1], np.ascontiguousarray(cells[:-1]), hits_g.shape[0]
 
 
-def insert_scan(grid: OccupancyGrid, T_grid_laser, hits, misses) -> None:
-    """Insert laser-frame ``hits`` (n, 2) and ``misses`` (m, 2) seen from pose ``T_grid_laser``."""
+def insert_scan(grid: OccupancyGrid, T_grid_laser, hits, misses, dynamic=None) -> None:
+    """Insert laser-frame ``hits`` (n, 2) and ``misses`` (m, 2) seen from pose ``T_grid_laser``.
+
+    ``dynamic`` (a ``hslam.mapping.dynamic.DynamicConfig``, or None) also
+    updates the grid's moving-object layer ``grid.moving``, created on first use.
+    """
     start, ends, n_hits = _prepare(grid, T_grid_laser, hits, misses)
     grid.scans_inserted += 1
     cfg = grid.cfg
-    _kernel(grid.logodds, grid.last_scan, np.int32(grid.scans_inserted), int(start[0]), int(start[1]), ends,
-            n_hits, *(np.float64(v) for v in (cfg.l_hit - cfg.l0, cfg.l_miss - cfg.l0, cfg.l_min, cfg.l_max)))
+    moving, dyn = _moving_layer(grid, dynamic)
+    _kernel(grid.logodds, moving, grid.last_scan, np.int32(grid.scans_inserted), int(start[0]), int(start[1]),
+            ends, n_hits, *(np.float64(v) for v in (cfg.l_hit - cfg.l0, cfg.l_miss - cfg.l0, cfg.l_min, cfg.l_max)),
+            dyn)
+
+
+def _moving_layer(grid: OccupancyGrid, dynamic):
+    """``(grid.moving or None, (free_below, occupied_above, moving_max))`` for the kernel."""
+    if dynamic is None:
+        return None, (0.0, 0.0, 0.0)
+    if grid.moving is None:
+        grid.moving = np.zeros(grid.shape, dtype=np.float32)
+    return grid.moving.reshape(-1), (float(dynamic.free_below), float(dynamic.occupied_above), float(dynamic.moving_max))
 
 
 def bresenham_cells(start, ends) -> tuple[np.ndarray, np.ndarray]:
@@ -142,11 +188,12 @@ def bresenham_cells(start, ends) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([cx, cy], axis=1), ray
 
 
-def insert_scan_reference(grid: OccupancyGrid, T_grid_laser, hits, misses) -> None:
+def insert_scan_reference(grid: OccupancyGrid, T_grid_laser, hits, misses, dynamic=None) -> None:
     """Plain-NumPy twin of :func:`insert_scan` (same cells, same rule), for tests."""
     start, ends, n_hits = _prepare(grid, T_grid_laser, hits, misses)
     grid.scans_inserted += 1
     cfg = grid.cfg
+    moving, (free_below, occupied_above, m_max) = _moving_layer(grid, dynamic)
     cells, ray = bresenham_cells(start, ends)
     is_end = np.all(cells == ends[ray], axis=1)
     free = cells[~((ray < n_hits) & is_end)]
@@ -154,8 +201,17 @@ def insert_scan_reference(grid: OccupancyGrid, T_grid_laser, hits, misses) -> No
     hit_idx = _flat_inside(grid, hit)
     free_idx = np.setdiff1d(_flat_inside(grid, free), hit_idx)
     flat = grid.logodds.reshape(-1)
-    for idx, delta in ((hit_idx, cfg.l_hit - cfg.l0), (free_idx, cfg.l_miss - cfg.l0)):
-        flat[idx] = np.clip(flat[idx].astype(np.float64) + delta, cfg.l_min, cfg.l_max)
+    scale = {"hit": np.ones(hit_idx.size), "free": np.ones(free_idx.size)}
+    if moving is not None:
+        mv = moving
+        l, m = flat[hit_idx], mv[hit_idx].astype(np.float64)
+        m = np.where(l < free_below, np.minimum(m + 1.0, m_max), np.where(l > occupied_above, np.maximum(m - 1.0, 0), m))
+        mv[hit_idx] = m
+        scale["hit"] = 1.0 / (1.0 + mv[hit_idx].astype(np.float64))
+        out = free_idx[flat[free_idx] > occupied_above]
+        mv[out] = np.minimum(mv[out].astype(np.float64) + 1.0, m_max)
+    for idx, delta, key in ((hit_idx, cfg.l_hit - cfg.l0, "hit"), (free_idx, cfg.l_miss - cfg.l0, "free")):
+        flat[idx] = np.clip(flat[idx].astype(np.float64) + delta * scale[key], cfg.l_min, cfg.l_max)
         grid.last_scan.reshape(-1)[idx] = grid.scans_inserted
 
 

@@ -24,8 +24,8 @@ def _footprint(grid: OccupancyGrid, T_world_submap) -> tuple[np.ndarray, np.ndar
 
 
 def mosaic(submaps: list[tuple[OccupancyGrid, np.ndarray]], cfg: GridConfig,
-           resolution: float | None = None) -> OccupancyGrid:
-    """Blend ``(grid, T_world_submap)`` pairs into one world grid."""
+           resolution: float | None = None, view=None) -> OccupancyGrid:
+    """Blend ``(grid, T_world_submap)`` pairs into one world grid (of ``view(grid)``, default its log-odds)."""
     res = float(resolution or cfg.resolution)
     boxes = [_footprint(g, T) for g, T in submaps]
     lo = np.min([b[0] for b in boxes], axis=0)
@@ -36,13 +36,13 @@ def mosaic(submaps: list[tuple[OccupancyGrid, np.ndarray]], cfg: GridConfig,
     acc = np.zeros(shape, dtype=np.float32)
     seen = np.zeros(shape, dtype=bool)
     for (g, T), (blo, bhi) in zip(submaps, boxes):
-        _blend(acc, seen, out, g, np.asarray(T, float), blo, bhi)
+        _blend(acc, seen, out, g, np.asarray(T, float), blo, bhi, g.logodds if view is None else view(g))
     out.logodds[:] = np.clip(cfg.l0 + acc, cfg.l_min, cfg.l_max)
     out.last_scan[seen] = 1
     return out
 
 
-def _blend(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi) -> None:
+def _blend(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi, values) -> None:
     """Add submap ``g`` (at world pose ``T``) into the accumulator, nearest cell."""
     (cx0, cy0), (cx1, cy1) = out.world_to_cell(blo)[0], out.world_to_cell(bhi)[0]
     cx0, cy0 = max(cx0, 0), max(cy0, 0)
@@ -55,5 +55,5 @@ def _blend(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi) -> None
     sx, sy = cells[inside, 0], cells[inside, 1]
     obs = g.last_scan[sy, sx] > 0
     ox, oy = ix.ravel()[inside][obs], iy.ravel()[inside][obs]
-    acc[oy, ox] += g.logodds[sy[obs], sx[obs]] - np.float32(g.cfg.l0)
+    acc[oy, ox] += values[sy[obs], sx[obs]] - np.float32(g.cfg.l0)
     seen[oy, ox] = True

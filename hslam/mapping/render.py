@@ -1,9 +1,16 @@
 """Render an occupancy grid as a PNG people want to look at (numpy + pillow, no matplotlib).
 
-Observed cells are shaded by occupancy probability, stretched over the
-clamp range ``[p(l_min), p(l_max)]`` so free is white and walls are black;
-unobserved cells are a flat mid-gray. The picture is cropped to the observed
-area plus a small margin, with north (+y) up.
+Default legend: observed cells are shaded by occupancy probability, stretched
+over the clamp range ``[p(l_min), p(l_max)]`` so free is white and walls are
+black; unobserved cells are a flat mid-gray. Moving objects are not drawn
+(pass the filtered mosaic, ``hslam.mapping.dynamic``).
+
+``legend="seed"`` is seed 001's Figure 3.25: gray is neither stationary nor
+moving (free or unknown), darker than gray is stationary occupancy (by
+probability, black at ``p(l_max)``), whiter than gray is moving evidence
+(``grid.moving``; white from ``MOVING_FULL`` events on).
+
+The picture is cropped to the observed area plus a small margin, with north (+y) up.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ from ..io.atomic import atomic_write_bytes
 from .grid import OccupancyGrid
 
 UNKNOWN_GRAY = 150
+MOVING_FULL = 4.0  # moving evidence (events) drawn pure white in the seed legend
 
 
 def grayscale(grid: OccupancyGrid) -> np.ndarray:
@@ -27,16 +35,34 @@ def grayscale(grid: OccupancyGrid) -> np.ndarray:
     return np.where(grid.observed, np.rint(shade), UNKNOWN_GRAY).astype(np.uint8)
 
 
-def render_png(grid: OccupancyGrid, path, margin_m: float = 0.5, scale: int = 1) -> tuple[int, int]:
+def seed_legend(grid: OccupancyGrid) -> np.ndarray:
+    """uint8 image in the seed's legend (gray neither, darker stationary, whiter moving), grid order."""
+    cfg = grid.cfg
+    p_hi = 1.0 / (1.0 + np.exp(-cfg.l_max))
+    p0 = 1.0 / (1.0 + np.exp(-cfg.l0))
+    occ = np.clip((grid.probability().astype(np.float64) - p0) / (p_hi - p0), 0.0, 1.0)
+    shade = UNKNOWN_GRAY * (1.0 - occ)
+    if grid.moving is not None:
+        mov = np.clip(grid.moving.astype(np.float64) / MOVING_FULL, 0.0, 1.0)
+        shade = np.where(mov > 0, UNKNOWN_GRAY + 40 + (215 - UNKNOWN_GRAY) * mov, shade)
+    return np.where(grid.observed, np.rint(np.clip(shade, 0, 255)), UNKNOWN_GRAY).astype(np.uint8)
+
+
+def render_png(grid: OccupancyGrid, path, margin_m: float = 0.5, scale: int = 1,
+               legend: str = "occupancy") -> tuple[int, int]:
     """Write ``grid`` as a grayscale PNG at ``path`` (atomically); returns ``(width, height)`` in pixels.
 
+    ``legend`` is ``"occupancy"`` (:func:`grayscale`) or ``"seed"`` (:func:`seed_legend`);
     ``scale`` > 1 enlarges every cell to ``scale`` x ``scale`` pixels (nearest).
     """
+    shading = {"occupancy": grayscale, "seed": seed_legend}.get(legend)
+    if shading is None:
+        raise ValueError(f"legend must be 'occupancy' or 'seed', got {legend!r}")
     from PIL import Image
 
     margin = int(round(margin_m / grid.resolution))
     view = grid.crop() if grid.observed.any() else grid
-    pixels = np.pad(grayscale(view)[::-1], margin, constant_values=UNKNOWN_GRAY)  # beyond the crop is unseen
+    pixels = np.pad(shading(view)[::-1], margin, constant_values=UNKNOWN_GRAY)  # beyond the crop is unseen
     img = Image.fromarray(np.ascontiguousarray(pixels))
     if scale > 1:
         img = img.resize((img.width * scale, img.height * scale), Image.NEAREST)

@@ -1,0 +1,101 @@
+"""The moving-object layer of a submap (seed 001, sec. 3.5, Figure 3.25).
+
+Seed 001's grid maps "contain information from both stationary objects and
+moving objects": gray is neither, darker than gray is "likely to be occupied
+by stationary objects", whiter than gray "likely to be occupied by moving
+objects". Beside the stationary log-odds ``l`` every submap keeps ``m``
+(``grid.moving``, float32), a count of events that contradict the stationary
+map, updated by the ray-casting inserter in the same pass and with the same
+once-per-scan rule (``hslam.mapping.inserter``). With ``l`` and ``m`` the
+values before the scan:
+
+* a return ends in the cell:
+  ``l < free_below`` (confidently free): ``m += 1`` -- something moved in;
+  ``l > occupied_above`` (confidently occupied): ``m -= 1`` -- the cell
+  behaves like a stationary object, so old contradictions fade;
+  then ``l += (l_hit - l0) / (1 + m)``: hits on a cell with moving evidence
+  build stationary occupancy slowly, so a person walking through a free
+  corridor does not become a wall, while a cell hit scan after scan (a parked
+  trolley) still climbs past ``free_below``, stops gaining ``m`` and becomes
+  stationary;
+* a beam passes through the cell: ``l > occupied_above``: ``m += 1`` --
+  something moved out; ``l`` is freed as usual (``l_miss - l0``).
+
+``m`` is clamped to ``[0, moving_max]``. A cell *is moving* when
+``m >= mark_min`` and it is not confidently occupied (``l <= occupied_above``):
+moving evidence dominates. The matcher and the filtered mosaic use the
+*stationary view*, in which moving cells hold at most ``l0`` (never an
+obstacle); the moving mosaic keeps their evidence for the seed's rendering.
+Inside one scan a hit wins over free (as for ``l``), so a beam grazing a
+wall cell that another beam hits does not count as a move out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..options import opt
+from .grid import GridConfig, OccupancyGrid
+from .mosaic import mosaic
+
+
+@dataclass(frozen=True)
+class DynamicConfig:
+    """The moving-object layer (section ``dynamic``)."""
+
+    enabled: bool = opt(True, "keep a moving-object layer per submap; the matcher and map.png leave moving cells out")
+    free_below: float = opt(-1.0, "a cell whose log-odds is below this is confidently free: a hit there moved in")
+    occupied_above: float = opt(1.5, "a cell whose log-odds is above this is confidently occupied: a beam through "
+                                     "it moved out")
+    moving_max: float = opt(10.0, "upper clamp of a cell's moving evidence (events)")
+    mark_min: float = opt(1.0, "moving evidence (events) from which a cell not confidently occupied is moving")
+
+    def validate(self) -> None:
+        if not self.free_below < self.occupied_above:
+            raise ConfigError(f"dynamic: need free_below < occupied_above, got {self.free_below}, "
+                              f"{self.occupied_above}")
+        if not 0 < self.mark_min <= self.moving_max:
+            raise ConfigError(f"dynamic: need 0 < mark_min <= moving_max, got {self.mark_min}, {self.moving_max}")
+
+
+def moving_mask(logodds: np.ndarray, moving: np.ndarray | None, cfg: DynamicConfig) -> np.ndarray:
+    """Cells whose moving evidence dominates: ``m >= mark_min`` and ``l <= occupied_above``."""
+    if moving is None:
+        return np.zeros(np.shape(logodds), dtype=bool)
+    return (moving >= cfg.mark_min) & (logodds <= cfg.occupied_above)
+
+
+def stationary_view(logodds: np.ndarray, moving: np.ndarray | None, cfg: DynamicConfig, l0: float) -> np.ndarray:
+    """The log-odds with moving cells held at ``min(l, l0)``: what the matcher scores against."""
+    if moving is None:
+        return logodds
+    mask = moving_mask(logodds, moving, cfg)
+    return np.where(mask, np.minimum(logodds, np.float32(l0)), logodds)
+
+
+def filtered_mosaic(submaps: list[tuple[OccupancyGrid, np.ndarray]], grid_cfg: GridConfig, cfg: DynamicConfig,
+                    resolution: float | None = None) -> OccupancyGrid:
+    """The mosaic of the stationary views; its ``moving`` holds the summed evidence of the moving cells.
+
+    Evidence of a cell that the stationary mosaic calls confidently occupied
+    (another submap saw a wall there) is dropped.
+    """
+    l0 = np.float32(grid_cfg.l0)
+    out = mosaic(submaps, grid_cfg, resolution, view=lambda g: stationary_view(g.logodds, g.moving, cfg, l0))
+    wide = dataclasses.replace(grid_cfg, l_min=grid_cfg.l0, l_max=grid_cfg.l0 + len(submaps) * cfg.moving_max)
+    moving = mosaic(submaps, wide, resolution,
+                    view=lambda g: l0 + np.where(moving_mask(g.logodds, g.moving, cfg), g.moving, 0).astype(np.float32))
+    evidence = moving.logodds - l0
+    out.moving = np.where(out.logodds > cfg.occupied_above, 0, evidence).astype(np.float32)
+    return out
+
+
+def moving_cells(grid: OccupancyGrid, cfg: DynamicConfig) -> np.ndarray:
+    """Boolean ``[iy, ix]`` mask of the cells a (mosaic) grid marks moving."""
+    if grid.moving is None:
+        return np.zeros(grid.shape, dtype=bool)
+    return grid.observed & (grid.moving >= cfg.mark_min)
