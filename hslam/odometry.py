@@ -93,6 +93,7 @@ class KissIcpOdometry:
     """Lidar-only odometry from kiss-icp on the scan's 2D points lifted to z = 0."""
 
     name = "kiss_icp"
+    checkpointable = False  # kiss-icp's voxel map lives in C++ and does not pickle
 
     def __init__(self, cfg: OdometryConfig):
         from kiss_icp.config import KISSConfig

@@ -12,7 +12,7 @@ import logging
 import numpy as np
 
 from .. import se2
-from ..mapping.grid import OccupancyGrid
+from ..mapping.store import SubmapMeta, SubmapStore
 from ..matching.branch_bound import BranchBoundMatcher
 from ..matching.likelihood import LikelihoodGrid
 from ..matching.search import MatcherConfig
@@ -26,29 +26,34 @@ log = logging.getLogger(__name__)
 class LoopCloser:
     """Loop detection and closing against the finished submaps."""
 
-    def __init__(self, cfg: LoopConfig, matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig):
+    def __init__(self, cfg: LoopConfig, matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig,
+                 store: SubmapStore):
         self.cfg = cfg
         # min_score lets branch and bound prune every node that cannot reach acceptance
         self.matcher_cfg = dataclasses.replace(matcher_cfg, angular_step_deg=cfg.angular_step_deg,
                                                min_score=cfg.min_score)
         self.prep_cfg = prep_cfg
-        self.grids: dict[int, OccupancyGrid] = {}
+        self.store = store
         self._matchers: collections.OrderedDict[int, BranchBoundMatcher] = collections.OrderedDict()
         self._last_accepted: dict[tuple[int, int], int] = {}
         self.attempts: list[LoopAttempt] = []
         self._since = 0
         self._drift: dict[int, np.ndarray] = {}
 
-    def add_submap(self, index: int, grid: OccupancyGrid, drift: np.ndarray) -> None:
-        """A submap finished: it becomes a loop candidate. ``drift`` is the covariance of
-        its internal drift (a rigid submap cannot correct it; loops against it inherit it)."""
-        self.grids[index] = grid
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_matchers"] = collections.OrderedDict()  # a cache: rebuilt from the store on demand
+        return state
+
+    def add_submap(self, index: int, drift: np.ndarray) -> None:
+        """Submap ``index`` (already in the store) finished: it becomes a loop candidate. ``drift`` is
+        the covariance of its internal drift (a rigid submap cannot correct it; loops against it inherit it)."""
         self._drift[index] = drift
 
     def _matcher(self, i: int) -> BranchBoundMatcher:
         m = self._matchers.pop(i, None)
         if m is None:
-            g = self.grids[i]
+            g = self.store[i]
             lik = LikelihoodGrid.from_log_odds(g.logodds, g.origin, g.resolution, self.matcher_cfg.smoothing_sigma)
             m = BranchBoundMatcher(lik, self.matcher_cfg)
         self._matchers[i] = m
@@ -60,9 +65,8 @@ class LoopCloser:
         """``(distance, i, predicted T_i_laser, its covariance)`` of the submaps the robot may be in."""
         out = []
         reach = self.cfg.reach
-        for i, g in self.grids.items():
-            if i > j - self.cfg.min_submap_gap:
-                continue
+        for i in range(min(len(self._drift), j - self.cfg.min_submap_gap + 1)):
+            g = self.store.meta[i]
             z_hat, S = ekf.predict_relative(i, j)
             T_i_laser = se2.compose(z_hat, T_j_laser)
             x0, y0, x1, y1 = g.extent
@@ -71,7 +75,7 @@ class LoopCloser:
             px, py = T_i_laser[:2]
             if not (x0 - slack <= px <= x1 + slack and y0 - slack <= py <= y1 + slack):
                 continue
-            if not self._observed_near(g, T_i_laser[:2], reach):
+            if not g.observed_near(T_i_laser[:2], reach):
                 continue
             Ja, _ = se2.compose_jacobians(z_hat, T_j_laser)
             out.append((float(np.hypot(*(T_i_laser[:2] - g.origin - 0.5 * np.array([x1 - x0, y1 - y0])))),
@@ -80,29 +84,15 @@ class LoopCloser:
         return out[: self.cfg.max_candidates]
 
     @staticmethod
-    def _overlap(g: OccupancyGrid, T_i_laser, cloud) -> float:
-        """Fraction of the cloud that falls on cells grid ``g`` observed, at the predicted pose."""
-        cells = g.world_to_cell(se2.transform_points(T_i_laser, cloud))
-        inside = g.contains(cells)
-        if not inside.any():
-            return 0.0
-        c = cells[inside]
-        return float(np.count_nonzero(g.last_scan[c[:, 1], c[:, 0]] > 0)) / cloud.shape[0]
-
-    @staticmethod
-    def _observed_near(g: OccupancyGrid, xy, reach: float) -> bool:
-        c = g.world_to_cell(xy)[0]
-        r = int(np.ceil(reach / g.resolution))
-        ny, nx = g.shape
-        x0, x1 = max(c[0] - r, 0), min(c[0] + r + 1, nx)
-        y0, y1 = max(c[1] - r, 0), min(c[1] + r + 1, ny)
-        return x0 < x1 and y0 < y1 and bool(g.last_scan[y0:y1, x0:x1].any())
+    def _overlap(meta: SubmapMeta, T_i_laser, cloud) -> float:
+        """Fraction of the cloud that falls on cells the submap observed, at the predicted pose."""
+        return float(np.count_nonzero(meta.observed_at(se2.transform_points(T_i_laser, cloud)))) / cloud.shape[0]
 
     def step(self, rec, local, ekf: SubmapEKF) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
         """Try to close loops after scan ``rec``; returns the accepted ``(i, j, z, R)``."""
         self._since += 1
         cfg = self.cfg
-        if self._since < cfg.every_scans or local.submap.n_scans < cfg.min_active_scans or not self.grids:
+        if self._since < cfg.every_scans or local.submap.n_scans < cfg.min_active_scans or not self._drift:
             return []
         self._since = 0
         j, T_j_laser = rec.submap, rec.T_submap_laser
@@ -117,7 +107,7 @@ class LoopCloser:
             last = self._last_accepted.get((i, j))
             if last is not None and rec.index - last < cfg.pair_cooldown_scans:
                 continue
-            if self._overlap(self.grids[i], T_i_laser, cloud) < cfg.min_overlap:
+            if self._overlap(self.store.meta[i], T_i_laser, cloud) < cfg.min_overlap:
                 continue
             drift = self._drift[i] + local.submap.successor_covariance()
             attempt = self._verify(rec.index, i, j, T_i_laser, cov, cloud, T_j_laser, ekf, drift)

@@ -1,0 +1,165 @@
+"""Finished submaps, stored compactly and within a memory budget.
+
+A finished submap is immutable. The store keeps it cropped (the pipeline
+crops before adding), as float16 log-odds plus an observed mask (3 bytes a
+cell instead of 8), holds up to ``budget_mb`` of them in memory (least
+recently used first out) and spills the rest to ``directory``, loading them
+back on demand (loop verification, mosaic, outputs). The observed mask
+of every submap (one bit a cell) stays in memory so loop candidates can be screened without
+loading anything.
+
+With a persistent ``directory`` (checkpointing), every submap is written
+there once when added, so a checkpoint only has to name the directory.
+"""
+
+from __future__ import annotations
+
+import collections
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..options import opt
+from .grid import GridConfig, OccupancyGrid
+
+
+
+@dataclass(frozen=True, eq=False)
+class SubmapMeta:
+    """What the store keeps in memory for every submap, loaded or not: its frame and a
+    bit-packed observed mask (one bit a cell), enough to screen loop candidates."""
+
+    origin: np.ndarray      # (2,) corner of cell (0, 0) in the submap frame
+    shape: tuple[int, int]  # (ny, nx)
+    resolution: float
+    packed: np.ndarray      # np.packbits(observed, axis=1)
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        ny, nx = self.shape
+        x0, y0 = self.origin
+        return x0, y0, x0 + nx * self.resolution, y0 + ny * self.resolution
+
+    def _cells(self, xy) -> np.ndarray:
+        return np.floor((np.asarray(xy, float).reshape(-1, 2) - self.origin) / self.resolution).astype(np.int64)
+
+    def observed_at(self, xy) -> np.ndarray:
+        """Whether the cell under each point ``(n, 2)`` (submap frame) was observed."""
+        c = self._cells(xy)
+        ny, nx = self.shape
+        inside = (c[:, 0] >= 0) & (c[:, 0] < nx) & (c[:, 1] >= 0) & (c[:, 1] < ny)
+        out = np.zeros(c.shape[0], dtype=bool)
+        cx, cy = c[inside, 0], c[inside, 1]
+        out[inside] = (self.packed[cy, cx >> 3] >> (7 - (cx & 7))) & 1 == 1
+        return out
+
+    def observed_near(self, xy, reach: float) -> bool:
+        """Whether any cell within ``reach`` (a square) of point ``xy`` was observed."""
+        (cx, cy), r = self._cells(xy)[0], int(np.ceil(reach / self.resolution))
+        ny, nx = self.shape
+        x0, x1, y0, y1 = max(cx - r, 0), min(cx + r + 1, nx), max(cy - r, 0), min(cy + r + 1, ny)
+        if x0 >= x1 or y0 >= y1:
+            return False
+        rows = np.unpackbits(self.packed[y0:y1], axis=1, count=nx)
+        return bool(rows[:, x0:x1].any())
+
+
+class SubmapStore:
+    """A sequence of finished submap grids (index = submap number) within a memory budget."""
+
+    def __init__(self, grid_cfg: GridConfig, budget_mb: float = 512.0, directory: str | Path | None = None):
+        self.grid_cfg = grid_cfg
+        self.budget = int(budget_mb * 2**20)
+        self.persistent = directory is not None
+        self._tmp = None if self.persistent else tempfile.TemporaryDirectory(prefix="hslam-submaps-")
+        self.directory = Path(directory if self.persistent else self._tmp.name)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.meta: list[SubmapMeta] = []
+        self._mem: collections.OrderedDict[int, tuple[np.ndarray, np.ndarray]] = collections.OrderedDict()
+        self._bytes = 0
+        self._on_disk: set[int] = set()
+        self.spills = 0
+        self.loads = 0
+
+    # --- the sequence protocol the outputs use -------------------------------
+    def __len__(self) -> int:
+        return len(self.meta)
+
+    def __getitem__(self, k: int) -> OccupancyGrid:
+        if k < 0:
+            k += len(self.meta)
+        if not 0 <= k < len(self.meta):
+            raise IndexError(k)
+        lo, obs = self._arrays(k)
+        m = self.meta[k]
+        g = OccupancyGrid(self.grid_cfg, m.origin, m.shape)
+        g.logodds[:] = lo
+        g.last_scan[:] = obs
+        return g
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
+
+    # --- adding, spilling, loading ----------------------------------------------
+    def append(self, grid: OccupancyGrid) -> int:
+        """Store a finished (cropped) grid; returns its index."""
+        k = len(self.meta)
+        lo = grid.logodds.astype(np.float16)
+        obs = grid.observed
+        self.meta.append(SubmapMeta(grid.origin.copy(), grid.shape, grid.resolution, np.packbits(obs, axis=1)))
+        if self.persistent:
+            self._write(k, lo, obs)
+        self._keep(k, lo, obs)
+        return k
+
+    def _path(self, k: int) -> Path:
+        return self.directory / f"{k:05d}.npz"
+
+    def _write(self, k: int, lo: np.ndarray, obs: np.ndarray) -> None:
+        from ..io.atomic import atomic_open
+
+        with atomic_open(self._path(k), "wb") as f:
+            np.savez(f, logodds=lo, observed=obs)
+        self._on_disk.add(k)
+
+    def _keep(self, k: int, lo: np.ndarray, obs: np.ndarray) -> None:
+        self._mem[k] = (lo, obs)
+        self._bytes += lo.nbytes + obs.nbytes
+        while self._bytes > self.budget and len(self._mem) > 1:
+            old, (olo, oobs) = self._mem.popitem(last=False)
+            if old not in self._on_disk:
+                self._write(old, olo, oobs)
+            self._bytes -= olo.nbytes + oobs.nbytes
+            self.spills += 1
+
+    def _arrays(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        hit = self._mem.get(k)
+        if hit is not None:
+            self._mem.move_to_end(k)
+            return hit
+        with np.load(self._path(k)) as z:
+            lo, obs = z["logodds"], z["observed"]
+        self.loads += 1
+        self._keep(k, lo, obs)
+        return lo, obs
+
+    # --- checkpoints ---------------------------------------------------------------
+    def __getstate__(self):
+        if not self.persistent:
+            raise TypeError("only a store with a persistent directory can be checkpointed")
+        state = self.__dict__.copy()
+        state["_mem"] = collections.OrderedDict()
+        state["_bytes"] = 0
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._on_disk = set(range(len(self.meta)))
+
+
+@dataclass(frozen=True)
+class StoreConfig:
+    budget_mb: float = opt(512.0, "finished submaps kept in memory up to this size (MB); the rest are spilled to disk")
+    spill_dir: str | None = opt(None, "where spilled submaps go; null = a temporary folder (the checkpoint folder when checkpointing)")
