@@ -31,14 +31,15 @@ def write_trajectories(out: Path, result: RunResult) -> None:
 
 
 def write_submaps(out: Path, result: RunResult) -> None:
-    """``submaps/NNNN.npz``: cropped log-odds, observed mask, origin, resolution, world pose."""
+    """``submaps/NNNN.npz``: cropped log-odds, observed mask, origin, resolution, world pose (+ moving layer)."""
     d = out / "submaps"
     d.mkdir(parents=True, exist_ok=True)
     for k, g in enumerate(result.grids):
         buf = io.BytesIO()
         np.savez_compressed(buf, logodds=g.logodds, observed=g.observed, origin=g.origin,
                             resolution=g.resolution, T_world_submap=result.submap_poses[k],
-                            T_world_submap_open_loop=result.submap_poses_open_loop[k])
+                            T_world_submap_open_loop=result.submap_poses_open_loop[k],
+                            **({} if g.moving is None else {"moving": g.moving}))
         with atomic_open(d / f"{k:04d}.npz", "wb") as f:
             f.write(buf.getvalue())
 

@@ -91,7 +91,7 @@ class Pipeline:
         odometry = make_odometry(cfg.odometry, has_odometry=first.odom is not None)
         if self.checkpoint_every and not getattr(odometry, "checkpointable", True):
             raise HslamError(f"checkpoints are not supported with odometry.source {odometry.name}")
-        local = LocalSLAM(cfg.local, cfg.submaps, cfg.grid, cfg.matcher, cfg.preprocess, odometry)
+        local = LocalSLAM(cfg.local, cfg.submaps, cfg.grid, cfg.matcher, cfg.preprocess, odometry, cfg.dynamic)
         ekf = SubmapEKF(origin_sigma=(cfg.loops.origin_sigma,) * 3)
         spill = (self.checkpoint_dir / "submaps") if self.checkpoint_every else cfg.store.spill_dir
         store = SubmapStore(cfg.grid, cfg.store.budget_mb, spill)

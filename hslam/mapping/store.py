@@ -82,6 +82,7 @@ class SubmapStore:
         self._on_disk: set[int] = set()
         self.spills = 0
         self.loads = 0
+        self._moving: dict[int, np.ndarray] = {}  # moving-object layers (hslam.mapping.dynamic); not spilled yet
 
     # --- the sequence protocol the outputs use -------------------------------
     def __len__(self) -> int:
@@ -97,6 +98,7 @@ class SubmapStore:
         g = OccupancyGrid(self.grid_cfg, m.origin, m.shape)
         g.logodds[:] = lo
         g.last_scan[:] = obs
+        g.moving = self._moving.get(k)
         return g
 
     def __iter__(self):
@@ -112,6 +114,8 @@ class SubmapStore:
         if self.persistent:
             self._write(k, lo, obs)
         self._keep(k, lo, obs)
+        if grid.moving is not None:
+            self._moving[k] = grid.moving
         return k
 
     def _path(self, k: int) -> Path:
