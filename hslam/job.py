@@ -4,15 +4,21 @@ output and the report. Shared by ``hslam run`` and ``hslam batch``.
 
 from __future__ import annotations
 
+import json
 import resource
+import shutil
 import time
 from pathlib import Path
 
 from .config import Config
+from .io.atomic import atomic_write_text
+from .options import from_dict, to_dict
 from .errors import HslamError
 from .io import open_log
 from .outputs import write_all, write_report
 from .pipeline import Pipeline
+
+CHECKPOINT_DIR = "checkpoint"
 
 
 def _read_references(ground_truth, relations):
@@ -38,18 +44,48 @@ def _accuracy(result, relations) -> dict:
 
 
 def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth: Path | None = None,
-            relations: Path | None = None, progress=None) -> dict:
-    """Run SLAM over ``log`` into ``out``; returns the report (also written as ``out/report.json``)."""
+            relations: Path | None = None, progress=None, checkpoint_every: int = 0) -> dict:
+    """Run SLAM over ``log`` into ``out``; returns the report (also written as ``out/report.json``).
+
+    With ``checkpoint_every > 0`` the run checkpoints into ``out/checkpoint/``
+    (removed once every output is written); :func:`resume_job` continues it.
+    """
     log, out = Path(log), Path(out)
+    job = {"log": str(log.resolve()), "config": to_dict(cfg), "loops": loops, "checkpoint_every": checkpoint_every,
+           "ground_truth": str(ground_truth) if ground_truth else None,
+           "relations": str(relations) if relations else None}
+    if checkpoint_every > 0:
+        atomic_write_text(out / CHECKPOINT_DIR / "job.json", json.dumps(job, indent=2))
+    return _run(job, cfg, out, progress, resume=False)
+
+
+def resume_job(out: Path, progress=None) -> dict:
+    """Continue the checkpointed run in ``out`` from its last checkpoint."""
+    out = Path(out)
+    path = out / CHECKPOINT_DIR / "job.json"
+    try:
+        job = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise HslamError(f"{out}: no checkpoint here (run with --checkpoint-every N first)") from None
+    except json.JSONDecodeError as e:
+        raise HslamError(f"{path}: unreadable ({e})") from None
+    return _run(job, from_dict(Config, job["config"]), out, progress, resume=True)
+
+
+def _run(job: dict, cfg: Config, out: Path, progress, resume: bool) -> dict:
+    log, loops, every = Path(job["log"]), job["loops"], job["checkpoint_every"]
+    ground_truth, relations = job["ground_truth"], job["relations"]
     reader = open_log(log, cfg.reader)
     truth, rel = _read_references(ground_truth, relations)
     t0 = time.perf_counter()
-    result = Pipeline(cfg, loops=loops).run(reader, progress=progress)
+    pipeline = Pipeline(cfg, loops=loops, checkpoint_dir=out / CHECKPOINT_DIR if every else None,
+                        checkpoint_every=every)
+    result = pipeline.run(reader, progress=progress, resume=resume)
     t_slam = time.perf_counter() - t0
     files = write_all(out, result, cfg)
     wall = time.perf_counter() - t0
     report = {
-        "log": str(log), "format": reader.format, "loops_enabled": loops,
+        "log": str(log), "format": reader.format, "loops_enabled": loops, "resumed": resume,
         **result.counts, **result.timings,
         "wall_s": wall, "outputs_s": wall - t_slam,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, **files,
@@ -63,4 +99,6 @@ def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth:
     if rel is not None:
         report["relations"] = _accuracy(result, rel)
     write_report(out, report)
+    if every:
+        shutil.rmtree(out / CHECKPOINT_DIR, ignore_errors=True)
     return report

@@ -10,7 +10,7 @@ def register(sub) -> None:
     p = sub.add_parser("run", help="SLAM over a log: submaps, global EKF, loop closing, mosaic",
                        description="Run hierarchical submap SLAM over LOG and write trajectory, submaps, "
                                    "mosaic, loops, figures and a report into DIR.")
-    p.add_argument("log", type=Path, help="CARMEN log (.log/.clf, plain or .gz) or ROS1/ROS2 bag")
+    p.add_argument("log", type=Path, nargs="?", help="CARMEN log (.log/.clf, plain or .gz) or ROS1/ROS2 bag")
     p.add_argument("-c", "--config", type=Path, help="YAML config (default: built-in defaults)")
     p.add_argument("-o", "--output", type=Path, default=None, help="output directory (default: out/<log name>)")
     p.add_argument("--no-loops", action="store_true", help="local SLAM only: no loop closing")
@@ -21,6 +21,10 @@ def register(sub) -> None:
                    help="TUM ground truth (e.g. from hslam sim): adds ATE, NEES and loop precision/recall to report.json")
     p.add_argument("--relations", type=Path, metavar="FILE",
                    help="Freiburg relations file: adds the Kuemmerle et al. 2009 metric to report.json")
+    p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                   help="write a checkpoint into DIR/checkpoint every N scans (removed when the run ends)")
+    p.add_argument("--resume", type=Path, metavar="DIR",
+                   help="continue the checkpointed run in DIR (log, config and options come from it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
@@ -41,17 +45,24 @@ def _configure(args):
 def main(args: argparse.Namespace) -> int:
     import sys
 
-    from ..job import run_job
+    from ..errors import HslamError
+    from ..job import resume_job, run_job
 
-    cfg = _configure(args)
-    out = args.output or Path("out") / args.log.name.split(".")[0]
+    if (args.log is None) == (args.resume is None):
+        raise HslamError("give either LOG or --resume DIR")
+    cfg = _configure(args) if args.resume is None else None
+    out = args.resume or args.output or Path("out") / args.log.name.split(".")[0]
     bar = None
-    if cfg.output.progress and not args.quiet and sys.stderr.isatty():
+    if not args.quiet and sys.stderr.isatty() and (cfg is None or cfg.output.progress):
         from tqdm import tqdm
-        bar = tqdm(unit="scan", desc=args.log.name, file=sys.stderr)
+        bar = tqdm(unit="scan", desc=str(args.log or args.resume), file=sys.stderr)
     try:
-        report = run_job(args.log, cfg, out, loops=not args.no_loops, ground_truth=args.ground_truth,
-                         relations=args.relations, progress=bar.update if bar else None)
+        if args.resume is not None:
+            report = resume_job(args.resume, progress=bar.update if bar else None)
+        else:
+            report = run_job(args.log, cfg, out, loops=not args.no_loops, ground_truth=args.ground_truth,
+                             relations=args.relations, progress=bar.update if bar else None,
+                             checkpoint_every=args.checkpoint_every)
     finally:
         if bar is not None:
             bar.close()
