@@ -1,0 +1,63 @@
+"""Checkpoint and resume: a run killed with SIGKILL at a random point and
+continued with ``--resume`` ends with the same outputs as a run left alone."""
+
+import os
+import pickle
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from hslam.cli import main
+
+FILES = ["trajectory.tum", "trajectory_open_loop.tum", "loops.csv", "graph.g2o", "map.pgm"]
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    d = tmp_path_factory.mktemp("resume_sim")
+    assert main(["sim", "office", "-o", str(d), "--scans", "700", "--seed", "5", "--format", "carmen",
+                 "--no-progress"]) == 0
+    return d / "log.clf.gz"
+
+
+def _run(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "hslam", "run", *map(str, args), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, **kw)
+
+
+def test_kill_9_then_resume_gives_the_same_outputs(sim_log, tmp_path):
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    assert _run(sim_log, "-o", whole, "--checkpoint-every", "50").wait(timeout=300) == 0
+    assert not (whole / "checkpoint").exists(), "a finished run removes its checkpoint"
+
+    proc = _run(sim_log, "-o", killed, "--checkpoint-every", "50")
+    state = killed / "checkpoint" / "state.pkl"
+    deadline = time.time() + 120
+    while not state.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert state.exists(), "no checkpoint was written"
+    time.sleep(random.Random(7).uniform(0.0, 1.0))  # a random point after the first checkpoint
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    with open(state, "rb") as f:
+        done = pickle.load(f)["scans"]
+    assert 0 < done < 700, f"the kill came too late to test anything (checkpoint at {done})"
+    assert not (killed / "trajectory.tum").exists()
+
+    resumed = subprocess.run([sys.executable, "-m", "hslam", "run", "--resume", str(killed), "--quiet"],
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    for name in FILES:
+        assert (killed / name).read_bytes() == (whole / name).read_bytes(), name
+
+
+def test_resume_without_checkpoint_is_one_clear_error(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "hslam", "run", "--resume", str(tmp_path)],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert "no checkpoint" in p.stderr and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1

@@ -1,0 +1,56 @@
+"""SubmapStore: compact storage, spilling past the memory budget, loading back."""
+
+import dataclasses
+
+import numpy as np
+
+from hslam.config import Config
+from hslam.io import open_log
+from hslam.mapping.grid import GridConfig, OccupancyGrid
+from hslam.mapping.store import SubmapStore
+from hslam.pipeline import Pipeline
+
+
+def _grid(seed: int) -> OccupancyGrid:
+    rng = np.random.default_rng(seed)
+    g = OccupancyGrid(GridConfig(), (rng.uniform(-5, 5), rng.uniform(-5, 5)), (120, 150))
+    g.logodds[:] = rng.uniform(-2.0, 3.5, g.shape).astype(np.float32)
+    g.last_scan[rng.random(g.shape) < 0.6] = 3
+    return g
+
+
+def test_spilled_submaps_come_back_the_same():
+    grids = [_grid(k) for k in range(6)]
+    store = SubmapStore(GridConfig(), budget_mb=0.1)  # room for about one grid
+    for g in grids:
+        store.append(g)
+    assert store.spills >= 4 and len(store) == 6
+    for k in [0, 5, 2, 2, 4, 1]:
+        back = store[k]
+        np.testing.assert_array_equal(back.observed, grids[k].observed)
+        np.testing.assert_allclose(back.logodds, grids[k].logodds, atol=2e-3)  # float16
+        np.testing.assert_array_equal(back.origin, grids[k].origin)
+    assert store.loads > 0
+
+
+def test_observed_queries_without_loading():
+    g = _grid(3)
+    store = SubmapStore(GridConfig(), budget_mb=0.0)
+    store.append(g)
+    store.append(_grid(4))  # pushes grid 0 out of memory
+    loads = store.loads
+    meta = store.meta[0]
+    pts = g.cell_to_world(np.array([[10, 20], [149, 119], [0, 0], [77, 3]]))
+    np.testing.assert_array_equal(meta.observed_at(pts), g.observed[[20, 119, 0, 3], [10, 149, 0, 77]])
+    assert not meta.observed_at(np.array([[1e3, 1e3]]))[0]
+    assert meta.observed_near(pts[0], 0.2) and store.loads == loads
+
+
+def test_memory_budget_does_not_change_the_result(datasets):
+    base = Config()
+    tight = dataclasses.replace(base, store=dataclasses.replace(base.store, budget_mb=1.0))
+    log = datasets / "freiburg" / "mit-csail.bag"
+    a = Pipeline(base).run(open_log(log, base.reader))
+    b = Pipeline(tight).run(open_log(log, tight.reader))
+    assert b.counts["submaps_spilled"] > 0 and a.counts["submaps_spilled"] == 0
+    np.testing.assert_array_equal(a.world_poses(), b.world_poses())
