@@ -8,6 +8,7 @@ submaps:
   height: 200.0
   margin: 40.0
   seed_scans: 30
+  max_path: 0.0          # the seed's rule alone: a new submap only near the boundary
   drift_trans_per_m: 0.005
   drift_rot_deg_per_m: 0.05
 preprocess:
@@ -29,3 +30,6 @@ loops:
   max_window_xy: 20.0
   sigma_xy: 0.1
   reach: 10.0
+  max_cached: 4          # branch-and-bound grids of 160 m x 200 m submaps are ~25 MB each
+store:
+  budget_mb: 256.0       # finished submaps beyond this are spilled to disk

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import logging
 import pickle
+import resource
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +45,7 @@ class RunResult:
     loops: list[LoopAttempt]
     counts: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    memory: dict = field(default_factory=dict)
 
     def world_poses(self, open_loop: bool = False) -> np.ndarray:
         """Every scan's world pose ``T_world_submap (+) T_submap_laser``."""
@@ -65,9 +67,15 @@ class _State:
     ids: list = field(default_factory=list)
     poses: list = field(default_factory=list)
     slam_s: float = 0.0
+    peak_rss_mb: dict = field(default_factory=dict)  # scans -> peak RSS so far (MB), every PROFILE_EVERY scans
 
 
+PROFILE_EVERY = 10_000
 CHECKPOINT = "state.pkl"
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 class Pipeline:
@@ -136,8 +144,11 @@ class Pipeline:
             if self.checkpoint_every and len(state.stamps) % self.checkpoint_every == 0:
                 state.slam_s = slam_before + time.perf_counter() - t0
                 self._checkpoint(state)
+            if len(state.stamps) % PROFILE_EVERY == 0:
+                state.peak_rss_mb[len(state.stamps)] = _peak_rss_mb()
             if progress is not None:
                 progress(1)
+        state.peak_rss_mb[len(state.stamps)] = _peak_rss_mb()
         state.slam_s = slam_before + time.perf_counter() - t0
         return self._result(state, reader)
 
@@ -173,5 +184,6 @@ class Pipeline:
                     "loops_rejected": sum(not a.accepted for a in attempts),
                     "submaps_spilled": store.spills, "submaps_loaded": store.loads,
                     "reader_skipped": reader.stats.as_dict()},
+            memory={"peak_rss_mb_at_scans": dict(state.peak_rss_mb)},
             timings={"slam_s": state.slam_s, "scans_per_s": n / state.slam_s if state.slam_s > 0 else float("nan")},
         )
