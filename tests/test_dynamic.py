@@ -102,8 +102,8 @@ def scored(tmp_path_factory):
     sim, on, off = d / "sim", d / "on", d / "off"
     assert main(["sim", "office", "--moving-objects", "-o", str(sim), "--seed", "0", "--scans", str(SCANS),
                  "--format", "carmen", "--no-progress"]) == 0
-    (d / "off.yaml").write_text("dynamic:\n  enabled: false\n")
-    for out, extra in ((on, []), (off, ["-c", str(d / "off.yaml")])):
+    (d / "on.yaml").write_text("dynamic:\n  enabled: true\n")
+    for out, extra in ((on, ["-c", str(d / "on.yaml")]), (off, [])):
         assert main(["run", str(sim / "log.clf.gz"), "-o", str(out), "--quiet", "--no-loops",
                      "--ground-truth", str(sim / "ground_truth.tum"), *extra]) == 0
     spec = importlib.util.spec_from_file_location("score_moving", REPO / "tools" / "score_moving.py")

@@ -47,7 +47,8 @@ from .mosaic import mosaic
 class DynamicConfig:
     """The moving-object layer (section ``dynamic``)."""
 
-    enabled: bool = opt(True, "keep a moving-object layer per submap; the matcher and map.png leave moving cells out")
+    enabled: bool = opt(False, "keep a moving-object layer per submap; the matcher and map.png leave moving cells "
+                               "out (off by default: it made intel, fr079 and mit-csail worse)")
     free_below: float = opt(-1.0, "a cell whose log-odds is below this is confidently free: a hit there moved in")
     occupied_above: float = opt(1.5, "a cell whose log-odds is above this is confidently occupied: a beam through "
                                      "it moved out")
