@@ -16,6 +16,8 @@ def _grid(seed: int) -> OccupancyGrid:
     g = OccupancyGrid(GridConfig(), (rng.uniform(-5, 5), rng.uniform(-5, 5)), (120, 150))
     g.logodds[:] = rng.uniform(-2.0, 3.5, g.shape).astype(np.float32)
     g.last_scan[rng.random(g.shape) < 0.6] = 3
+    if seed % 2 == 0:  # a moving-object layer (hslam.mapping.dynamic) on some of them
+        g.moving = rng.integers(0, 11, g.shape).astype(np.float32)
     return g
 
 
@@ -30,6 +32,10 @@ def test_spilled_submaps_come_back_the_same():
         np.testing.assert_array_equal(back.observed, grids[k].observed)
         np.testing.assert_allclose(back.logodds, grids[k].logodds, atol=2e-3)  # float16
         np.testing.assert_array_equal(back.origin, grids[k].origin)
+        if grids[k].moving is None:
+            assert back.moving is None
+        else:
+            np.testing.assert_array_equal(back.moving, grids[k].moving)
     assert store.loads > 0
 
 

@@ -77,12 +77,11 @@ class SubmapStore:
         self.directory = Path(directory if self.persistent else self._tmp.name)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.meta: list[SubmapMeta] = []
-        self._mem: collections.OrderedDict[int, tuple[np.ndarray, np.ndarray]] = collections.OrderedDict()
+        self._mem: collections.OrderedDict[int, dict[str, np.ndarray]] = collections.OrderedDict()
         self._bytes = 0
         self._on_disk: set[int] = set()
         self.spills = 0
         self.loads = 0
-        self._moving: dict[int, np.ndarray] = {}  # moving-object layers (hslam.mapping.dynamic); not spilled yet
 
     # --- the sequence protocol the outputs use -------------------------------
     def __len__(self) -> int:
@@ -93,12 +92,13 @@ class SubmapStore:
             k += len(self.meta)
         if not 0 <= k < len(self.meta):
             raise IndexError(k)
-        lo, obs = self._arrays(k)
+        arrays = self._arrays(k)
         m = self.meta[k]
         g = OccupancyGrid(self.grid_cfg, m.origin, m.shape)
-        g.logodds[:] = lo
-        g.last_scan[:] = obs
-        g.moving = self._moving.get(k)
+        g.logodds[:] = arrays["logodds"]
+        g.last_scan[:] = arrays["observed"]
+        if "moving" in arrays:
+            g.moving = arrays["moving"].astype(np.float32)
         return g
 
     def __iter__(self):
@@ -108,46 +108,46 @@ class SubmapStore:
     def append(self, grid: OccupancyGrid) -> int:
         """Store a finished (cropped) grid; returns its index."""
         k = len(self.meta)
-        lo = grid.logodds.astype(np.float16)
-        obs = grid.observed
-        self.meta.append(SubmapMeta(grid.origin.copy(), grid.shape, grid.resolution, np.packbits(obs, axis=1)))
+        arrays = {"logodds": grid.logodds.astype(np.float16), "observed": grid.observed}
+        if grid.moving is not None:  # moving-object evidence (hslam.mapping.dynamic): small counts
+            arrays["moving"] = grid.moving.astype(np.float16)
+        self.meta.append(SubmapMeta(grid.origin.copy(), grid.shape, grid.resolution,
+                                    np.packbits(arrays["observed"], axis=1)))
         if self.persistent:
-            self._write(k, lo, obs)
-        self._keep(k, lo, obs)
-        if grid.moving is not None:
-            self._moving[k] = grid.moving
+            self._write(k, arrays)
+        self._keep(k, arrays)
         return k
 
     def _path(self, k: int) -> Path:
         return self.directory / f"{k:05d}.npz"
 
-    def _write(self, k: int, lo: np.ndarray, obs: np.ndarray) -> None:
+    def _write(self, k: int, arrays: dict[str, np.ndarray]) -> None:
         from ..io.atomic import atomic_open
 
         with atomic_open(self._path(k), "wb") as f:
-            np.savez(f, logodds=lo, observed=obs)
+            np.savez(f, **arrays)
         self._on_disk.add(k)
 
-    def _keep(self, k: int, lo: np.ndarray, obs: np.ndarray) -> None:
-        self._mem[k] = (lo, obs)
-        self._bytes += lo.nbytes + obs.nbytes
+    def _keep(self, k: int, arrays: dict[str, np.ndarray]) -> None:
+        self._mem[k] = arrays
+        self._bytes += sum(a.nbytes for a in arrays.values())
         while self._bytes > self.budget and len(self._mem) > 1:
-            old, (olo, oobs) = self._mem.popitem(last=False)
+            old, old_arrays = self._mem.popitem(last=False)
             if old not in self._on_disk:
-                self._write(old, olo, oobs)
-            self._bytes -= olo.nbytes + oobs.nbytes
+                self._write(old, old_arrays)
+            self._bytes -= sum(a.nbytes for a in old_arrays.values())
             self.spills += 1
 
-    def _arrays(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def _arrays(self, k: int) -> dict[str, np.ndarray]:
         hit = self._mem.get(k)
         if hit is not None:
             self._mem.move_to_end(k)
             return hit
         with np.load(self._path(k)) as z:
-            lo, obs = z["logodds"], z["observed"]
+            arrays = {name: z[name] for name in z.files}
         self.loads += 1
-        self._keep(k, lo, obs)
-        return lo, obs
+        self._keep(k, arrays)
+        return arrays
 
     # --- checkpoints ---------------------------------------------------------------
     def __getstate__(self):
