@@ -83,3 +83,25 @@ def test_angle_residual_is_wrapped_across_pi():
     assert g.accepted
     assert abs(g.innovation[2] - 0.02) < 1e-9
     assert abs(se2.wrap(ekf.pose(1)[2] - (np.pi - 0.0)) ) < 0.02
+
+
+def test_block_update_equals_filterpys_dense_joseph_update():
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    rng = np.random.default_rng(4)
+    ekf = SubmapEKF()
+    for k in range(6):
+        ekf.add_submap(k, rng.normal(size=3) * [3, 3, 0.5], np.diag(rng.uniform(0.01, 0.1, 3)) ** 2)
+    i, j = 1, 5
+    z = se2.compose(ekf.predict_relative(i, j)[0], [0.05, -0.03, 0.01])
+    R = np.diag([0.02, 0.02, 0.005]) ** 2
+    dense = ExtendedKalmanFilter(dim_x=ekf.x.size, dim_z=3)
+    dense.x, dense.P = ekf.x.reshape(-1, 1), ekf.P
+    Ji, Jj = se2.between_jacobians(ekf.pose(i), ekf.pose(j))
+    H = np.zeros((3, ekf.x.size))
+    H[:, 3 * i:3 * i + 3], H[:, 3 * j:3 * j + 3] = Ji, Jj
+    dense.update(z.reshape(3, 1), HJacobian=lambda x: H,
+                 Hx=lambda x: se2.between(x[3 * i:3 * i + 3, 0], x[3 * j:3 * j + 3, 0]).reshape(3, 1), R=R)
+    assert ekf.update_relative(i, j, z, R).accepted
+    np.testing.assert_allclose(ekf.x, dense.x[:, 0], atol=1e-12)
+    np.testing.assert_allclose(ekf.P, 0.5 * (dense.P + dense.P.T), atol=1e-12)

@@ -36,6 +36,32 @@ class GateResult:
     innovation: np.ndarray
 
 
+class _RelativePoseEKF(ExtendedKalmanFilter):
+    """filterpy's EKF plus an update for measurements whose Jacobian touches only a
+    few 3x3 blocks of the state (a relative pose between two submaps).
+
+    filterpy's ``update`` forms the dense Joseph form ``(I - KH) P (I - KH)^T + K R K^T``:
+    O(n^3) for an n-dimensional state. Expanded with ``PHt = P H^T`` and ``S = H P H^T + R``
+    the same expression is ``P - K PHt^T - PHt K^T + K S K^T``, which costs O(n^2) when
+    ``PHt`` is built from the touched block columns only. Same algebra, same numbers.
+    """
+
+    def update_blocks(self, z, hx, blocks, R, residual) -> None:
+        """``blocks``: ``[(first state index, 3x3 Jacobian block), ...]``; ``hx`` = h(x)."""
+        PHt = sum(self.P[:, k:k + 3] @ J.T for k, J in blocks)
+        S = sum(J @ PHt[k:k + 3, :] for k, J in blocks) + R
+        self.S = S
+        self.SI = np.linalg.inv(S)
+        self.K = PHt @ self.SI
+        self.y = residual(z, hx)
+        self.x = self.x + self.K @ self.y
+        KPHt = self.K @ PHt.T
+        self.P = self.P - KPHt - KPHt.T + (self.K @ S) @ self.K.T
+        self.z = z.copy()
+        self.x_post, self.P_post = self.x, self.P
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
+
+
 def _residual(z, hx):
     y = z - hx
     y[2, 0] = se2.wrap(y[2, 0])
@@ -43,37 +69,52 @@ def _residual(z, hx):
 
 
 class SubmapEKF:
-    """EKF over submap world poses. Submap 0 is anchored at ``origin``."""
+    """EKF over submap world poses. Submap 0 is anchored at ``origin``.
 
-    def __init__(self, origin=(0.0, 0.0, 0.0), origin_sigma=(1e-3, 1e-3, 1e-4)):
-        self._kf = self._filter(np.asarray(origin, float).reshape(3, 1),
-                                np.diag(np.square(np.asarray(origin_sigma, float))))
+    The filterpy filter is built with room for more submaps than there are
+    (the capacity doubles when full), so a new submap usually costs one block
+    write instead of a new filter: filterpy allocates several n x n matrices
+    per filter, which dominates at city scale. Unused state is zero with unit
+    variance and no correlation, so no update ever touches it.
+    """
+
+    def __init__(self, origin=(0.0, 0.0, 0.0), origin_sigma=(1e-3, 1e-3, 1e-4), capacity: int = 16):
+        self._n = 3
+        self._kf = self._filter(3 * max(capacity, 1))
+        self._kf.x[:3, 0] = np.asarray(origin, float)
+        self._kf.P[:3, :3] = np.diag(np.square(np.asarray(origin_sigma, float)))
 
     @staticmethod
-    def _filter(x: np.ndarray, P: np.ndarray) -> ExtendedKalmanFilter:
-        kf = ExtendedKalmanFilter(dim_x=x.shape[0], dim_z=3)
-        kf.x = x
-        kf.P = P
+    def _filter(dim: int) -> _RelativePoseEKF:
+        kf = _RelativePoseEKF(dim_x=dim, dim_z=3)
+        kf.x = np.zeros((dim, 1))
+        kf.P = np.eye(dim)
         return kf
+
+    def _grow(self) -> None:
+        old, n = self._kf, self._n
+        self._kf = self._filter(2 * old.x.shape[0])
+        self._kf.x[:n] = old.x[:n]
+        self._kf.P[:n, :n] = old.P[:n, :n]
 
     # --- state access -------------------------------------------------
     @property
     def n_submaps(self) -> int:
-        return self._kf.x.shape[0] // 3
+        return self._n // 3
 
     @property
     def x(self) -> np.ndarray:
-        return self._kf.x[:, 0].copy()
+        return self._kf.x[:self._n, 0].copy()
 
     @property
     def P(self) -> np.ndarray:
-        return self._kf.P.copy()
+        return self._kf.P[:self._n, :self._n].copy()
 
     def pose(self, i: int) -> np.ndarray:
         return self._kf.x[3 * i:3 * i + 3, 0].copy()
 
     def poses(self) -> np.ndarray:
-        return self._kf.x[:, 0].reshape(-1, 3).copy()
+        return self._kf.x[:self._n, 0].reshape(-1, 3).copy()
 
     def covariance(self, i: int, j: int | None = None) -> np.ndarray:
         j = i if j is None else j
@@ -86,25 +127,20 @@ class SubmapEKF:
         R = np.asarray(R, float)
         m_p = self.pose(parent)
         J1, J2 = se2.compose_jacobians(m_p, r)
-        n = self._kf.x.shape[0]
-        P = np.zeros((n + 3, n + 3))
-        P[:n, :n] = self._kf.P
-        cross = J1 @ self._kf.P[3 * parent:3 * parent + 3, :]
-        P[n:, :n] = cross
-        P[:n, n:] = cross.T
-        P[n:, n:] = J1 @ self.covariance(parent) @ J1.T + J2 @ R @ J2.T
-        x = np.vstack([self._kf.x, se2.compose(m_p, r).reshape(3, 1)])
-        self._kf = self._filter(x, 0.5 * (P + P.T))
+        n = self._n
+        if n + 3 > self._kf.x.shape[0]:
+            self._grow()
+        P = self._kf.P
+        cross = J1 @ P[3 * parent:3 * parent + 3, :n]
+        P[n:n + 3, :n] = cross
+        P[:n, n:n + 3] = cross.T
+        new = J1 @ self.covariance(parent) @ J1.T + J2 @ R @ J2.T
+        P[n:n + 3, n:n + 3] = 0.5 * (new + new.T)
+        self._kf.x[n:n + 3, 0] = se2.compose(m_p, r)
+        self._n = n + 3
         return self.n_submaps - 1
 
     # --- relative measurements -------------------------------------------
-    def _jacobian(self, i: int, j: int) -> np.ndarray:
-        Ji, Jj = se2.between_jacobians(self.pose(i), self.pose(j))
-        H = np.zeros((3, self._kf.x.shape[0]))
-        H[:, 3 * i:3 * i + 3] = Ji
-        H[:, 3 * j:3 * j + 3] = Jj
-        return H
-
     def predict_relative(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
         """Predicted ``T_i_j = (-) m_i (+) m_j`` and its covariance ``H P H^T``, from the
         four 3x3 blocks of ``P`` that ``H`` touches (no dense 3 x 3k Jacobian)."""
@@ -130,15 +166,11 @@ class SubmapEKF:
         g = self.gate(i, j, z, R, probability)
         if not g.accepted:
             return g
-        H = self._jacobian(i, j)
-        self._kf.update(
-            np.asarray(z, float).reshape(3, 1),
-            HJacobian=lambda x: H,
-            Hx=lambda x: se2.between(x[3 * i:3 * i + 3, 0], x[3 * j:3 * j + 3, 0]).reshape(3, 1),
-            R=np.asarray(R, float),
-            residual=_residual,
-        )
-        th = self._kf.x[2::3, 0]
-        self._kf.x[2::3, 0] = se2.wrap(th)
+        Ji, Jj = se2.between_jacobians(self.pose(i), self.pose(j))
+        hx = se2.between(self.pose(i), self.pose(j)).reshape(3, 1)
+        self._kf.update_blocks(np.asarray(z, float).reshape(3, 1), hx, [(3 * i, Ji), (3 * j, Jj)],
+                               np.asarray(R, float), _residual)
+        th = self._kf.x[2:self._n:3, 0]
+        self._kf.x[2:self._n:3, 0] = se2.wrap(th)
         self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
         return g
