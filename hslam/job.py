@@ -86,7 +86,7 @@ def _run(job: dict, cfg: Config, out: Path, progress, resume: bool) -> dict:
     wall = time.perf_counter() - t0
     report = {
         "log": str(log), "format": reader.format, "loops_enabled": loops, "resumed": resume,
-        **result.counts, **result.timings, **result.memory,
+        **result.counts, **result.timings, **result.memory, **result.calibration,
         "wall_s": wall, "outputs_s": wall - t_slam,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, **files,
     }

@@ -33,6 +33,10 @@ class OdometryConfig:
     rot_noise_per_m: float = opt(0.02, "std of rotation error (rad) per metre travelled")
     min_trans_sigma: float = opt(0.02, "floor of the translation std per step (m)")
     min_rot_sigma_deg: float = opt(1.0, "floor of the rotation std per step (deg)")
+    estimate_time_offset: bool = opt(
+        True, "wheel odometry: estimate its time offset to the laser from the first scans (sets reader.odom_time_offset)")
+    calibration_scans: int = opt(300, "scans of local SLAM used to estimate the odometry time offset")
+    max_time_offset: float = opt(0.3, "largest odometry time offset considered (s)")
     kiss_voxel_size: float = opt(0.1, "kiss-icp voxel size (m)")
     kiss_max_range: float = opt(30.0, "kiss-icp max range (m)")
 

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 import pickle
@@ -46,6 +47,7 @@ class RunResult:
     counts: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     memory: dict = field(default_factory=dict)
+    calibration: dict = field(default_factory=dict)
 
     def world_poses(self, open_loop: bool = False) -> np.ndarray:
         """Every scan's world pose ``T_world_submap (+) T_submap_laser``."""
@@ -67,6 +69,7 @@ class _State:
     ids: list = field(default_factory=list)
     poses: list = field(default_factory=list)
     slam_s: float = 0.0
+    odom_time_offset: float | None = None  # the reader's offset this run used (estimated or configured)
     peak_rss_mb: dict = field(default_factory=dict)  # scans -> peak RSS so far (MB), every PROFILE_EVERY scans
 
 
@@ -126,15 +129,18 @@ class Pipeline:
 
     def run(self, reader, progress=None, resume: bool = False) -> RunResult:
         t0 = time.perf_counter()
-        scans = iter(reader.scans())
         if resume:
             state = self._resume()
-            scans = itertools.islice(scans, len(state.stamps), None)
+            reader = self._with_offset(reader, state.odom_time_offset)
+            scans = itertools.islice(reader.scans(), len(state.stamps), None)
         else:
+            reader, offset = self._calibrated(reader)
+            scans = iter(reader.scans())
             first = next(scans, None)
             if first is None:
                 raise HslamError(f"{reader.path}: the log has no scans")
             state = self._start(first)
+            state.odom_time_offset = offset
             scans = itertools.chain([first], scans)
         if progress is not None and state.stamps:
             progress(len(state.stamps))
@@ -151,6 +157,26 @@ class Pipeline:
         state.peak_rss_mb[len(state.stamps)] = _peak_rss_mb()
         state.slam_s = slam_before + time.perf_counter() - t0
         return self._result(state, reader)
+
+    def _calibrated(self, reader):
+        """The reader with the estimated odometry time offset (wheel odometry only), and the offset."""
+        cfg = self.cfg.odometry
+        if not cfg.estimate_time_offset or cfg.source not in ("auto", "wheel"):
+            return reader, reader.config.odom_time_offset
+        from .calibration import estimate_time_offset
+
+        found = estimate_time_offset(reader, self.cfg, cfg.calibration_scans, cfg.max_time_offset)
+        if found is None:
+            return reader, reader.config.odom_time_offset
+        return self._with_offset(reader, found[0]), found[0]
+
+    @staticmethod
+    def _with_offset(reader, offset):
+        if offset is None or offset == reader.config.odom_time_offset:
+            return reader
+        from .io import open_log
+
+        return open_log(reader.path, dataclasses.replace(reader.config, odom_time_offset=offset))
 
     @staticmethod
     def _step(state: _State, scan: Scan) -> None:
@@ -184,6 +210,7 @@ class Pipeline:
                     "loops_rejected": sum(not a.accepted for a in attempts),
                     "submaps_spilled": store.spills, "submaps_loaded": store.loads,
                     "reader_skipped": reader.stats.as_dict()},
+            calibration={"odom_time_offset": state.odom_time_offset},
             memory={"peak_rss_mb_at_scans": dict(state.peak_rss_mb)},
             timings={"slam_s": state.slam_s, "scans_per_s": n / state.slam_s if state.slam_s > 0 else float("nan")},
         )

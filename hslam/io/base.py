@@ -65,6 +65,12 @@ class LogReader:
     def scans(self) -> Iterator[Scan]:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    @property
+    def interpolates_odometry(self) -> bool:
+        """Whether odometry is looked up at ``stamp + reader.odom_time_offset`` (so the
+        offset matters), rather than carried inside each laser record."""
+        return False
+
     def bad(self, where, kind: str, what: str, action: str = "skipped") -> None:
         """A bad record: raise in strict mode, else warn (the first few times) and count."""
         if self.config.on_error == "strict":

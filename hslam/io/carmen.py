@@ -118,6 +118,11 @@ class CarmenReader(LogReader):
 
     format = "carmen"
 
+    @property
+    def interpolates_odometry(self) -> bool:
+        """RAWLASER records carry no pose: their odometry comes from ODOM lines at the stamp."""
+        return (getattr(self, "_locked", None) or "").startswith("RAWLASER")
+
     def scans(self) -> Iterator[Scan]:
         cfg = self.config
         self.stats = ReadStats()

@@ -61,6 +61,7 @@ class BagReader(LogReader):
     """Streams the LaserScan topic of a ROS1/ROS2 bag as ``Scan``s."""
 
     format = "rosbag"
+    interpolates_odometry = True
 
     def scans(self) -> Iterator[Scan]:
         from rosbags.highlevel import AnyReaderError
