@@ -46,6 +46,20 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
     ``PHt`` is built from the touched block columns only. Same algebra, same numbers.
     """
 
+    def __init__(self, dim_x: int, dim_z: int):
+        super().__init__(dim_x=dim_x, dim_z=dim_z)
+        # Only update_blocks changes this filter (no motion model: submaps do not move on their
+        # own), so the n x n matrices filterpy allocates for predict() and the dense update()
+        # (F, Q, the identity, the prior/posterior copies) are released: at city scale they
+        # would be five more copies of P.
+        self.F = self.Q = self._I = self.P_prior = self.P_post = None
+
+    def predict(self, u=0):
+        raise NotImplementedError("submap poses have no motion model; the state grows by augmentation")
+
+    def update(self, *args, **kwargs):
+        raise NotImplementedError("use update_blocks: the dense update costs O(n^3)")
+
     def update_blocks(self, z, hx, blocks, R, residual) -> None:
         """``blocks``: ``[(first state index, 3x3 Jacobian block), ...]``; ``hx`` = h(x)."""
         PHt = sum(self.P[:, k:k + 3] @ J.T for k, J in blocks)
