@@ -46,12 +46,12 @@ def write_submaps(out: Path, result: RunResult) -> None:
 
 def write_mosaic(out: Path, result: RunResult, cfg: Config, name: str = "map", open_loop: bool = False):
     poses = result.submap_poses_open_loop if open_loop else result.submap_poses
-    pairs = list(zip(result.grids, poses))
+    extents = [m.extent for m in result.grids.meta]  # sizes the mosaic without loading a submap
     if cfg.dynamic.enabled:  # moving objects filtered out of the map, drawn apart (seed 001, Figure 3.25)
-        grid = filtered_mosaic(pairs, cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution)
+        grid = filtered_mosaic(result.grids, poses, cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution, extents)
         render_png(grid, out / f"{name}_moving.png", legend="seed")
     else:
-        grid = mosaic(pairs, cfg.grid, cfg.output.mosaic_resolution)
+        grid = mosaic(result.grids, poses, cfg.grid, cfg.output.mosaic_resolution, extents=extents)
     write_map_server(grid, out, name)
     render_png(grid, out / f"{name}.png")
     return grid
@@ -81,7 +81,7 @@ def write_figures(out: Path, result: RunResult) -> None:
 
     fig = Figure(figsize=(8, 8))
     plotting.plot_submap_boundaries(fig.add_subplot(1, 1, 1), result.world_poses(), result.scan_submap,
-                                    result.grids, result.submap_poses)
+                                    [m.extent for m in result.grids.meta], result.submap_poses)
     plotting.save_figure(fig, out / "submaps.png")
     fig = Figure(figsize=(14, 7))
     plotting.plot_loop_closing(fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2), result)

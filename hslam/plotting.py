@@ -61,21 +61,22 @@ def save_figure(fig, path, dpi: int = 150) -> None:
         fig.savefig(f, dpi=dpi, format=path.suffix.lstrip(".").lower() or "png")
 
 
-def _submap_box(grid, T_world_submap) -> np.ndarray:
-    """The closed outline of a submap's (cropped) grid in the world frame."""
-    x0, y0, x1, y1 = grid.extent
+def _submap_box(extent, T_world_submap) -> np.ndarray:
+    """The closed outline of a submap's (cropped) grid extent ``(x0, y0, x1, y1)`` in the world frame."""
+    x0, y0, x1, y1 = extent
     corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]])
     c, s = np.cos(T_world_submap[2]), np.sin(T_world_submap[2])
     R = np.array([[c, -s], [s, c]])
     return corners @ R.T + T_world_submap[:2]
 
 
-def plot_submap_boundaries(ax, world_poses, scan_submap, grids, submap_poses) -> None:
-    """The trajectory coloured by submap with each submap's grid outline (seed 001, Figure 3.24)."""
+def plot_submap_boundaries(ax, world_poses, scan_submap, extents, submap_poses) -> None:
+    """The trajectory coloured by submap with each submap's grid outline (seed 001, Figure 3.24);
+    ``extents`` are the grids' ``(x0, y0, x1, y1)`` in their own frames."""
     import matplotlib
 
     cmap = matplotlib.colormaps["tab10"]
-    for k, (g, T) in enumerate(zip(grids, submap_poses)):
+    for k, (g, T) in enumerate(zip(extents, submap_poses)):
         sel = scan_submap == k
         color = cmap(k % 10)
         ax.plot(world_poses[sel, 0], world_poses[sel, 1], lw=0.7, color=color)
@@ -83,7 +84,7 @@ def plot_submap_boundaries(ax, world_poses, scan_submap, grids, submap_poses) ->
         ax.plot(box[:, 0], box[:, 1], lw=0.6, ls="--", color=color)
         ax.plot(T[0], T[1], marker="o", ms=3, color=color)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(f"{len(grids)} submaps along the trajectory")
+    ax.set_title(f"{len(extents)} submaps along the trajectory")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
 

@@ -105,3 +105,16 @@ def test_block_update_equals_filterpys_dense_joseph_update():
     assert ekf.update_relative(i, j, z, R).accepted
     np.testing.assert_allclose(ekf.x, dense.x[:, 0], atol=1e-12)
     np.testing.assert_allclose(ekf.P, 0.5 * (dense.P + dense.P.T), atol=1e-12)
+
+
+def test_vectorised_relative_prediction_equals_the_single_one():
+    rng = np.random.default_rng(9)
+    ekf = SubmapEKF(capacity=2)
+    for k in range(7):
+        ekf.add_submap(k, rng.normal(size=3) * [3, 3, 1.0], np.diag(rng.uniform(0.01, 0.1, 3)) ** 2)
+    ekf.update_relative(0, 6, se2.compose(ekf.predict_relative(0, 6)[0], [0.1, 0.0, 0.02]), np.eye(3) * 1e-2)
+    z, S = ekf.predict_relative_many([0, 2, 3, 5], 7)
+    for row, i in enumerate([0, 2, 3, 5]):
+        z1, S1 = ekf.predict_relative(i, 7)
+        np.testing.assert_allclose(z[row], z1, atol=1e-12)
+        np.testing.assert_allclose(S[row], S1, atol=1e-12)

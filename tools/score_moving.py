@@ -63,7 +63,9 @@ def ate_of(rundir: Path, gt: Trajectory) -> float:
 
 def score_run(simdir: Path, rundir: Path, band: int = 2, tol: float = 0.1) -> dict:
     cfg = load_config(rundir / "config.yaml")
-    grid = filtered_mosaic(load_submaps(rundir, cfg), cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution)
+    pairs = load_submaps(rundir, cfg)
+    grid = filtered_mosaic([g for g, _ in pairs], [T for _, T in pairs], cfg.grid, cfg.dynamic,
+                           cfg.output.mosaic_resolution)
     est, gt = read_tum(rundir / "trajectory.tum"), read_tum(simdir / "ground_truth.tum")
     ie, ig = associate(est, gt)
     T_est_gt = se2.inverse(align_se2(est.poses[ie, :2], gt.poses[ig, :2]))

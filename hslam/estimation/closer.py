@@ -62,24 +62,25 @@ class LoopCloser:
         return m
 
     def _candidates(self, j: int, T_j_laser, ekf: SubmapEKF) -> list[tuple[float, int, np.ndarray, np.ndarray]]:
-        """``(distance, i, predicted T_i_laser, its covariance)`` of the submaps the robot may be in."""
+        """``(distance, i, predicted T_i_laser, its covariance)`` of the submaps the robot may be in,
+        nearest to their centre first. The prediction is vectorised over all finished submaps."""
+        idx = np.arange(min(len(self._drift), j - self.cfg.min_submap_gap + 1))
+        if idx.size == 0:
+            return []
+        z, S = ekf.predict_relative_many(idx, j)
+        T = se2.compose(z, T_j_laser)
+        box = np.array([self.store.meta[i].extent for i in idx])
+        slack = self.cfg.reach + self.cfg.window_sigmas * np.sqrt(np.maximum(S[:, 0, 0], S[:, 1, 1]))
+        near = ((box[:, 0] - slack <= T[:, 0]) & (T[:, 0] <= box[:, 2] + slack)
+                & (box[:, 1] - slack <= T[:, 1]) & (T[:, 1] <= box[:, 3] + slack))
         out = []
-        reach = self.cfg.reach
-        for i in range(min(len(self._drift), j - self.cfg.min_submap_gap + 1)):
-            g = self.store.meta[i]
-            z_hat, S = ekf.predict_relative(i, j)
-            T_i_laser = se2.compose(z_hat, T_j_laser)
-            x0, y0, x1, y1 = g.extent
-            sigma = float(np.sqrt(max(S[0, 0], S[1, 1])))
-            slack = reach + self.cfg.window_sigmas * sigma
-            px, py = T_i_laser[:2]
-            if not (x0 - slack <= px <= x1 + slack and y0 - slack <= py <= y1 + slack):
+        for k in np.flatnonzero(near):
+            meta = self.store.meta[idx[k]]
+            if not meta.observed_near(T[k, :2], self.cfg.reach):
                 continue
-            if not g.observed_near(T_i_laser[:2], reach):
-                continue
-            Ja, _ = se2.compose_jacobians(z_hat, T_j_laser)
-            out.append((float(np.hypot(*(T_i_laser[:2] - g.origin - 0.5 * np.array([x1 - x0, y1 - y0])))),
-                        i, T_i_laser, Ja @ S @ Ja.T))
+            Ja, _ = se2.compose_jacobians(z[k], T_j_laser)
+            centre = 0.5 * (box[k, :2] + box[k, 2:])
+            out.append((float(np.hypot(*(T[k, :2] - centre))), int(idx[k]), T[k], Ja @ S[k] @ Ja.T))
         out.sort(key=lambda c: c[0])
         return out[: self.cfg.max_candidates]
 

@@ -60,19 +60,26 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
     def update(self, *args, **kwargs):
         raise NotImplementedError("use update_blocks: the dense update costs O(n^3)")
 
-    def update_blocks(self, z, hx, blocks, R, residual) -> None:
-        """``blocks``: ``[(first state index, 3x3 Jacobian block), ...]``; ``hx`` = h(x)."""
-        PHt = sum(self.P[:, k:k + 3] @ J.T for k, J in blocks)
+    def update_blocks(self, z, hx, blocks, R, residual, n: int | None = None) -> None:
+        """``blocks``: ``[(first state index, 3x3 Jacobian block), ...]``; ``hx`` = h(x); only the
+        first ``n`` state dimensions are in use (the rest is spare capacity, left untouched)."""
+        n = self.x.shape[0] if n is None else n
+        P = self.P[:n, :n]
+        PHt = sum(P[:, k:k + 3] @ J.T for k, J in blocks)
         S = sum(J @ PHt[k:k + 3, :] for k, J in blocks) + R
         self.S = S
         self.SI = np.linalg.inv(S)
         self.K = PHt @ self.SI
         self.y = residual(z, hx)
-        self.x = self.x + self.K @ self.y
+        self.x[:n] += self.K @ self.y
         KPHt = self.K @ PHt.T
-        self.P = self.P - KPHt - KPHt.T + (self.K @ S) @ self.K.T
+        P -= KPHt
+        P -= KPHt.T
+        P += (self.K @ S) @ self.K.T
+        P += P.T.copy()
+        P *= 0.5
         self.z = z.copy()
-        self.x_post, self.P_post = self.x, self.P
+        self.x_post = self.x
         self._log_likelihood = self._likelihood = self._mahalanobis = None
 
 
@@ -165,6 +172,30 @@ class SubmapEKF:
         S += Ji @ Pij @ Jj.T + Jj @ Pij.T @ Ji.T
         return se2.between(mi, mj), S
 
+    def predict_relative_many(self, idx, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict_relative` for every submap in ``idx`` against ``j`` at once:
+        ``(k, 3)`` predicted poses and ``(k, 3, 3)`` covariances (loop candidate screening)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        x, P = self._kf.x[:, 0], self._kf.P
+        mi, mj = x.reshape(-1, 3)[idx], self.pose(j)
+        c, s = np.cos(mi[:, 2]), np.sin(mi[:, 2])
+        dx, dy = mj[0] - mi[:, 0], mj[1] - mi[:, 1]
+        k = idx.size
+        Ji = np.zeros((k, 3, 3))
+        Ji[:, 0, 0], Ji[:, 0, 1], Ji[:, 0, 2] = -c, -s, -s * dx + c * dy
+        Ji[:, 1, 0], Ji[:, 1, 1], Ji[:, 1, 2] = s, -c, -c * dx - s * dy
+        Ji[:, 2, 2] = -1.0
+        Jj = np.zeros((k, 3, 3))
+        Jj[:, 0, 0], Jj[:, 0, 1], Jj[:, 1, 0], Jj[:, 1, 1], Jj[:, 2, 2] = c, s, -s, c, 1.0
+        rows = 3 * idx[:, None] + np.arange(3)
+        Pii = P[rows[:, :, None], rows[:, None, :]]
+        Pij = P[rows[:, :, None], (3 * j + np.arange(3))[None, None, :]]
+        Pjj = self.covariance(j)
+        cross = Ji @ Pij @ Jj.transpose(0, 2, 1)
+        S = Ji @ Pii @ Ji.transpose(0, 2, 1) + Jj @ Pjj @ Jj.transpose(0, 2, 1) + cross + cross.transpose(0, 2, 1)
+        z = np.stack([c * dx + s * dy, -s * dx + c * dy, se2.wrap(mj[2] - mi[:, 2])], axis=1)
+        return z, S
+
     def gate(self, i: int, j: int, z, R, probability: float = 0.999) -> GateResult:
         """Chi-square test (3 dof) of measurement ``z`` of ``T_i_j`` with covariance ``R``."""
         z_hat, S0 = self.predict_relative(i, j)
@@ -183,8 +214,7 @@ class SubmapEKF:
         Ji, Jj = se2.between_jacobians(self.pose(i), self.pose(j))
         hx = se2.between(self.pose(i), self.pose(j)).reshape(3, 1)
         self._kf.update_blocks(np.asarray(z, float).reshape(3, 1), hx, [(3 * i, Ji), (3 * j, Jj)],
-                               np.asarray(R, float), _residual)
+                               np.asarray(R, float), _residual, n=self._n)
         th = self._kf.x[2:self._n:3, 0]
         self._kf.x[2:self._n:3, 0] = se2.wrap(th)
-        self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
         return g

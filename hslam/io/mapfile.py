@@ -44,12 +44,16 @@ class MapServerMap:
 
 
 def map_image(grid) -> np.ndarray:
-    """The grid as a map_server image (uint8, first row at the top)."""
-    p = grid.probability()
-    img = np.full(p.shape, UNKNOWN, dtype=np.uint8)
+    """The grid as a map_server image (uint8, first row at the top).
+
+    Thresholds are applied to the log-odds (``p < t`` iff ``l < log(t / (1 - t))``),
+    so no probability grid is formed: at city scale that is a large float temporary.
+    """
+    lo = grid.logodds
+    img = np.full(lo.shape, UNKNOWN, dtype=np.uint8)
     seen = grid.observed
-    img[seen & (p < FREE_THRESH)] = FREE
-    img[seen & (p > OCCUPIED_THRESH)] = OCCUPIED
+    img[seen & (lo < np.float32(np.log(FREE_THRESH / (1 - FREE_THRESH))))] = FREE
+    img[seen & (lo > np.float32(np.log(OCCUPIED_THRESH / (1 - OCCUPIED_THRESH))))] = OCCUPIED
     return img[::-1]
 
 

@@ -78,17 +78,18 @@ def stationary_view(logodds: np.ndarray, moving: np.ndarray | None, cfg: Dynamic
     return np.where(mask, np.minimum(logodds, np.float32(l0)), logodds)
 
 
-def filtered_mosaic(submaps: list[tuple[OccupancyGrid, np.ndarray]], grid_cfg: GridConfig, cfg: DynamicConfig,
-                    resolution: float | None = None) -> OccupancyGrid:
+def filtered_mosaic(grids, poses, grid_cfg: GridConfig, cfg: DynamicConfig,
+                    resolution: float | None = None, extents=None) -> OccupancyGrid:
     """The mosaic of the stationary views; its ``moving`` holds the summed evidence of the moving cells.
 
     Evidence of a cell that the stationary mosaic calls confidently occupied
     (another submap saw a wall there) is dropped.
     """
     l0 = np.float32(grid_cfg.l0)
-    out = mosaic(submaps, grid_cfg, resolution, view=lambda g: stationary_view(g.logodds, g.moving, cfg, l0))
-    wide = dataclasses.replace(grid_cfg, l_min=grid_cfg.l0, l_max=grid_cfg.l0 + len(submaps) * cfg.moving_max)
-    moving = mosaic(submaps, wide, resolution,
+    out = mosaic(grids, poses, grid_cfg, resolution, view=lambda g: stationary_view(g.logodds, g.moving, cfg, l0),
+                 extents=extents)
+    wide = dataclasses.replace(grid_cfg, l_min=grid_cfg.l0, l_max=grid_cfg.l0 + len(grids) * cfg.moving_max)
+    moving = mosaic(grids, poses, wide, resolution, extents=extents,
                     view=lambda g: l0 + np.where(moving_mask(g.logodds, g.moving, cfg), g.moving, 0).astype(np.float32))
     evidence = moving.logodds - l0
     out.moving = np.where(out.logodds > cfg.occupied_above, 0, evidence).astype(np.float32)

@@ -26,13 +26,30 @@ UNKNOWN_GRAY = 150
 MOVING_FULL = 4.0  # moving evidence (events) drawn pure white in the seed legend
 
 
+BAND_ROWS = 512  # grids are shaded a band of rows at a time: float temporaries stay small at city scale
+
+
+def _banded(grid: OccupancyGrid, shade) -> np.ndarray:
+    """uint8 image in grid order, ``shade(p, observed, moving)`` applied to bands of rows."""
+    out = np.empty(grid.shape, dtype=np.uint8)
+    for r in range(0, grid.shape[0], BAND_ROWS):
+        band = slice(r, r + BAND_ROWS)
+        p = 1.0 - 1.0 / (1.0 + np.exp(grid.logodds[band].astype(np.float64)))
+        moving = None if grid.moving is None else grid.moving[band]
+        out[band] = shade(p, grid.last_scan[band] > 0, moving)
+    return out
+
+
 def grayscale(grid: OccupancyGrid) -> np.ndarray:
     """uint8 image of ``grid`` in grid order ``[iy, ix]`` (not flipped)."""
     cfg = grid.cfg
     p_lo, p_hi = (1.0 / (1.0 + np.exp(-v)) for v in (cfg.l_min, cfg.l_max))
-    p = grid.probability().astype(np.float64)
-    shade = np.clip((p_hi - p) / (p_hi - p_lo), 0.0, 1.0) * 255.0
-    return np.where(grid.observed, np.rint(shade), UNKNOWN_GRAY).astype(np.uint8)
+
+    def shade(p, observed, moving):
+        s = np.clip((p_hi - p) / (p_hi - p_lo), 0.0, 1.0) * 255.0
+        return np.where(observed, np.rint(s), UNKNOWN_GRAY)
+
+    return _banded(grid, shade)
 
 
 def seed_legend(grid: OccupancyGrid) -> np.ndarray:
@@ -40,12 +57,15 @@ def seed_legend(grid: OccupancyGrid) -> np.ndarray:
     cfg = grid.cfg
     p_hi = 1.0 / (1.0 + np.exp(-cfg.l_max))
     p0 = 1.0 / (1.0 + np.exp(-cfg.l0))
-    occ = np.clip((grid.probability().astype(np.float64) - p0) / (p_hi - p0), 0.0, 1.0)
-    shade = UNKNOWN_GRAY * (1.0 - occ)
-    if grid.moving is not None:
-        mov = np.clip(grid.moving.astype(np.float64) / MOVING_FULL, 0.0, 1.0)
-        shade = np.where(mov > 0, UNKNOWN_GRAY + 40 + (215 - UNKNOWN_GRAY) * mov, shade)
-    return np.where(grid.observed, np.rint(np.clip(shade, 0, 255)), UNKNOWN_GRAY).astype(np.uint8)
+
+    def shade(p, observed, moving):
+        s = UNKNOWN_GRAY * (1.0 - np.clip((p - p0) / (p_hi - p0), 0.0, 1.0))
+        if moving is not None:
+            mov = np.clip(moving.astype(np.float64) / MOVING_FULL, 0.0, 1.0)
+            s = np.where(mov > 0, UNKNOWN_GRAY + 40 + (215 - UNKNOWN_GRAY) * mov, s)
+        return np.where(observed, np.rint(np.clip(s, 0, 255)), UNKNOWN_GRAY)
+
+    return _banded(grid, shade)
 
 
 def render_png(grid: OccupancyGrid, path, margin_m: float = 0.5, scale: int = 1,
