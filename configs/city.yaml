@@ -25,6 +25,7 @@ local:
   max_window_deg: 10.0
 loops:
   every_scans: 20
+  pair_cooldown_scans: 200   # at 10 Hz and street speed: one constraint per submap pair every 20 s
   cloud_subsample: 0.4
   min_window_xy: 1.0
   max_window_xy: 20.0

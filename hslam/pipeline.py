@@ -211,6 +211,9 @@ class Pipeline:
                     "submaps_spilled": store.spills, "submaps_loaded": store.loads,
                     "reader_skipped": reader.stats.as_dict()},
             calibration={"odom_time_offset": state.odom_time_offset},
-            memory={"peak_rss_mb_at_scans": dict(state.peak_rss_mb)},
+            memory={"peak_rss_mb_at_scans": dict(state.peak_rss_mb),
+                    "ekf_covariance_mb": state.ekf.covariance_nbytes / 2**20,
+                    "submap_index_mb": store.index_nbytes / 2**20,
+                    "submaps_resident_mb": store.resident_nbytes / 2**20},
             timings={"slam_s": state.slam_s, "scans_per_s": n / state.slam_s if state.slam_s > 0 else float("nan")},
         )

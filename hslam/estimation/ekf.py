@@ -47,11 +47,16 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
     """
 
     def __init__(self, dim_x: int, dim_z: int):
-        super().__init__(dim_x=dim_x, dim_z=dim_z)
         # Only update_blocks changes this filter (no motion model: submaps do not move on their
         # own), so the n x n matrices filterpy allocates for predict() and the dense update()
-        # (F, Q, the identity, the prior/posterior copies) are released: at city scale they
-        # would be five more copies of P.
+        # (F, Q, the identity, the prior/posterior copies) are never needed: at city scale they
+        # would be five more copies of P. The filter is built at size 1 and given its real state.
+        super().__init__(dim_x=1, dim_z=dim_z)
+        self.dim_x = dim_x
+        self.x = np.zeros((dim_x, 1))
+        self.P = np.eye(dim_x)
+        self.K = np.zeros((dim_x, dim_z))
+        self.x_prior = self.x_post = self.x
         self.F = self.Q = self._I = self.P_prior = self.P_post = None
 
     def predict(self, u=0):
@@ -93,7 +98,7 @@ class SubmapEKF:
     """EKF over submap world poses. Submap 0 is anchored at ``origin``.
 
     The filterpy filter is built with room for more submaps than there are
-    (the capacity doubles when full), so a new submap usually costs one block
+    (the capacity grows by half when full), so a new submap usually costs one block
     write instead of a new filter: filterpy allocates several n x n matrices
     per filter, which dominates at city scale. Unused state is zero with unit
     variance and no correlation, so no update ever touches it.
@@ -107,14 +112,11 @@ class SubmapEKF:
 
     @staticmethod
     def _filter(dim: int) -> _RelativePoseEKF:
-        kf = _RelativePoseEKF(dim_x=dim, dim_z=3)
-        kf.x = np.zeros((dim, 1))
-        kf.P = np.eye(dim)
-        return kf
+        return _RelativePoseEKF(dim_x=dim, dim_z=3)
 
     def _grow(self) -> None:
         old, n = self._kf, self._n
-        self._kf = self._filter(2 * old.x.shape[0])
+        self._kf = self._filter(3 * ((old.x.shape[0] // 3) * 3 // 2 + 1))
         self._kf.x[:n] = old.x[:n]
         self._kf.P[:n, :n] = old.P[:n, :n]
 
@@ -130,6 +132,11 @@ class SubmapEKF:
     @property
     def P(self) -> np.ndarray:
         return self._kf.P[:self._n, :self._n].copy()
+
+    @property
+    def covariance_nbytes(self) -> int:
+        """Memory held by the covariance, spare capacity included."""
+        return int(self._kf.P.nbytes)
 
     def pose(self, i: int) -> np.ndarray:
         return self._kf.x[3 * i:3 * i + 3, 0].copy()

@@ -83,6 +83,16 @@ class SubmapStore:
         self.spills = 0
         self.loads = 0
 
+    @property
+    def index_nbytes(self) -> int:
+        """Memory of what is kept for every submap (the packed observed masks)."""
+        return sum(m.packed.nbytes for m in self.meta)
+
+    @property
+    def resident_nbytes(self) -> int:
+        """Memory of the submaps held in memory now (bounded by the budget)."""
+        return self._bytes
+
     # --- the sequence protocol the outputs use -------------------------------
     def __len__(self) -> int:
         return len(self.meta)

@@ -26,7 +26,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d
 
 from . import _kernels
 from .correlative import lattice_pose, refine, score_surface, surface_covariance
@@ -53,18 +52,23 @@ class SearchResult:
 def max_pool_stack(values: np.ndarray, depth: int) -> np.ndarray:
     """Levels ``0..depth-1`` of sliding-window maxima, ``(depth, h + W - 1, w + W - 1)`` float32
     with ``W = 2^(depth-1)``: ``out[d, r, c] = max(values[r - 2^d + 1 : r + 1, c - 2^d + 1 : c + 1])``
-    (cells outside the grid count as 0; entries beyond ``h + 2^d - 1`` are unused)."""
+    (cells outside the grid count as 0; values are likelihoods, >= 0).
+
+    Doubling: a window of ``2^d`` is two windows of ``2^(d-1)`` side by side, so
+    ``A_d[r] = max(A_(d-1)[r], A_(d-1)[r - 2^(d-1)])`` per axis: two maxima per cell
+    and level instead of a filter whose width grows with the level.
+    """
     h, w = values.shape
     big = 1 << (depth - 1)
     out = np.zeros((depth, h + big - 1, w + big - 1), dtype=np.float32)
-    for d in range(depth):
-        width = 1 << d
-        padded = np.zeros((h + width - 1, w + width - 1), dtype=np.float32)
-        padded[:h, :w] = values
-        origin = (width - 1) // 2  # scipy window [i - width // 2 - origin, ...] = [i - width + 1, i]
-        for axis in (0, 1):
-            padded = maximum_filter1d(padded, width, axis=axis, mode="constant", cval=0.0, origin=origin)
-        out[d, :h + width - 1, :w + width - 1] = padded
+    out[0, :h, :w] = values
+    for d in range(1, depth):
+        half = 1 << (d - 1)
+        level = out[d]
+        level[:] = out[d - 1]
+        np.maximum(level[half:], out[d - 1][:-half], out=level[half:])
+        shifted = level.copy()
+        np.maximum(level[:, half:], shifted[:, :-half], out=level[:, half:])
     return out
 
 
