@@ -36,12 +36,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
 
 from .config import Config, dump_config, load_config
 from .errors import ConfigError
 from .io.atomic import atomic_write_text
-from .options import from_dict, to_dict
+from .options import from_dict, read_yaml, to_dict
 
 _TOP_KEYS = {"logs": True, "configs": False, "sweep": False, "loops": False, "retries": False}
 _LOG_KEYS = {"path": True, "relations": False, "ground_truth": False, "name": False}
@@ -177,12 +176,7 @@ def job_id(log: str, config: str, sweep) -> str:
 def load_manifest(path: str | Path) -> Manifest:
     """Parse and expand a manifest; every job's config is validated here, before anything runs."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such manifest") from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    data = read_yaml(path, "manifest")
     try:
         return _expand(path, _mapping(data, _TOP_KEYS, ""))
     except ConfigError as e:

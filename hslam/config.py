@@ -23,7 +23,7 @@ from .mapping.store import StoreConfig
 from .mapping.submaps import SubmapConfig
 from .matching.search import MatcherConfig
 from .odometry import OdometryConfig
-from .options import from_dict, opt, to_dict
+from .options import from_dict, opt, read_yaml, to_dict
 from .preprocess import PreprocessConfig
 
 
@@ -54,13 +54,7 @@ def load_config(path: str | Path | None = None) -> Config:
     """The config in ``path`` (YAML), or the defaults when ``path`` is None."""
     if path is None:
         return Config()
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    data = read_yaml(path, "config file")
     try:
         return from_dict(Config, data or {})
     except ConfigError as e:

@@ -114,3 +114,18 @@ def describe(cls, prefix: str = "") -> list[tuple[str, object, str]]:
         else:
             rows.append((path, default, f.metadata.get("doc", "")))
     return rows
+
+
+def read_yaml(path, what: str = "config file"):
+    """The YAML document in ``path``; ConfigError naming the file when it is missing or not YAML."""
+    from pathlib import Path
+
+    import yaml
+
+    path = Path(path)
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such {what}") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {e}") from None

@@ -17,7 +17,7 @@ from typing import Iterator
 import numpy as np
 
 from ..errors import ConfigError
-from ..options import from_dict, opt
+from ..options import from_dict, opt, read_yaml
 from .motion import MotionConfig, MovingObject, MovingObjectConfig, OdometryConfig, Path as Route, WheelOdometry
 from .raycast import SegmentGrid, cast
 from .world import WorldConfig, build_segments
@@ -85,7 +85,6 @@ def shipped_scenarios() -> list[str]:
 
 def load_scenario(name_or_path) -> ScenarioConfig:
     """A shipped scenario by name, or a scenario YAML file by path."""
-    import yaml
 
     path = SCENARIO_DIR / f"{name_or_path}.yaml"
     if not path.is_file():
@@ -93,11 +92,7 @@ def load_scenario(name_or_path) -> ScenarioConfig:
         if not path.is_file():
             raise ConfigError(f"scenario {name_or_path!r}: neither a shipped one ({', '.join(shipped_scenarios())}) "
                               "nor a YAML file")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({e})") from None
-    return from_dict(ScenarioConfig, data, where="")
+    return from_dict(ScenarioConfig, read_yaml(path, "scenario file"), where="")
 
 
 @dataclass(frozen=True, eq=False)
