@@ -85,7 +85,6 @@ def shipped_scenarios() -> list[str]:
 
 def load_scenario(name_or_path) -> ScenarioConfig:
     """A shipped scenario by name, or a scenario YAML file by path."""
-
     path = SCENARIO_DIR / f"{name_or_path}.yaml"
     if not path.is_file():
         path = Path(name_or_path)
