@@ -1,0 +1,75 @@
+#!/usr/bin/env python3
+"""Is a relations file rounded to a grid? Its lattice signature against raw odometry.
+
+    python tools/reference_resolution.py [--datasets DIR] [--cell 0.05] [--max-span 10]
+                                         [--estimate NAME=TRAJ.tum ...]
+
+For each Freiburg log with a relations file (default ``../shared/datasets/freiburg``)
+prints: relations compared, the share whose translation equals the odometry's
+exactly (< 0.1 mm), the share on the ``cell`` lattice lengths
+``cell * sqrt(a^2 + b^2)``, and, for a quantised reference, the error floor a
+perfect estimator would score (``hslam.eval.reference``: rounded random-walk
+model fitted to the share of exact zeros). ``--estimate mit-csail=T.tum``
+also splits that trajectory's relations error into the relations where the
+reference equals odometry and the ones where it jumps by a cell or more.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from odometry_trajectory import odometry_trajectory  # noqa: E402
+
+from hslam.eval.metrics import relations_error  # noqa: E402
+from hslam.eval.reference import lattice_report, odometry_residuals  # noqa: E402
+from hslam.io.relations import read_relations  # noqa: E402
+from hslam.io.trajectory import read_tum  # noqa: E402
+
+DEFAULT = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "freiburg"
+LOGS = {"intel": "intel.bag", "fr079": "fr079.bag", "mit-csail": "mit-csail.bag"}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--datasets", type=Path, default=DEFAULT, help="folder with the logs and .relations files")
+    p.add_argument("--cell", type=float, default=0.05, help="lattice cell to test (m)")
+    p.add_argument("--max-span", type=float, default=10.0, help="relations at most this many seconds apart")
+    p.add_argument("--estimate", action="append", default=[], metavar="NAME=TRAJ.tum",
+                   help="split this trajectory's error by whether the reference equals odometry")
+    args = p.parse_args(argv)
+    estimates = dict(e.split("=", 1) for e in args.estimate)
+    print(f"| dataset | relations | = odometry | on {args.cell:g} m lattice | quantised | fitted step std | floor |")
+    print("|---|---|---|---|---|---|---|")
+    for name, log in LOGS.items():
+        rel_path = args.datasets / f"{name}.relations"
+        if not rel_path.exists():
+            print(f"| {name} | missing {rel_path} |")
+            continue
+        relations = read_relations(rel_path)
+        odom, _ = odometry_trajectory(args.datasets / log)
+        residuals = odometry_residuals(odom, relations, max_span=args.max_span)
+        r = lattice_report(residuals, cell=args.cell)
+        sigma = "-" if r.step_sigma is None else f"{r.step_sigma:.4f} m"
+        floor = "-" if r.floor is None else f"{r.floor:.4f} m"
+        print(f"| {name} | {r.n} | {r.exact_zero:.3f} | {r.on_lattice:.3f} | {r.quantised} | {sigma} | {floor} |")
+        if name in estimates:
+            est = relations_error(read_tum(estimates[name]), relations, max_span=args.max_span)
+            agree = residuals < 1e-4
+            if agree.shape != est.trans_errors.shape:
+                print(f"  {name}: the estimate misses poses; split skipped")
+                continue
+            e = est.trans_errors
+            print(f"  {name} estimate: all {e.mean():.4f} m (n={e.size}); where the reference = odometry "
+                  f"{e[agree].mean():.4f} m (n={agree.sum()}); where it jumps {e[~agree].mean():.4f} m "
+                  f"(n={(~agree).sum()}, reference jump mean {residuals[~agree].mean():.4f} m)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
