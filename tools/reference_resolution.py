@@ -12,12 +12,20 @@ perfect estimator would score (``hslam.eval.reference``: rounded random-walk
 model fitted to the share of exact zeros). ``--estimate mit-csail=T.tum``
 also splits that trajectory's relations error into the relations where the
 reference equals odometry and the ones where it jumps by a cell or more.
+
+``--simulate`` shows the effect where the truth is known: it simulates the
+corridor scenario, runs ``hslam run --no-loops`` on it, builds a reference by
+rounding the true correction of the odometry to the ``cell`` lattice, and
+scores the truth, hslam and the odometry against both the truth and that
+rounded reference.
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +34,43 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from odometry_trajectory import odometry_trajectory  # noqa: E402
 
-from hslam.eval.metrics import relations_error  # noqa: E402
+from hslam import se2  # noqa: E402
+from hslam.eval.metrics import Relations, nearest_index, relations_error  # noqa: E402
 from hslam.eval.reference import lattice_report, odometry_residuals  # noqa: E402
 from hslam.io.relations import read_relations  # noqa: E402
 from hslam.io.trajectory import read_tum  # noqa: E402
 
 DEFAULT = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "freiburg"
 LOGS = {"intel": "intel.bag", "fr079": "fr079.bag", "mit-csail": "mit-csail.bag"}
+
+
+def simulate(cell: float, scans: int = 1500) -> None:
+    """Truth, hslam and odometry scored against the truth and against a lattice-rounded reference."""
+    with tempfile.TemporaryDirectory() as tmp:
+        sim, run = Path(tmp) / "sim", Path(tmp) / "run"
+        hslam = [sys.executable, "-m", "hslam"]
+        subprocess.run(hslam + ["sim", "corridor", "-o", str(sim), "--scans", str(scans), "--no-progress"],
+                       check=True, capture_output=True)
+        subprocess.run(hslam + ["run", str(sim / "log.clf.gz"), "-o", str(run), "--no-loops"],
+                       check=True, capture_output=True)
+        truth, est = read_tum(sim / "ground_truth.tum"), read_tum(run / "trajectory.tum")
+        odom, _ = odometry_trajectory(sim / "log.clf.gz")
+    i, _ = nearest_index(odom.stamps, truth.stamps, 1e-3)
+    rounded = truth.poses.copy()
+    rounded[:, :2] = odom.poses[i, :2] + np.round((truth.poses[:, :2] - odom.poses[i, :2]) / cell) * cell
+    k = np.arange(len(truth) - 1)
+
+    def relations(poses):
+        return Relations(truth.stamps[k], truth.stamps[k + 1], se2.between(poses[k], poses[k + 1]))
+
+    exact, coarse = relations(truth.poses), relations(rounded)
+    print(f"simulated corridor, {scans} scans, consecutive relations; reference = odometry + true correction "
+          f"rounded to {cell:g} m")
+    print("| trajectory | against the truth | against the rounded reference |")
+    print("|---|---|---|")
+    for name, traj in (("truth", truth), ("hslam --no-loops", est), ("odometry", odom)):
+        print(f"| {name} | {relations_error(traj, exact).trans_abs_mean:.4f} m "
+              f"| {relations_error(traj, coarse).trans_abs_mean:.4f} m |")
 
 
 def main(argv=None) -> int:
@@ -42,7 +80,10 @@ def main(argv=None) -> int:
     p.add_argument("--max-span", type=float, default=10.0, help="relations at most this many seconds apart")
     p.add_argument("--estimate", action="append", default=[], metavar="NAME=TRAJ.tum",
                    help="split this trajectory's error by whether the reference equals odometry")
+    p.add_argument("--simulate", action="store_true", help="also show the effect on a simulated log")
     args = p.parse_args(argv)
+    if args.simulate:
+        simulate(args.cell)
     estimates = dict(e.split("=", 1) for e in args.estimate)
     print(f"| dataset | relations | = odometry | on {args.cell:g} m lattice | quantised | fitted step std | floor |")
     print("|---|---|---|---|---|---|---|")
