@@ -8,7 +8,9 @@ time, scans per second and peak memory of the whole ``hslam run`` process.
 
 Each run is a fresh ``python -m hslam run`` subprocess, so its wall time
 includes start-up and writing every output, and its peak memory is its own
-(``ru_maxrss`` of the child).
+(``ru_maxrss`` of the child). ``ref floor`` is, for a relations file rounded
+to a 5 cm lattice (mit-csail's; ``tools/reference_resolution.py``), the local
+error a perfect estimator would score against it; ``-`` for a continuous one.
 """
 
 from __future__ import annotations
@@ -24,8 +26,12 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tools"))
+
+from odometry_trajectory import odometry_trajectory  # noqa: E402
 
 from hslam.eval.metrics import relations_error  # noqa: E402
+from hslam.eval.reference import lattice_report, odometry_residuals  # noqa: E402
 from hslam.io.relations import read_relations  # noqa: E402
 from hslam.io.trajectory import read_tum  # noqa: E402
 
@@ -48,6 +54,10 @@ def run_one(log: Path, out: Path, extra: list[str]) -> dict:
             "loops_accepted": report["loops_accepted"], "submaps": report["submaps"]}
 
 
+def floor_text(floor) -> str:
+    return "-" if floor is None else f"{floor:.4f} m"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", type=Path, default=REPO.parent / "shared" / "datasets" / "freiburg")
@@ -67,17 +77,19 @@ def main(argv=None) -> int:
         traj, relations = read_tum(args.out / name / "trajectory.tum"), read_relations(rel)
         full = relations_error(traj, relations).to_json()
         local = relations_error(traj, relations, max_span=10.0).to_json()
-        rows.append({"dataset": name, **r, "all": full, "span10": local})
+        odom, _ = odometry_trajectory(log)
+        floor = lattice_report(odometry_residuals(odom, relations, max_span=10.0)).floor
+        rows.append({"dataset": name, **r, "all": full, "span10": local, "reference_floor_span10": floor})
     mode = ("no loops" if args.no_loops else "loops") + (", lidar only" if args.lidar_only else "")
     print(f"hslam benchmark ({mode}); relations metric: mean abs error, n, missing")
     print(f"{'dataset':<10} {'all relations':>24} {'relations <= 10 s':>24} {'missing':>7} "
-          f"{'wall s':>7} {'scans/s':>8} {'peak MB':>8} {'loops':>6}")
+          f"{'wall s':>7} {'scans/s':>8} {'peak MB':>8} {'loops':>6} {'ref floor':>10}")
     for r in rows:
         a, s = r["all"], r["span10"]
         print(f"{r['dataset']:<10} {a['trans_abs_mean']:>9.4f} m {a['rot_abs_mean_deg']:>6.3f} deg n={a['n']:<4}"
               f" {s['trans_abs_mean']:>7.4f} m {s['rot_abs_mean_deg']:>6.3f} deg n={s['n']:<4}"
               f" {a['missing']:>5} {r['wall_s']:>8.1f} {r['scans_per_s']:>8.0f} {r['peak_rss_mb']:>8.0f}"
-              f" {r['loops_accepted']:>6}")
+              f" {r['loops_accepted']:>6} {floor_text(r['reference_floor_span10']):>10}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
     return 0
