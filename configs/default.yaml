@@ -55,6 +55,7 @@ local:  # local SLAM: search windows, match acceptance
   refresh_scans: 3  # rebuild the likelihood grid after this many insertions
   min_points: 20  # scans with fewer hit points are not matched (the prior is kept)
   min_score: 0.15  # matches scoring below this are rejected and the prior kept
+  velocity_candidate: auto  # also match around the last corrected motion (constant velocity) and keep the better score: on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); auto = always for kiss_icp (it loses track on 2D scans), never for wheel odometry
   skip_first_scans: 1  # scans inserted at the prior before matching starts in a new log
   still_trans: 0.002  # odometry steps shorter than this (m) and ...
   still_rot_deg: 0.05  # ... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing
@@ -65,11 +66,18 @@ submaps:  # submap extent and lifecycle
   margin: 12.0  # boundary policy: start a new submap when the robot is this close to the boundary (m)
   max_distance: 20.0  # distance policy: path length per submap (m)
   max_scans: 400  # scan_count policy: scans per submap
+  max_path: 15.0  # any policy: also start a new submap after this path length (m), bounding the drift a rigid submap carries; 0 = off
   seed_scans: 20  # recent scans re-inserted into a new submap so the matcher never faces an empty grid
   drift_trans_per_m: 0.01  # std of the relative pose between consecutive submaps, per metre travelled (m/m)
   drift_rot_deg_per_m: 0.2  # rotation std between consecutive submaps per metre travelled (deg/m)
   drift_rot_deg_per_rad: 0.5  # rotation std between consecutive submaps per radian turned (deg/rad)
   drift_floor: 0.01  # floor of the translation std between consecutive submaps (m)
+dynamic:  # moving-object layer (seed 001, Figure 3.25)
+  enabled: false  # keep a moving-object layer per submap; the matcher and map.png leave moving cells out (off by default: it made intel, fr079 and mit-csail worse)
+  free_below: -1.0  # a cell whose log-odds is below this is confidently free: a hit there moved in
+  occupied_above: 1.5  # a cell whose log-odds is above this is confidently occupied: a beam through it moved out
+  moving_max: 10.0  # upper clamp of a cell's moving evidence (events)
+  mark_min: 1.0  # moving evidence (events) from which a cell not confidently occupied is moving
 odometry:  # motion prior
   source: auto  # motion prior: auto = wheel odometry when the log has it, else kiss_icp
   trans_noise_per_m: 0.05  # std of translation error per metre travelled
@@ -77,6 +85,10 @@ odometry:  # motion prior
   rot_noise_per_m: 0.02  # std of rotation error (rad) per metre travelled
   min_trans_sigma: 0.02  # floor of the translation std per step (m)
   min_rot_sigma_deg: 1.0  # floor of the rotation std per step (deg)
+  estimate_time_offset: true  # wheel odometry: estimate its time offset to the laser from the first scans (sets reader.odom_time_offset)
+  calibration_scans: 300  # scans of local SLAM used to estimate the odometry time offset
+  max_time_offset: 0.3  # largest odometry time offset considered (s)
+  velocity_timing: auto  # constant_velocity: scale the last motion by the time since the last scan (stamps) or repeat it per scan (scans); auto = stamps while the recent scan intervals are regular, else scans (Intel's stamps jitter from 1 ms to 0.9 s while its scans come at a steady rate)
   kiss_voxel_size: 0.1  # kiss-icp voxel size (m)
   kiss_max_range: 30.0  # kiss-icp max range (m)
 loops:  # loop detection and the global EKF
@@ -98,11 +110,15 @@ loops:  # loop detection and the global EKF
   gate_probability: 0.999  # chi-square (3 dof) gate of the innovation
   sigma_xy: 0.03  # floor of the loop measurement std in x, y (m)
   sigma_deg: 0.5  # floor of the loop measurement std in heading (deg)
+  drift_weight: 1.0  # how much of both submaps' internal drift covariance is added to a loop's covariance
   pair_cooldown_scans: 50  # after an accepted loop between two submaps, wait this many scans to add another
   origin_sigma: 0.001  # prior std of the first submap's pose (m, and rad)
   angular_step_deg: 0.5  # heading step of the loop search (deg); the best is refined off-lattice
   cloud_subsample: 0.1  # voxel size thinning the query cloud (m)
   max_cached: 16  # branch-and-bound grids kept in memory (least recently used dropped)
+store:  # finished submaps: memory budget and spilling
+  budget_mb: 512.0  # finished submaps kept in memory up to this size (MB); the rest are spilled to disk
+  spill_dir: null  # where spilled submaps go; null = a temporary folder (the checkpoint folder when checkpointing)
 output:  # what hslam run writes
   mosaic_resolution: null  # cell size of the mosaic (m); null = the submaps' cell size
   write_submaps: true  # write every submap (log-odds crop and world pose) to DIR/submaps/

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import logging
+from typing import Literal
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +41,10 @@ class LocalConfig:
     refresh_scans: int = opt(3, "rebuild the likelihood grid after this many insertions")
     min_points: int = opt(20, "scans with fewer hit points are not matched (the prior is kept)")
     min_score: float = opt(0.15, "matches scoring below this are rejected and the prior kept")
+    velocity_candidate: Literal["auto", "never", "on_failure", "always"] = opt(
+        "auto", "also match around the last corrected motion (constant velocity) and keep the better score: "
+        "on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); "
+        "auto = always for kiss_icp (it loses track on 2D scans), never for wheel odometry")
     skip_first_scans: int = opt(1, "scans inserted at the prior before matching starts in a new log")
     still_trans: float = opt(0.002, "odometry steps shorter than this (m) and ...")
     still_rot_deg: float = opt(0.05, "... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing")
@@ -86,6 +91,17 @@ class LocalSLAM:
         self.n_scans = 0
         self.n_unmatched = 0
         self.n_still = 0
+        self.n_velocity = 0  # scans whose accepted match came from the constant-velocity candidate
+        self._velocity: np.ndarray | None = None  # the last accepted step, None after a rejected match
+        self._velocity_mode = self._resolve_velocity_mode()
+
+    def _resolve_velocity_mode(self) -> str:
+        mode, source = self.cfg.velocity_candidate, getattr(self.odometry, "name", "")
+        if source == "constant_velocity":
+            return "never"  # the odometry prior already is the candidate
+        if mode == "auto":
+            return "always" if source == "kiss_icp" else "never"
+        return mode
 
     # --- the likelihood grid the matcher scores against -----------------
     def _likelihood(self) -> LikelihoodGrid:
@@ -127,12 +143,22 @@ class LocalSLAM:
         pose, score, matched = prior, 0.0, False
         if self.n_scans >= self.cfg.skip_first_scans and mpts.shape[0] >= self.cfg.min_points:
             res = match(self._likelihood(), mpts, prior, self.matcher_cfg, window=self._window(cov))
+            mode = self._velocity_mode
+            if self._velocity is not None and (mode == "always" or (mode == "on_failure" and res.score < self.cfg.min_score)):
+                cv_prior = se2.compose(self.pose, self._velocity)
+                cv_cov = cov + np.diag([0.05**2, 0.05**2, np.radians(5.0) ** 2])
+                cv = match(self._likelihood(), mpts, cv_prior, self.matcher_cfg, window=self._window(cv_cov))
+                if cv.score > res.score:
+                    res = cv
+                    self.n_velocity += res.score >= self.cfg.min_score
             if res.score >= self.cfg.min_score:
                 pose, score, matched = res.pose, float(res.score), True
         if not matched:
             self.n_unmatched += 1
         step = se2.between(self.pose, pose)
-        self._motion = step
+        # after a rejected match the step is the odometry's guess, not a motion to extrapolate
+        self._motion = step if matched else None
+        self._velocity = step if matched else None
         self.submap.record(scan.index, step)
         self.pose = pose
         self._insert(pose, pts)
@@ -153,6 +179,7 @@ class LocalSLAM:
     def _keep(self, scan: Scan) -> tuple[ScanRecord, None]:
         """A standing robot: its pose stays, the map is not fed the same view again."""
         self._motion = np.zeros(3)
+        self._velocity = np.zeros(3)
         self.submap.record(scan.index, self._motion)
         self.n_scans += 1
         self.n_still += 1

@@ -13,6 +13,8 @@ noise model. Sources:
 
 from __future__ import annotations
 
+import collections
+
 from dataclasses import dataclass
 from typing import Literal
 
@@ -37,6 +39,10 @@ class OdometryConfig:
         True, "wheel odometry: estimate its time offset to the laser from the first scans (sets reader.odom_time_offset)")
     calibration_scans: int = opt(300, "scans of local SLAM used to estimate the odometry time offset")
     max_time_offset: float = opt(0.3, "largest odometry time offset considered (s)")
+    velocity_timing: Literal["auto", "stamps", "scans"] = opt(
+        "auto", "constant_velocity: scale the last motion by the time since the last scan (stamps) or repeat it per "
+        "scan (scans); auto = stamps while the recent scan intervals are regular, else scans (Intel's stamps jitter "
+        "from 1 ms to 0.9 s while its scans come at a steady rate)")
     kiss_voxel_size: float = opt(0.1, "kiss-icp voxel size (m)")
     kiss_max_range: float = opt(30.0, "kiss-icp max range (m)")
 
@@ -72,23 +78,33 @@ class WheelOdometry:
 
 
 class ConstantVelocity:
-    """The last corrected motion, scaled by the time since the last scan."""
+    """The last corrected motion, repeated for the next scan (scaled by the time gap when the stamps are regular)."""
 
     name = "constant_velocity"
+    REGULAR = 0.2  # stamps are regular when 90 % of the recent intervals are within this fraction of their median
 
     def __init__(self, cfg: OdometryConfig):
         self.cfg = cfg
         self._stamp: float | None = None
-        self._dt = 0.0
+        self._intervals: collections.deque = collections.deque(maxlen=21)
+
+    def _scale(self, dt: float) -> float:
+        """How many of the last steps fit in the gap ``dt`` (1 when the stamps don't tell)."""
+        if self.cfg.velocity_timing == "scans" or len(self._intervals) < 5:
+            return 1.0
+        iv = np.asarray(self._intervals)
+        period = float(np.median(iv))
+        regular = period > 0 and np.mean(np.abs(iv - period) <= self.REGULAR * period) >= 0.9
+        if period <= 0 or (self.cfg.velocity_timing == "auto" and not regular):
+            return 1.0
+        return min(dt / period, 3.0)
 
     def step(self, scan: Scan, last_motion: np.ndarray | None = None):
         prev, self._stamp = self._stamp, scan.stamp
         dt = 0.0 if prev is None else max(scan.stamp - prev, 0.0)
-        if last_motion is None or self._dt <= 0.0:
-            delta = np.zeros(3)
-        else:
-            delta = np.asarray(last_motion) * min(dt / self._dt, 3.0)
-        self._dt = dt
+        delta = np.zeros(3) if last_motion is None else np.asarray(last_motion, dtype=float) * self._scale(dt)
+        if prev is not None:
+            self._intervals.append(dt)
         cov = motion_covariance(delta, self.cfg) + np.diag([0.05**2, 0.05**2, np.radians(5.0) ** 2])
         return delta, cov
 

@@ -193,3 +193,11 @@ def test_unknown_nested_key_names_its_path(tmp_path):
     p.write_text("grid:\n  resolution: 0.05\nsubmap:\n  width: 30\n")
     with pytest.raises(ConfigError, match=r"unknown config key submap\b"):
         load_config(p)
+
+
+def test_default_config_documents_every_key():
+    """configs/default.yaml is the documented default: every key, every value the code's own."""
+    from hslam.config import documented_yaml
+
+    shipped = yaml.safe_load((REPO / "configs" / "default.yaml").read_text())
+    assert shipped == yaml.safe_load(documented_yaml())

@@ -1,0 +1,91 @@
+"""Motion priors without wheel odometry: the constant-velocity model's timing, the
+velocity candidate of local SLAM, and lidar-only runs on real and simulated logs."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hslam.config import Config
+from hslam.eval.metrics import relations_error
+from hslam.io import open_log
+from hslam.io.relations import read_relations
+from hslam.local_slam import LocalConfig, LocalSLAM
+from hslam.mapping.grid import GridConfig
+from hslam.mapping.submaps import SubmapConfig
+from hslam.matching.search import MatcherConfig
+from hslam.odometry import ConstantVelocity, OdometryConfig, make_odometry
+from hslam.pipeline import Pipeline
+from hslam.preprocess import PreprocessConfig
+from hslam.types import Scan, Trajectory
+
+STEP = np.array([0.1, 0.0, np.radians(3.0)])
+
+
+def _scan(i: int, stamp: float) -> Scan:
+    return Scan(i, stamp, np.full(4, 5.0), np.linspace(-1, 1, 4), 30.0)
+
+
+def _deltas(stamps, timing="auto"):
+    cv = ConstantVelocity(OdometryConfig(velocity_timing=timing))
+    return [cv.step(_scan(i, t), None if i == 0 else STEP)[0] for i, t in enumerate(stamps)]
+
+
+def test_first_scan_and_unknown_motion_predict_standstill():
+    cv = ConstantVelocity(OdometryConfig())
+    delta, cov = cv.step(_scan(0, 0.0), STEP)
+    np.testing.assert_array_equal(delta, STEP)  # a motion is given: it is repeated
+    delta, cov = cv.step(_scan(1, 0.2), None)   # after a rejected match there is none
+    np.testing.assert_array_equal(delta, np.zeros(3))
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_regular_stamps_scale_by_the_gap():
+    stamps = list(np.arange(10) * 0.2) + [1.8 + 0.4]  # the last scan comes after a dropped one
+    deltas = _deltas(stamps)
+    np.testing.assert_allclose(deltas[5], STEP, atol=1e-9)
+    np.testing.assert_allclose(deltas[-1], 2 * STEP, atol=1e-9)
+
+
+def test_jittering_stamps_repeat_the_step_per_scan():
+    # Intel's stamps: 1 ms and 0.3-0.6 s apart while the scans come at a steady rate
+    rng = np.random.default_rng(0)
+    gaps = np.where(np.arange(30) % 2 == 0, 0.001, rng.uniform(0.3, 0.6, 30))
+    stamps = np.concatenate([[0.0], np.cumsum(gaps)])
+    for delta in _deltas(stamps)[1:]:
+        np.testing.assert_array_equal(delta, STEP)
+    scaled = _deltas(stamps, timing="stamps")  # told to trust the stamps, it scales
+    assert not all(np.allclose(d, STEP) for d in scaled[6:])
+
+
+@pytest.mark.parametrize("source, mode", [("kiss_icp", "always"), ("wheel", "never"),
+                                          ("constant_velocity", "never")])
+def test_velocity_candidate_auto(source, mode):
+    odometry = make_odometry(OdometryConfig(source=source), has_odometry=True)
+    local = LocalSLAM(LocalConfig(), SubmapConfig(), GridConfig(), MatcherConfig(), PreprocessConfig(), odometry)
+    assert local._velocity_mode == mode
+    forced = LocalSLAM(LocalConfig(velocity_candidate="on_failure"), SubmapConfig(), GridConfig(),
+                       MatcherConfig(), PreprocessConfig(), odometry)
+    assert forced._velocity_mode == ("never" if source == "constant_velocity" else "on_failure")
+
+
+@pytest.mark.realdata
+def test_lidar_only_mit_csail(datasets):
+    """kiss-icp odometry with the velocity candidate, wheel odometry ignored, loops off.
+
+    Measured: <= 10 s 0.0267 m / 0.316 deg, all relations 0.207 m (wheel odometry with
+    the default config: 0.0285 m / 0.529 deg, 0.216 m); kiss-icp's prior alone loses track."""
+    cfg = Config()
+    cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source="kiss_icp"))
+    folder = datasets / "freiburg"
+    result = Pipeline(cfg, loops=False).run(open_log(folder / "mit-csail.bag", cfg.reader))
+    relations = read_relations(folder / "mit-csail.relations")
+    traj = Trajectory(result.stamps, result.world_poses())
+    local = relations_error(traj, relations, max_span=10.0)
+    every = relations_error(traj, relations)
+    assert local.missing == 0 and every.missing == 0
+    assert local.trans_abs_mean <= 0.032 and local.rot_abs_mean_deg <= 0.6, local.to_json()
+    assert every.trans_abs_mean <= 0.40, every.to_json()
+    assert result.counts["velocity_matches"] > 0
