@@ -55,7 +55,7 @@ local:  # local SLAM: search windows, match acceptance
   refresh_scans: 3  # rebuild the likelihood grid after this many insertions
   min_points: 20  # scans with fewer hit points are not matched (the prior is kept)
   min_score: 0.15  # matches scoring below this are rejected and the prior kept
-  velocity_candidate: auto  # also match around the last corrected motion (constant velocity) and keep the better score: on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); auto = always for kiss_icp (it loses track on 2D scans), never for wheel odometry
+  velocity_candidate: auto  # also match around the last corrected motion (constant velocity) and keep the better score: on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); auto = the odometry source's own choice (always for kiss_icp: it loses track on 2D scans; never for wheel)
   skip_first_scans: 1  # scans inserted at the prior before matching starts in a new log
   still_trans: 0.002  # odometry steps shorter than this (m) and ...
   still_rot_deg: 0.05  # ... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import collections
 import logging
-from typing import Literal
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -23,6 +23,7 @@ from .mapping.submaps import Submap, SubmapConfig
 from .matching.correlative import match
 from .matching.likelihood import LikelihoodGrid
 from .matching.search import MatcherConfig, window_from_covariance
+from .odometry import ConstantVelocity, velocity_covariance
 from .options import opt
 from .preprocess import PreprocessConfig, scan_points, subsample
 from .types import Scan
@@ -44,7 +45,7 @@ class LocalConfig:
     velocity_candidate: Literal["auto", "never", "on_failure", "always"] = opt(
         "auto", "also match around the last corrected motion (constant velocity) and keep the better score: "
         "on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); "
-        "auto = always for kiss_icp (it loses track on 2D scans), never for wheel odometry")
+        "auto = the odometry source's own choice (always for kiss_icp: it loses track on 2D scans; never for wheel)")
     skip_first_scans: int = opt(1, "scans inserted at the prior before matching starts in a new log")
     still_trans: float = opt(0.002, "odometry steps shorter than this (m) and ...")
     still_rot_deg: float = opt(0.05, "... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing")
@@ -83,7 +84,7 @@ class LocalSLAM:
         self.matcher_cfg, self.prep_cfg, self.odometry = matcher_cfg, prep_cfg, odometry
         self.submap = Submap(0, submap_cfg, grid_cfg)
         self.pose = np.zeros(3)              # T_submap_laser of the last scan
-        self._motion: np.ndarray | None = None
+        self._motion: np.ndarray | None = None  # the last accepted step; None after a rejected match
         self._recent = collections.deque(maxlen=max(submap_cfg.seed_scans, 1))
         self._lik: LikelihoodGrid | None = None
         self._since_refresh = 0
@@ -92,16 +93,13 @@ class LocalSLAM:
         self.n_unmatched = 0
         self.n_still = 0
         self.n_velocity = 0  # scans whose accepted match came from the constant-velocity candidate
-        self._velocity: np.ndarray | None = None  # the last accepted step, None after a rejected match
         self._velocity_mode = self._resolve_velocity_mode()
 
     def _resolve_velocity_mode(self) -> str:
-        mode, source = self.cfg.velocity_candidate, getattr(self.odometry, "name", "")
-        if source == "constant_velocity":
-            return "never"  # the odometry prior already is the candidate
-        if mode == "auto":
-            return "always" if source == "kiss_icp" else "never"
-        return mode
+        if isinstance(self.odometry, ConstantVelocity):
+            return "never"  # its prior already is the candidate
+        mode = self.cfg.velocity_candidate
+        return getattr(self.odometry, "velocity_candidate", "never") if mode == "auto" else mode
 
     # --- the likelihood grid the matcher scores against -----------------
     def _likelihood(self) -> LikelihoodGrid:
@@ -144,9 +142,9 @@ class LocalSLAM:
         if self.n_scans >= self.cfg.skip_first_scans and mpts.shape[0] >= self.cfg.min_points:
             res = match(self._likelihood(), mpts, prior, self.matcher_cfg, window=self._window(cov))
             mode = self._velocity_mode
-            if self._velocity is not None and (mode == "always" or (mode == "on_failure" and res.score < self.cfg.min_score)):
-                cv_prior = se2.compose(self.pose, self._velocity)
-                cv_cov = cov + np.diag([0.05**2, 0.05**2, np.radians(5.0) ** 2])
+            if self._motion is not None and (mode == "always" or (mode == "on_failure" and res.score < self.cfg.min_score)):
+                cv_prior = se2.compose(self.pose, self._motion)
+                cv_cov = velocity_covariance(self._motion, self.odometry.cfg)
                 cv = match(self._likelihood(), mpts, cv_prior, self.matcher_cfg, window=self._window(cv_cov))
                 if cv.score > res.score:
                     res = cv
@@ -158,7 +156,6 @@ class LocalSLAM:
         step = se2.between(self.pose, pose)
         # after a rejected match the step is the odometry's guess, not a motion to extrapolate
         self._motion = step if matched else None
-        self._velocity = step if matched else None
         self.submap.record(scan.index, step)
         self.pose = pose
         self._insert(pose, pts)
@@ -179,7 +176,6 @@ class LocalSLAM:
     def _keep(self, scan: Scan) -> tuple[ScanRecord, None]:
         """A standing robot: its pose stays, the map is not fed the same view again."""
         self._motion = np.zeros(3)
-        self._velocity = np.zeros(3)
         self.submap.record(scan.index, self._motion)
         self.n_scans += 1
         self.n_still += 1

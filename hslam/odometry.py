@@ -14,7 +14,6 @@ noise model. Sources:
 from __future__ import annotations
 
 import collections
-
 from dataclasses import dataclass
 from typing import Literal
 
@@ -56,11 +55,21 @@ def motion_covariance(delta: np.ndarray, cfg: OdometryConfig) -> np.ndarray:
     return np.diag([st * st, st * st, sr * sr])
 
 
+# what repeating the last motion adds to a step's uncertainty: the robot may speed up, slow down or turn
+_GUESS_COV = np.diag([0.05**2, 0.05**2, np.radians(5.0) ** 2])
+
+
+def velocity_covariance(delta: np.ndarray, cfg: OdometryConfig) -> np.ndarray:
+    """Covariance of a step guessed by repeating the last corrected motion ``delta``."""
+    return motion_covariance(delta, cfg) + _GUESS_COV
+
+
 class WheelOdometry:
     """Laser motion from the log's odometry: ``T_odom_laser = odom (+) T_base_laser``."""
 
     name = "wheel"
     measures_standstill = True  # zero odometry means the robot stood still
+    velocity_candidate = "never"  # local.velocity_candidate: auto (measured: helps fr079, hurts intel)
 
     def __init__(self, cfg: OdometryConfig):
         self.cfg = cfg
@@ -94,8 +103,10 @@ class ConstantVelocity:
             return 1.0
         iv = np.asarray(self._intervals)
         period = float(np.median(iv))
-        regular = period > 0 and np.mean(np.abs(iv - period) <= self.REGULAR * period) >= 0.9
-        if period <= 0 or (self.cfg.velocity_timing == "auto" and not regular):
+        if period <= 0:
+            return 1.0
+        regular = np.mean(np.abs(iv - period) <= self.REGULAR * period) >= 0.9
+        if self.cfg.velocity_timing == "auto" and not regular:
             return 1.0
         return min(dt / period, 3.0)
 
@@ -105,8 +116,7 @@ class ConstantVelocity:
         delta = np.zeros(3) if last_motion is None else np.asarray(last_motion, dtype=float) * self._scale(dt)
         if prev is not None:
             self._intervals.append(dt)
-        cov = motion_covariance(delta, self.cfg) + np.diag([0.05**2, 0.05**2, np.radians(5.0) ** 2])
-        return delta, cov
+        return delta, velocity_covariance(delta, self.cfg)
 
 
 class KissIcpOdometry:
@@ -114,6 +124,7 @@ class KissIcpOdometry:
 
     name = "kiss_icp"
     checkpointable = False  # kiss-icp's voxel map lives in C++ and does not pickle
+    velocity_candidate = "always"  # local.velocity_candidate: auto (kiss-icp loses track on 2D scans)
 
     def __init__(self, cfg: OdometryConfig):
         from kiss_icp.config import KISSConfig

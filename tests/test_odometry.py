@@ -1,5 +1,5 @@
 """Motion priors without wheel odometry: the constant-velocity model's timing, the
-velocity candidate of local SLAM, and lidar-only runs on real and simulated logs."""
+velocity candidate of local SLAM, and a lidar-only run on a real log."""
 
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def test_lidar_only_mit_csail(datasets):
     """kiss-icp odometry with the velocity candidate, wheel odometry ignored, loops off.
 
     Measured: <= 10 s 0.0267 m / 0.316 deg, all relations 0.207 m (wheel odometry with
-    the default config: 0.0285 m / 0.529 deg, 0.216 m); kiss-icp's prior alone loses track."""
+    the default config: 0.0285 m / 0.529 deg, 0.162 m); kiss-icp's prior alone loses track."""
     cfg = Config()
     cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source="kiss_icp"))
     folder = datasets / "freiburg"
