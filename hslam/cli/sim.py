@@ -1,28 +1,78 @@
-"""``hslam sim``: simulate a scenario into a log with ground truth."""
+"""``hslam sim``: simulate a scenario into a log with ground truth, or (``hslam sim perturb LOG``)
+put synthetic wheel-odometry drift on a log with given poses (``hslam.sim.perturb``)."""
 
 from __future__ import annotations
 
 import argparse
 
+# Flags only ``perturb`` takes -> DriftModel field (the defaults are the model's).
+_DRIFT_FLAGS = {"trans": "x, y noise std per metre", "xy_per_rad": "x, y noise std (m) per radian turned",
+                "rot": "heading noise std per radian turned",
+                "walk_deg": "heading random walk, deg std per metre", "bias_deg": "heading bias, deg per metre",
+                "scale": "translation scale error"}
+# Flags only scenarios take, and their defaults.
+_SCENARIO_FLAGS = {"format": None, "moving_objects": False, "scans": None}
+
 
 def register(subparsers) -> None:
+    from ..sim.perturb import DriftModel
+
     p = subparsers.add_parser(
-        "sim", help="simulate a 2D laser run with ground truth",
+        "sim", help="simulate a 2D laser run with ground truth, or perturb a corrected log's odometry",
         description="Simulate a scenario (a shipped name or a YAML file) into a CARMEN log and/or ROS1 bag, "
-                    "with ground truth (ground_truth.tum, moving_objects.csv, world_segments.csv).")
-    p.add_argument("scenario", help="shipped scenario name (office, corridor, city) or a scenario YAML file")
+                    "with ground truth (ground_truth.tum, moving_objects.csv, world_segments.csv). "
+                    "'hslam sim perturb LOG -o DIR --seed N': real laser, synthetic odometry: DIR/log.clf.gz "
+                    "keeps LOG's laser and carries seeded wheel-odometry drift in its pose and odometry fields, "
+                    "DIR/ground_truth.tum is LOG's given (corrected) poses.")
+    p.add_argument("scenario", help="shipped scenario name (office, corridor, city), a scenario YAML file, or perturb")
+    p.add_argument("log", nargs="?", metavar="LOG", help="perturb: CARMEN log with given (corrected) poses")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory")
-    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
-    p.add_argument("--format", choices=["carmen", "bag", "both"], default="both", help="log format(s) to write")
-    p.add_argument("--moving-objects", action="store_true", help="switch the scenario's moving objects on")
-    p.add_argument("--scans", type=int, default=None, metavar="N", help="number of scans (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's; perturb: 0)")
     p.add_argument("--carmen-name", default="log.clf.gz", metavar="NAME",
                    help="CARMEN file name in DIR; gzip if it ends in .gz (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g = p.add_argument_group("scenarios")
+    g.add_argument("--format", choices=["carmen", "bag", "both"], default=None, help="log format(s) to write (default: both)")
+    g.add_argument("--moving-objects", action="store_true", help="switch the scenario's moving objects on")
+    g.add_argument("--scans", type=int, default=None, metavar="N", help="number of scans (default: the scenario's)")
+    d = p.add_argument_group("perturb (drift per step of d metres, dth radians)")
+    for name, what in _DRIFT_FLAGS.items():
+        d.add_argument(f"--{name.replace('_', '-')}", type=float, default=None, metavar="X",
+                       help=f"{what} (default: {getattr(DriftModel, name)})")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..errors import ConfigError
+
+    perturb = args.scenario == "perturb"
+    if perturb and args.log is None:
+        raise ConfigError("hslam sim perturb: give the LOG with given poses")
+    if not perturb and args.log is not None:
+        raise ConfigError(f"hslam sim {args.scenario}: unexpected {args.log} (LOG is for 'hslam sim perturb')")
+    wrong = [k for k, v in _SCENARIO_FLAGS.items() if perturb and getattr(args, k) != v] + \
+            [k for k in _DRIFT_FLAGS if not perturb and getattr(args, k) is not None]
+    if wrong:
+        flags = ", ".join("--" + k.replace("_", "-") for k in wrong)
+        raise ConfigError(f"hslam sim {args.scenario}: {flags} {'is' if len(wrong) == 1 else 'are'} not for this mode")
+    return _perturb(args) if perturb else _simulate(args)
+
+
+def _perturb(args: argparse.Namespace) -> int:
+    from ..sim.perturb import RESTAMP_BASE, DriftModel, perturb_log
+
+    model = DriftModel(**{k: getattr(args, k) for k in _DRIFT_FLAGS if getattr(args, k) is not None})
+    seed = 0 if args.seed is None else args.seed
+    res = perturb_log(args.log, args.output, seed, model, carmen_name=args.carmen_name)
+    if res.restamped:
+        print(f"{args.log}: stamps do not increase: re-stamped as {RESTAMP_BASE:.0f} + i s")
+    print(f"perturb: {res.scans} scans, seed {seed}")
+    for path in (res.log, res.ground_truth):
+        print(f"  {path}  ({path.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
+def _simulate(args: argparse.Namespace) -> int:
     import dataclasses
     import time
     from pathlib import Path
@@ -39,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--scans {args.scans}: must be at least 1")
     scenario = load_scenario(args.scenario)
     sim = Simulator(scenario, seed=args.seed, moving_objects=True if args.moving_objects else None, scans=args.scans)
-    formats = ["carmen", "bag"] if args.format == "both" else [args.format]
+    formats = ["carmen", "bag"] if args.format in (None, "both") else [args.format]
     out = Path(args.output)
     header = f"hslam sim scenario={scenario.name} seed={sim.seed} scans={sim.scans} moving_objects={bool(sim.objects)}"
     start = time.perf_counter()
