@@ -59,16 +59,21 @@ def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth:
     return _run(job, cfg, out, progress, resume=False)
 
 
-def resume_job(out: Path, progress=None) -> dict:
-    """Continue the checkpointed run in ``out`` from its last checkpoint."""
-    out = Path(out)
-    path = out / CHECKPOINT_DIR / "job.json"
+def checkpointed_job(out: Path) -> dict:
+    """The job (log, config, options) of the checkpointed run in ``out``."""
+    path = Path(out) / CHECKPOINT_DIR / "job.json"
     try:
-        job = json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise HslamError(f"{out}: no checkpoint here (run with --checkpoint-every N first)") from None
     except json.JSONDecodeError as e:
         raise HslamError(f"{path}: unreadable ({e})") from None
+
+
+def resume_job(out: Path, progress=None) -> dict:
+    """Continue the checkpointed run in ``out`` from its last checkpoint."""
+    out = Path(out)
+    job = checkpointed_job(out)
     return _run(job, from_dict(Config, job["config"]), out, progress, resume=True)
 
 

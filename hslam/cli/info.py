@@ -14,17 +14,31 @@ def register(subparsers) -> None:
                    help="log format (default: guess from the content)")
     p.add_argument("--strict", action="store_true", help="fail at the first bad record instead of skipping it")
     p.add_argument("--scan-topic", default=None, help="bags: the LaserScan topic (default: the only one)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from ..io import ReaderConfig, open_log
+    from .progress import LogProgress, wanted
 
     config = ReaderConfig(format=args.format, on_error="strict" if args.strict else "skip",
                           scan_topic=args.scan_topic)
-    info = open_log(args.log, config).info().to_json()
+    reader = open_log(args.log, config)
+    with LogProgress(reader.path, config, enabled=wanted(args.quiet)) as bar:
+        if bar.callback is not None:  # LogReader.info() iterates scans(): count them as they pass
+            reader.scans = _counted(reader.scans, bar.callback)
+        info = reader.info().to_json()
     print(json.dumps(info, indent=2) if args.json else _table(info))
     return 0
+
+
+def _counted(scans, progress):
+    def counted():
+        for s in scans():
+            progress(1)
+            yield s
+    return counted
 
 
 def _table(info: dict) -> str:

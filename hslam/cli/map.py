@@ -13,6 +13,7 @@ def register(subparsers) -> None:
     p.add_argument("--resolution", type=float, default=None, help="cell size in metres (default 0.05)")
     p.add_argument("--format", default="auto", choices=["auto", "carmen", "rosbag"], help="log format")
     p.add_argument("--free-cap", type=float, default=None, help="free space marked along no-return beams, m")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
@@ -27,15 +28,18 @@ def run(args: argparse.Namespace) -> int:
     from ..mapping.render import render_png
     from ..options import from_dict
     from ..preprocess import PreprocessConfig
+    from .progress import LogProgress, wanted
 
     grid_cfg = from_dict(GridConfig, {} if args.resolution is None else {"resolution": args.resolution}, "grid")
     prep_cfg = from_dict(PreprocessConfig, {} if args.free_cap is None else {"free_cap": args.free_cap}, "preprocess")
-    reader = open_log(args.log, ReaderConfig(format=args.format))
+    reader_cfg = ReaderConfig(format=args.format)
+    reader = open_log(args.log, reader_cfg)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    counted = _Counter(reader.scans())
-    grid = build_map(counted, grid_cfg, prep_cfg)
+    with LogProgress(reader.path, reader_cfg, enabled=wanted(args.quiet)) as bar:
+        counted = _Counter(reader.scans(), bar.callback)
+        grid = build_map(counted, grid_cfg, prep_cfg)
     write_map_server(grid, out)
     render_png(grid, out / "map.png")
     ny, nx = grid.shape
@@ -46,12 +50,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 class _Counter:
-    """Pass scans through, counting them."""
+    """Pass scans through, counting them (and telling ``progress``, when given, of each)."""
 
-    def __init__(self, it):
-        self.it, self.n = it, 0
+    def __init__(self, it, progress=None):
+        self.it, self.n, self.progress = it, 0, progress
 
     def __iter__(self):
         for s in self.it:
             self.n += 1
+            if self.progress is not None:
+                self.progress(1)
             yield s

@@ -43,29 +43,30 @@ def _configure(args):
 
 
 def main(args: argparse.Namespace) -> int:
-    import sys
-
+    from ..config import Config
     from ..errors import HslamError
-    from ..job import resume_job, run_job
+    from ..job import checkpointed_job, resume_job, run_job
+    from ..options import from_dict
+    from .progress import LogProgress, wanted
 
     if (args.log is None) == (args.resume is None):
         raise HslamError("give either LOG or --resume DIR")
-    cfg = _configure(args) if args.resume is None else None
+    if args.resume is None:
+        cfg = _configure(args)
+        log = args.log
+        if not log.exists():
+            raise FileNotFoundError(2, "No such file or directory", str(log))
+    else:
+        job = checkpointed_job(args.resume)
+        cfg, log = from_dict(Config, job["config"]), Path(job["log"])
     out = args.resume or args.output or Path("out") / args.log.name.split(".")[0]
-    bar = None
-    if not args.quiet and sys.stderr.isatty() and (cfg is None or cfg.output.progress):
-        from tqdm import tqdm
-        bar = tqdm(unit="scan", desc=str(args.log or args.resume), file=sys.stderr)
-    try:
+    with LogProgress(log, cfg.reader, desc=log.name, enabled=wanted(args.quiet, cfg.output.progress)) as bar:
         if args.resume is not None:
-            report = resume_job(args.resume, progress=bar.update if bar else None)
+            report = resume_job(args.resume, progress=bar.callback)
         else:
             report = run_job(args.log, cfg, out, loops=not args.no_loops, ground_truth=args.ground_truth,
-                             relations=args.relations, progress=bar.update if bar else None,
+                             relations=args.relations, progress=bar.callback,
                              checkpoint_every=args.checkpoint_every)
-    finally:
-        if bar is not None:
-            bar.close()
     _print_table(report, out)
     return 0
 
