@@ -187,3 +187,8 @@ def test_help_and_bad_arguments():
 def test_info_real_bag(datasets):
     r = check(run_tty("info", str(datasets / "freiburg" / "mit-csail.bag")))
     assert "1988/1988" in r.output
+
+
+def test_demo(tmp_path):
+    r = check(run_tty("demo", "-o", str(tmp_path / "demo"), "--scans", "200"))
+    assert "SLAM, loops closed" in r.output and (tmp_path / "demo" / "loop_closing.png").is_file()

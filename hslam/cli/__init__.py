@@ -17,6 +17,7 @@ from ..errors import HslamError
 # Subcommand name -> module (written out, in the order ``--help`` lists them).
 SUBCOMMANDS = {
     "run": "hslam.cli.run",
+    "demo": "hslam.cli.demo",
     "map": "hslam.cli.map",
     "info": "hslam.cli.info",
     "eval": "hslam.cli.eval",
