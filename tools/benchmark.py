@@ -5,6 +5,16 @@ time, scans per second and peak memory of the whole ``hslam run`` process.
 
     python tools/benchmark.py [--datasets DIR] [--out DIR] [--no-loops] [--lidar-only]
                               [--config FILE] [--only intel fr079 ...] [--json FILE]
+    python tools/benchmark.py --suite [--jobs 2] [--config FILE] [--city-config FILE] [--json FILE]
+                              [--only NAME ...] [--hslam-pythonpath DIR] [--out DIR] [--cache DIR]
+    python tools/benchmark.py --compare BEFORE.json AFTER.json
+
+``--suite`` is the generalization suite of issue 11 (``tools/suite.py``): the
+four Freiburg bags, five Radish logs with synthetic odometry at seeds 0-2 and
+the three simulator scenarios at seeds 0-4, all with one config, as one
+markdown table. ``--hslam-pythonpath DIR`` runs hslam from another checkout
+(the logs still come from this one): a "before" table. ``--compare`` prints
+two suite JSON files side by side.
 
 Each run is a fresh ``python -m hslam run`` subprocess, so its wall time
 includes start-up and writing every output, and its peak memory is its own
@@ -28,6 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tools"))
 
+import suite  # noqa: E402
 from odometry_trajectory import odometry_trajectory  # noqa: E402
 
 from hslam.eval.metrics import relations_error  # noqa: E402
@@ -58,16 +69,53 @@ def floor_text(floor) -> str:
     return "-" if floor is None else f"{floor:.4f} m"
 
 
+def run_suite(args) -> int:
+    """``--suite``: generate the missing logs, run every row over ``--jobs`` workers, print the table."""
+    base = args.hslam_pythonpath.resolve() if args.hslam_pythonpath else None
+    out = (args.out or REPO / "out" / "suite").resolve()
+    settings = suite.Settings(
+        datasets=args.datasets.resolve().parent, out=out, cache=(args.cache or out / "cache").resolve(),
+        config=args.config.resolve() if args.config else None,
+        city_config=(args.city_config or (base or REPO) / "configs" / "city.yaml").resolve(), hslam_path=base)
+    cases = suite.all_cases(args.only)
+    if not cases:
+        raise SystemExit(f"benchmark: --only {' '.join(args.only)} matches no suite row")
+    rows = suite.run_suite(cases, settings, args.jobs, log=lambda line: print(line, file=sys.stderr, flush=True))
+    print(f"hslam generalization suite: hslam from {base or REPO}, config {settings.config or 'default'}, "
+          f"city config {settings.city_config}\n")
+    print(suite.table(rows))
+    if args.json:
+        suite.save_rows(args.json, rows)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--datasets", type=Path, default=REPO.parent / "shared" / "datasets" / "freiburg")
-    ap.add_argument("--out", type=Path, default=Path("/tmp/hslam_bench"))
-    ap.add_argument("--only", nargs="*", default=DATASETS)
+    ap.add_argument("--datasets", type=Path, default=REPO.parent / "shared" / "datasets" / "freiburg",
+                    help="the Freiburg bags (the suite reads radish/ beside it)")
+    ap.add_argument("--out", type=Path, help="run outputs (default: /tmp/hslam_bench; suite: out/suite)")
+    ap.add_argument("--only", nargs="*", help=f"datasets (default: {' '.join(DATASETS)}); suite: row names or groups")
     ap.add_argument("--no-loops", action="store_true")
     ap.add_argument("--lidar-only", action="store_true", help="kiss-icp odometry, wheel odometry ignored")
     ap.add_argument("--config", type=Path)
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
+    ap.add_argument("--suite", action="store_true", help="the generalization suite (issue 11)")
+    ap.add_argument("--jobs", type=int, default=2, help="suite: parallel hslam runs (default: 2)")
+    ap.add_argument("--city-config", type=Path,
+                    help="suite: config of the city sims (default: configs/city.yaml of the hslam that runs)")
+    ap.add_argument("--cache", type=Path, help="suite: generated logs, reused when present (default: OUT/cache)")
+    ap.add_argument("--hslam-pythonpath", type=Path, metavar="DIR",
+                    help="suite: run hslam from the checkout DIR (PYTHONPATH=DIR); logs still come from this one")
+    ap.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE.json", "AFTER.json"),
+                    help="print two suite JSON files side by side")
     args = ap.parse_args(argv)
+    if args.compare:
+        print(suite.compare(suite.load_rows(args.compare[0]), suite.load_rows(args.compare[1])))
+        return 0
+    if args.suite:
+        return run_suite(args)
+    args.out = args.out or Path("/tmp/hslam_bench")
+    args.only = args.only or DATASETS
     extra = (["--no-loops"] if args.no_loops else []) + (["--odometry", "kiss_icp"] if args.lidar_only else [])
     extra += ["-c", str(args.config)] if args.config else []
     rows = []

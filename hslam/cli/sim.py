@@ -32,7 +32,8 @@ def register(subparsers) -> None:
                    help="CARMEN file name in DIR; gzip if it ends in .gz (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = p.add_argument_group("scenarios")
-    g.add_argument("--format", choices=["carmen", "bag", "both"], default=None, help="log format(s) to write (default: both)")
+    g.add_argument("--format", choices=["carmen", "bag", "both"], default=None,
+                   help="log format(s) to write (default: both)")
     g.add_argument("--moving-objects", action="store_true", help="switch the scenario's moving objects on")
     g.add_argument("--scans", type=int, default=None, metavar="N", help="number of scans (default: the scenario's)")
     d = p.add_argument_group("perturb (drift per step of d metres, dth radians)")

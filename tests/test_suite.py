@@ -1,0 +1,58 @@
+"""tools/suite.py (``tools/benchmark.py --suite``): its rows, commands, table, JSON and comparison."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tools"))
+
+import suite  # noqa: E402
+
+
+def settings(tmp_path, base=None) -> suite.Settings:
+    return suite.Settings(datasets=tmp_path / "datasets", out=tmp_path / "out", cache=tmp_path / "cache",
+                          config=None, city_config=tmp_path / "city.yaml", hslam_path=base)
+
+
+def test_rows_in_a_fixed_order_and_only():
+    cases = suite.all_cases()
+    assert len(cases) == 4 + 5 * 3 + 3 * 5
+    assert [c.key for c in cases[:5]] == ["freiburg/intel", "freiburg/fr079", "freiburg/mit-csail",
+                                          "freiburg/fr-clinic", "radish/freiburg-campus-s0"]
+    assert [c.key for c in suite.all_cases(["edmonton", "city"])] == \
+        [f"radish/edmonton-s{s}" for s in range(3)] + [f"sim/city-s{s}" for s in range(5)]
+    assert len(suite.all_cases(["freiburg"])) == 4
+
+
+def test_commands(tmp_path):
+    s = settings(tmp_path)
+    city, intel = suite.Case("sim", "city", 3), suite.Case("freiburg", "intel")
+    radish = suite.Case("radish", "seattle", 1)
+    assert suite.generate_command(intel, s) is None
+    gen = suite.generate_command(radish, s)
+    assert gen[4:6] == ["perturb", str(tmp_path / "datasets" / "radish" / "seattle-corrected.log.gz")]
+    run = suite.run_command(city, s)
+    assert run[run.index("-c") + 1] == str(tmp_path / "city.yaml") and "--ground-truth" in run
+    assert "-c" not in suite.run_command(radish, s) and "--ground-truth" not in suite.run_command(intel, s)
+    log, truth = suite.inputs(radish, s)
+    for p in (log, truth):
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text("")
+    assert suite.generate_command(radish, s) is None  # cached
+
+
+def test_table_json_and_compare(tmp_path):
+    rows = [suite.Row("freiburg", "intel", None, scans=10, wall_s=2.0, scans_per_s=5.0, peak_mb=100.0, rel_all=0.03,
+                      rel_all_odom=0.2, rel_10s=0.02, rel_10s_odom=0.03, missing=0, target_m=0.0229, ok=False),
+            suite.Row("sim", "city", 0, status="failed: boom")]
+    text = suite.table(rows)
+    assert "| freiburg/intel | 0.0300 | 0.2000 |" in text and "**no**" in text
+    assert "* sim/city-s0: failed: boom" in text
+    suite.save_rows(tmp_path / "r.json", rows)
+    back = suite.load_rows(tmp_path / "r.json")
+    assert back == rows
+    cmp = suite.compare(back, back[:1])
+    assert cmp.splitlines()[2].startswith("| freiburg/intel | 0.0229 | 0.0300 | 0.0300 |")
+    assert "| sim/city-s0 |" in cmp and "sim/city-s0 before: failed: boom" in cmp
