@@ -66,7 +66,9 @@ class Job:
 
     def run_args(self, out: Path) -> list[str]:
         """``hslam run`` arguments (after ``python -m hslam``) writing into ``out``."""
-        args = ["run", str(self.log.path), "-c", str(out / "job_config.yaml"), "-o", str(out), "--quiet"]
+        # --overwrite: the job folder is the batch's; a rerun replaces an earlier attempt's outputs
+        args = ["run", str(self.log.path), "-c", str(out / "job_config.yaml"), "-o", str(out), "--quiet",
+                "--overwrite"]
         if not self.loops:
             args.append("--no-loops")
         if self.log.relations is not None:

@@ -15,10 +15,9 @@ from .io.atomic import atomic_write_text
 from .options import from_dict, to_dict
 from .errors import HslamError
 from .io import open_log
-from .outputs import write_all, write_report
+from .outputs import CHECKPOINT_DIR, check_output_dir, clear_outputs, run_info, write_all, write_report, \
+    write_run_info
 from .pipeline import Pipeline
-
-CHECKPOINT_DIR = "checkpoint"
 
 
 def _read_references(ground_truth, relations):
@@ -44,18 +43,26 @@ def _accuracy(result, relations) -> dict:
 
 
 def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth: Path | None = None,
-            relations: Path | None = None, progress=None, checkpoint_every: int = 0) -> dict:
+            relations: Path | None = None, progress=None, checkpoint_every: int = 0, overwrite: bool = False,
+            keep=(), command: list[str] | None = None) -> dict:
     """Run SLAM over ``log`` into ``out``; returns the report (also written as ``out/report.json``).
+
+    ``out`` is checked first (:func:`hslam.outputs.check_output_dir`): it must be
+    a new or empty folder -- the run's inputs and the paths in ``keep`` do not
+    count -- unless ``overwrite``, which removes an earlier run's outputs from it
+    (and nothing else) once the log and references have been read.
+    ``command`` (the command line) goes into ``run.json``.
 
     With ``checkpoint_every > 0`` the run checkpoints into ``out/checkpoint/``
     (removed once every output is written); :func:`resume_job` continues it.
     """
     log, out = Path(log), Path(out)
+    inputs = [p for p in (log, ground_truth, relations, *keep) if p is not None]
+    check_output_dir(out, overwrite, keep=inputs)
     job = {"log": str(log.resolve()), "config": to_dict(cfg), "loops": loops, "checkpoint_every": checkpoint_every,
            "ground_truth": str(ground_truth) if ground_truth else None,
-           "relations": str(relations) if relations else None}
-    if checkpoint_every > 0:
-        atomic_write_text(out / CHECKPOINT_DIR / "job.json", json.dumps(job, indent=2))
+           "relations": str(relations) if relations else None,
+           "overwrite": overwrite, "keep": [str(Path(p).resolve()) for p in inputs], "command": command}
     return _run(job, cfg, out, progress, resume=False)
 
 
@@ -70,10 +77,12 @@ def checkpointed_job(out: Path) -> dict:
         raise HslamError(f"{path}: unreadable ({e})") from None
 
 
-def resume_job(out: Path, progress=None) -> dict:
+def resume_job(out: Path, progress=None, command: list[str] | None = None) -> dict:
     """Continue the checkpointed run in ``out`` from its last checkpoint."""
     out = Path(out)
     job = checkpointed_job(out)
+    if command is not None:
+        job["resume_command"] = command
     return _run(job, from_dict(Config, job["config"]), out, progress, resume=True)
 
 
@@ -82,11 +91,20 @@ def _run(job: dict, cfg: Config, out: Path, progress, resume: bool) -> dict:
     ground_truth, relations = job["ground_truth"], job["relations"]
     reader = open_log(log, cfg.reader)
     truth, rel = _read_references(ground_truth, relations)
+    if not resume:
+        if job.get("overwrite"):
+            clear_outputs(out, keep=job.get("keep", ()))
+        if every > 0:
+            atomic_write_text(out / CHECKPOINT_DIR / "job.json", json.dumps(job, indent=2))
+    info = run_info(log, cfg, job.get("command"))
+    if job.get("resume_command") is not None:
+        info["resume_command"] = job["resume_command"]
     t0 = time.perf_counter()
     pipeline = Pipeline(cfg, loops=loops, checkpoint_dir=out / CHECKPOINT_DIR if every else None,
                         checkpoint_every=every)
     result = pipeline.run(reader, progress=progress, resume=resume)
     t_slam = time.perf_counter() - t0
+    write_run_info(out, info)
     files = write_all(out, result, cfg)
     wall = time.perf_counter() - t0
     report = {

@@ -5,13 +5,17 @@ report.json and the figures. Every file is written atomically.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from .config import Config, dump_config
+from .errors import HslamError
 from .io.atomic import atomic_open, atomic_write_text
 from .io.g2o import write_g2o
 from .io.mapfile import write_map_server
@@ -21,6 +25,123 @@ from .mapping.mosaic import mosaic
 from .mapping.render import render_png
 from .pipeline import RunResult
 from .types import Trajectory
+
+# Every file a run writes into its output folder (besides submaps/NNNN.npz and checkpoint/):
+# what ``--overwrite`` removes, and nothing else.
+OUTPUT_FILES = ("trajectory.tum", "trajectory_open_loop.tum", "trajectory.kitti", "loops.csv", "graph.g2o",
+                "map.pgm", "map.yaml", "map.png", "map_moving.png", "submaps.png", "loop_closing.png",
+                "config.yaml", "report.json", "run.json")
+SUBMAPS_DIR = "submaps"        # NNNN.npz
+CHECKPOINT_DIR = "checkpoint"  # hslam's while a run checkpoints (it holds job.json)
+HEAD_BYTES = 1 << 20           # run.json hashes the first MiB of the log
+
+
+def check_output_dir(out: Path, overwrite: bool = False, keep=()) -> None:
+    """Fail at once (``HslamError``) when ``out`` cannot take a run's outputs.
+
+    ``out`` must be a folder or not exist yet (its nearest existing parent a
+    writable folder). An existing folder must be empty -- the paths in
+    ``keep`` (the run's own inputs inside it, e.g. a batch job's config) do
+    not count -- unless ``overwrite``: :func:`clear_outputs` then removes the
+    earlier run's outputs and leaves every other file alone.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise HslamError(f"-o {out}: is a file, not a folder (give a folder for the outputs)")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise HslamError(f"-o {out}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise HslamError(f"-o {out}: {parent} is not writable")
+    if parent != out:
+        return
+    for name in OUTPUT_FILES:
+        if (out / name).is_dir():
+            raise HslamError(f"-o {out}: {out / name} is a folder; hslam writes a file there")
+    if overwrite:
+        return
+    kept = {Path(p).resolve() for p in keep}
+    entries = sorted(p.name for p in out.iterdir() if p.resolve() not in kept)
+    if entries:
+        shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+        n = f"{len(entries)} {'entry' if len(entries) == 1 else 'entries'}"
+        raise HslamError(f"-o {out}: the folder is not empty ({n}: {shown}); "
+                         "--overwrite replaces an earlier run's outputs (and keeps other files), "
+                         "or choose an empty or new folder")
+
+
+def clear_outputs(out: Path, keep=()) -> list[str]:
+    """Remove an earlier run's outputs from ``out`` (the files of ``OUTPUT_FILES``,
+    ``submaps/*.npz``, an interrupted run's ``checkpoint/`` and temporary files of
+    interrupted atomic writes); other files stay, as do the paths in ``keep``.
+    Returns the names removed."""
+    out = Path(out)
+    kept = {Path(p).resolve() for p in keep}
+    removed = []
+
+    def rm(path: Path) -> None:
+        if path.resolve() in kept:
+            return
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+        removed.append(str(path.relative_to(out)))
+
+    for name in OUTPUT_FILES:
+        if (out / name).is_file() or (out / name).is_symlink():
+            rm(out / name)
+    for name in OUTPUT_FILES:  # atomic_open's temporary .NAME.XXXX.tmp left by a killed run
+        for path in sorted(out.glob(f".{name}.*.tmp")):
+            rm(path)
+    submaps = out / SUBMAPS_DIR
+    if submaps.is_dir():
+        for path in sorted(submaps.glob("*.npz")) + sorted(submaps.glob(".*.npz.*.tmp")):
+            rm(path)
+        if not any(submaps.iterdir()):
+            submaps.rmdir()
+    if (out / CHECKPOINT_DIR / "job.json").is_file():
+        rm(out / CHECKPOINT_DIR)
+    return removed
+
+
+def _log_files(log: Path) -> list[Path]:
+    return sorted(p for p in log.rglob("*") if p.is_file()) if log.is_dir() else [log]
+
+
+def log_fingerprint(log: Path) -> dict:
+    """Path, size and the sha256 of the first MiB of a log (of its files in name order for a ROS2 bag folder)."""
+    log = Path(log)
+    files = _log_files(log)
+    h, left = hashlib.sha256(), HEAD_BYTES
+    for path in files:
+        with open(path, "rb") as f:
+            data = f.read(left)
+        h.update(data)
+        left -= len(data)
+        if left <= 0:
+            break
+    return {"path": str(log.resolve()), "size_bytes": sum(p.stat().st_size for p in files),
+            "head_sha256": h.hexdigest(), "head_bytes": HEAD_BYTES - max(left, 0)}
+
+
+def config_hash(cfg: Config) -> str:
+    """sha256 of the resolved config as ``config.yaml`` holds it."""
+    return hashlib.sha256(dump_config(cfg).encode("utf-8")).hexdigest()
+
+
+def run_info(log: Path, cfg: Config, command: list[str] | None) -> dict:
+    """``run.json``: what the outputs were made from (log fingerprint, config hash, version, command line)."""
+    from . import __version__
+
+    return {"log": log_fingerprint(log), "config_sha256": config_hash(cfg), "hslam_version": __version__,
+            "command": command}
+
+
+def write_run_info(out: Path, info: dict) -> None:
+    atomic_write_text(out / "run.json", json.dumps(info, indent=2) + "\n")
 
 
 def write_trajectories(out: Path, result: RunResult) -> None:

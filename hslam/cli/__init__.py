@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.command_line = ["hslam", *(sys.argv[1:] if argv is None else argv)]  # for run.json
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="hslam: %(levelname)s: %(message)s")
     try:

@@ -65,6 +65,8 @@ def main(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise ConfigError(f"--workers {args.workers}: must be at least 1")
+    if args.output.exists() and not args.output.is_dir():
+        raise ConfigError(f"-o {args.output}: is a file, not a folder (give a folder for the results)")
     manifest = load_manifest(args.manifest)
     if args.dry_run:
         for job in manifest.jobs:

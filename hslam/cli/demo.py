@@ -71,12 +71,14 @@ def main(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
     from ..eval.metrics import ate
     from ..job import run_job
+    from ..outputs import check_output_dir
     from .progress import LogProgress, wanted
     from .run import _print_table
 
     if args.scans < 2:
         raise ConfigError(f"--scans {args.scans}: must be at least 2")
     out = args.output
+    check_output_dir(out, args.overwrite)
     cfg = Config()
     cfg = dataclasses.replace(cfg, dynamic=dataclasses.replace(cfg.dynamic, enabled=True))
     show = wanted(args.quiet, cfg.output.progress)
@@ -86,7 +88,8 @@ def main(args: argparse.Namespace) -> int:
           f"{sim_s:.1f} s -> {out / SIM_DIR}")
     log, gt_path = paths["carmen"], paths["truth"]
     with LogProgress(log, cfg.reader, desc="slam", enabled=show) as bar:
-        report = run_job(log, cfg, out, ground_truth=gt_path, progress=bar.callback)
+        report = run_job(log, cfg, out, ground_truth=gt_path, progress=bar.callback, overwrite=args.overwrite,
+                         keep=[out / SIM_DIR], command=args.command_line)
     _print_table(report, out)
     g = report["ground_truth"]
     loops = g["loops"]

@@ -13,6 +13,7 @@ def register(subparsers) -> None:
     p.add_argument("--resolution", type=float, default=None, help="cell size in metres (default 0.05)")
     p.add_argument("--format", default="auto", choices=["auto", "carmen", "rosbag"], help="log format")
     p.add_argument("--free-cap", type=float, default=None, help="free space marked along no-return beams, m")
+    p.add_argument("--overwrite", action="store_true", help="write into a non-empty DIR (its map.* are replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -27,19 +28,21 @@ def run(args: argparse.Namespace) -> int:
     from ..mapping.known_poses import build_map
     from ..mapping.render import render_png
     from ..options import from_dict
+    from ..outputs import check_output_dir
     from ..preprocess import PreprocessConfig
     from .progress import LogProgress, wanted
 
     grid_cfg = from_dict(GridConfig, {} if args.resolution is None else {"resolution": args.resolution}, "grid")
     prep_cfg = from_dict(PreprocessConfig, {} if args.free_cap is None else {"free_cap": args.free_cap}, "preprocess")
+    out = Path(args.output)
+    check_output_dir(out, args.overwrite, keep=[args.log])
     reader_cfg = ReaderConfig(format=args.format)
     reader = open_log(args.log, reader_cfg)
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with LogProgress(reader.path, reader_cfg, enabled=wanted(args.quiet)) as bar:
         counted = _Counter(reader.scans(), bar.callback)
         grid = build_map(counted, grid_cfg, prep_cfg)
+    out.mkdir(parents=True, exist_ok=True)
     write_map_server(grid, out)
     render_png(grid, out / "map.png")
     ny, nx = grid.shape

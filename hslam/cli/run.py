@@ -12,7 +12,10 @@ def register(sub) -> None:
                                    "mosaic, loops, figures and a report into DIR.")
     p.add_argument("log", type=Path, nargs="?", help="CARMEN log (.log/.clf, plain or .gz) or ROS1/ROS2 bag")
     p.add_argument("-c", "--config", type=Path, help="YAML config (default: built-in defaults)")
-    p.add_argument("-o", "--output", type=Path, default=None, help="output directory (default: out/<log name>)")
+    p.add_argument("-o", "--output", type=Path, default=None,
+                   help="output directory, new or empty (default: out/<log name>)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a non-empty DIR: remove an earlier run's outputs there (other files stay)")
     p.add_argument("--no-loops", action="store_true", help="local SLAM only: no loop closing")
     p.add_argument("--format", choices=["auto", "carmen", "rosbag"], help="log format (default: guess)")
     p.add_argument("--odometry", choices=["auto", "wheel", "constant_velocity", "kiss_icp"],
@@ -47,6 +50,7 @@ def main(args: argparse.Namespace) -> int:
     from ..errors import HslamError
     from ..job import checkpointed_job, resume_job, run_job
     from ..options import from_dict
+    from ..outputs import check_output_dir
     from .progress import LogProgress, wanted
 
     if (args.log is None) == (args.resume is None):
@@ -56,17 +60,23 @@ def main(args: argparse.Namespace) -> int:
         log = args.log
         if not log.exists():
             raise FileNotFoundError(2, "No such file or directory", str(log))
+        keep = [p for p in (args.config, args.ground_truth, args.relations) if p is not None]
     else:
+        if args.overwrite:
+            raise HslamError("--resume continues into its own folder: --overwrite does not apply")
         job = checkpointed_job(args.resume)
         cfg, log = from_dict(Config, job["config"]), Path(job["log"])
     out = args.resume or args.output or Path("out") / args.log.name.split(".")[0]
+    if args.resume is None:  # before any work: a bad -o must not cost a whole run
+        check_output_dir(out, args.overwrite, keep=[log, *keep])
     with LogProgress(log, cfg.reader, desc=log.name, enabled=wanted(args.quiet, cfg.output.progress)) as bar:
         if args.resume is not None:
-            report = resume_job(args.resume, progress=bar.callback)
+            report = resume_job(args.resume, progress=bar.callback, command=args.command_line)
         else:
             report = run_job(args.log, cfg, out, loops=not args.no_loops, ground_truth=args.ground_truth,
                              relations=args.relations, progress=bar.callback,
-                             checkpoint_every=args.checkpoint_every)
+                             checkpoint_every=args.checkpoint_every, overwrite=args.overwrite, keep=keep,
+                             command=args.command_line)
     _print_table(report, out)
     return 0
 
