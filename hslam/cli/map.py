@@ -13,6 +13,9 @@ def register(subparsers) -> None:
     p.add_argument("--resolution", type=float, default=None, help="cell size in metres (default 0.05)")
     p.add_argument("--format", default="auto", choices=["auto", "carmen", "rosbag"], help="log format")
     p.add_argument("--free-cap", type=float, default=None, help="free space marked along no-return beams, m")
+    p.add_argument("--poses", choices=["given", "odometry"], default="given",
+                   help="given: the log's corrected poses (a log without them is an error); odometry: map at the "
+                        "raw odometry (drifts: for a raw log, hslam run makes the better map) (default: %(default)s)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty DIR (its map.* are replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -40,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     reader = open_log(args.log, reader_cfg)
     t0 = time.perf_counter()
     with LogProgress(reader.path, reader_cfg, enabled=wanted(args.quiet)) as bar:
-        counted = _Counter(reader.scans(), bar.callback)
+        counted = _Counter(_posed(reader, args.poses), bar.callback)
         grid = build_map(counted, grid_cfg, prep_cfg)
     out.mkdir(parents=True, exist_ok=True)
     write_map_server(grid, out)
@@ -50,6 +53,29 @@ def run(args: argparse.Namespace) -> int:
           f"({nx * grid.resolution:.1f} x {ny * grid.resolution:.1f} m, origin {grid.origin[0]:.2f} "
           f"{grid.origin[1]:.2f}), {(grid.probability() > 0.65).sum()} occupied cells, {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+def _posed(reader, poses: str):
+    """The reader's scans with ``scan.pose`` the laser pose to map at; a log without given poses
+    (when ``poses`` is "given") is an error, found by the time the last scan has been read."""
+    import dataclasses
+
+    from .. import se2
+    from ..errors import HslamError
+
+    hint = ("hslam map needs a log with a corrected path (e.g. a corrected CARMEN log); for a raw log, "
+            "hslam run LOG builds the map with SLAM, or --poses odometry maps the raw odometry anyway")
+    for scan in reader.scans():
+        if poses == "odometry":
+            if scan.odom is None:
+                raise HslamError(f"{reader.path}: scan {scan.index} has no odometry to map at (--poses odometry)")
+            scan = dataclasses.replace(scan, pose=se2.compose(scan.odom, scan.T_base_laser))
+        elif scan.pose is None:
+            raise HslamError(f"{reader.path}: the log has no given (corrected) poses ({reader.format}): {hint}")
+        yield scan
+    if poses == "given" and not reader.has_given_poses:  # known once the whole log has been read
+        raise HslamError(f"{reader.path}: the log has no given (corrected) poses (its FLASER pose fields equal "
+                         f"the odometry and it has no NEFF records): mapping them would map the raw odometry; {hint}")
 
 
 class _Counter:
