@@ -82,7 +82,8 @@ def test_perfect_estimate():
     assert s.precision == 1.0 and s.recall == 1.0
     assert s.counts == {"attempts": 2, "accepted": 2, "true_measured": 2, "true_accepted": 2, "false_accepted": 0}
     g = ground_truth_report(result, gt)
-    assert g["ate_closed"]["rmse_aligned"] < 1e-9 and g["ate_closed"]["rmse_unaligned"] < 1e-9
+    assert g["ate_closed"]["rmse_aligned"] < 1e-9 and g["ate_closed"]["rmse_origin_aligned"] < 1e-9
+    assert g["ate_closed"]["rmse_unaligned"] > 0.1  # the truth is in another frame (ANCHOR): no alignment shows it
     assert g["loops"]["precision"] == 1.0 and g["nees"]["submaps"] == 3
 
 

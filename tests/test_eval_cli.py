@@ -63,7 +63,11 @@ def test_ground_truth_against_itself_and_offset(tmp_path, hslam, capsys):
     write_tum(tmp_path / "off.tum", Trajectory(gt.stamps, gt.poses + [0.3, 0.4, 0.0]))
     assert hslam(["eval", str(tmp_path / "gt.tum"), "--ground-truth", str(tmp_path / "gt.tum"), "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
-    assert r["ate"]["rmse"] < 1e-6 and r["ate_unaligned"]["rmse"] < 1e-6 and r["rpe"]["trans_rmse"] < 1e-6
+    assert r["ate"]["rmse"] < 1e-6 and r["ate"]["alignment"] == "none" and r["rpe"]["trans_rmse"] < 1e-6
+    assert hslam(["eval", str(tmp_path / "off.tum"), "--ground-truth", str(tmp_path / "gt.tum"), "--align",
+                  "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["ate"]["rmse"] < 1e-6 and r["ate"]["alignment"] == "rigid"
     assert hslam(["eval", str(tmp_path / "off.tum"), "--ground-truth", str(tmp_path / "gt.tum"),
                   "--delta", "2", "--plot", str(tmp_path / "ate.png")]) == 0
     out = capsys.readouterr().out

@@ -14,7 +14,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "eval", help="score a trajectory (relations metric, or ATE/RPE against ground truth)",
         description="Score a TUM or KITTI trajectory with the Kuemmerle et al. 2009 relations metric, "
-                    "or with ATE (aligned and unaligned) and RPE against a ground-truth trajectory.")
+                    "or with ATE and RPE against a ground-truth trajectory. ATE as evo_ape: no alignment by "
+                    "default, --align (rigid SE(2), no scale) or --align-origin (first poses made equal).")
     p.add_argument("trajectory", metavar="TRAJ", help="estimated trajectory (TUM, or KITTI with --stamps)")
     ref = p.add_mutually_exclusive_group(required=True)
     ref.add_argument("--relations", metavar="FILE", help="Freiburg relations file 't1 t2 x y z roll pitch yaw'")
@@ -26,6 +27,13 @@ def register(subparsers) -> None:
                    help="largest stamp difference when associating poses, seconds (default 0.1)")
     p.add_argument("--delta", type=float, default=1.0, metavar="D",
                    help="ground truth only: RPE over pose pairs D metres of path apart (default 1.0)")
+    align = p.add_mutually_exclusive_group()
+    align.add_argument("--align", action="store_true",
+                       help="ground truth only: ATE after the rigid SE(2) motion fitting the estimate to the truth "
+                            "(Umeyama, no scale; evo's --align)")
+    align.add_argument("--align-origin", action="store_true",
+                       help="ground truth only: ATE with the estimate moved so its first pose equals the truth's "
+                            "(evo's --align_origin)")
     p.add_argument("--plot", metavar="FILE.png", help="save a figure: paths, error over time, histogram")
     p.set_defaults(func=run)
 
@@ -38,6 +46,8 @@ def run(args) -> int:
 
     if args.tolerance <= 0:
         raise HslamError(f"--tolerance must be positive, got {args.tolerance}")
+    if args.relations and (args.align or args.align_origin):
+        raise HslamError("--align / --align-origin apply to ATE (--ground-truth); the relations metric is relative")
     traj = read_trajectory(args.trajectory, stamps=args.stamps)
     if args.relations:
         result = metrics.relations_error(traj, read_relations(args.relations), args.tolerance, args.max_span)
@@ -53,16 +63,14 @@ def run(args) -> int:
     else:
         gt = read_trajectory(args.ground_truth)
         try:
-            aligned = metrics.ate(traj, gt, align=True, tolerance=args.tolerance)
-            raw = metrics.ate(traj, gt, align=False, tolerance=args.tolerance)
+            a = metrics.ate(traj, gt, align=args.align, align_origin=args.align_origin, tolerance=args.tolerance)
             rel = metrics.rpe(traj, gt, args.delta, tolerance=args.tolerance)
         except ValueError as e:
             raise HslamError(f"{args.trajectory}: {e}") from None
-        report = {"ate": aligned.to_json(), "ate_unaligned": raw.to_json(), "rpe": rel.to_json(),
-                  "tolerance": args.tolerance}
-        text = _ground_truth_table(aligned, raw, rel)
-        series = (aligned.stamps, aligned.errors, "ATE (aligned)", True)
-        traj = Trajectory(aligned.stamps, aligned.est_aligned)  # plotted in the ground truth's frame
+        report = {"ate": a.to_json(), "rpe": rel.to_json(), "tolerance": args.tolerance}
+        text = _ground_truth_table(a, rel)
+        series = (a.stamps, a.errors, f"ATE ({_ALIGNMENT_LABEL[a.alignment]})", True)
+        traj = Trajectory(a.stamps, a.est_aligned)  # plotted in the ground truth's frame
     print(json.dumps(_finite(report), indent=2) if args.json else text)
     if args.plot:
         _plot(args.plot, Path(args.trajectory).name, traj, gt, *series)
@@ -80,13 +88,15 @@ def _relations_table(r) -> str:
     ])
 
 
-def _ground_truth_table(aligned, raw, rel) -> str:
-    rows = [f"{'':20}{'rmse':>10}{'mean':>10}{'max':>10}{'n':>8}"]
-    for name, a in (("ATE aligned [m]", aligned), ("ATE unaligned [m]", raw)):
-        rows.append(f"{name:20}{a.rmse:10.4f}{a.mean:10.4f}{a.max:10.4f}{a.n:8d}")
-    rows.append(f"{f'RPE/{rel.delta_m:g}m [m]':20}{rel.trans_rmse:10.4f}{rel.trans_mean:10.4f}"
+_ALIGNMENT_LABEL = {"none": "unaligned", "origin": "origin-aligned", "rigid": "aligned"}
+
+
+def _ground_truth_table(a, rel) -> str:
+    rows = [f"{'':24}{'rmse':>10}{'mean':>10}{'max':>10}{'n':>8}"]
+    rows.append(f"{f'ATE {_ALIGNMENT_LABEL[a.alignment]} [m]':24}{a.rmse:10.4f}{a.mean:10.4f}{a.max:10.4f}{a.n:8d}")
+    rows.append(f"{f'RPE/{rel.delta_m:g}m [m]':24}{rel.trans_rmse:10.4f}{rel.trans_mean:10.4f}"
                 f"{rel.trans_errors.max(initial=0.0):10.4f}{rel.n:8d}")
-    rows.append(f"{f'RPE/{rel.delta_m:g}m [deg]':20}{rel.rot_rmse_deg:10.4f}{rel.rot_mean_deg:10.4f}"
+    rows.append(f"{f'RPE/{rel.delta_m:g}m [deg]':24}{rel.rot_rmse_deg:10.4f}{rel.rot_mean_deg:10.4f}"
                 f"{rel.rot_errors_deg.max(initial=0.0):10.4f}{rel.n:8d}")
     return "\n".join(rows)
 

@@ -51,11 +51,6 @@ def anchor(result, gt: Trajectory, tolerance: float = 0.1) -> np.ndarray:
     return se2.compose(g0, se2.inverse(result.T_submap_laser[0]))
 
 
-def truth_in_estimate_frame(result, gt: Trajectory) -> Trajectory:
-    """The ground truth moved into the estimate's world frame (see :func:`anchor`)."""
-    return Trajectory(gt.stamps, se2.between(anchor(result, gt), gt.poses).reshape(-1, 3))
-
-
 def submap_truth(result, gt: Trajectory, tolerance: float = 0.1) -> np.ndarray:
     """``(k, 3)`` true ``T_world_submap`` of every submap, in the estimate's world frame."""
     starts = submap_start_scans(result)
@@ -190,15 +185,19 @@ def loop_precision_recall(result, truth_poses: np.ndarray, trans_tol: float = 0.
 def ground_truth_report(result, gt: Trajectory) -> dict:
     """The ``ground_truth`` block of report.json: ATE open loop vs closed, NEES, loop precision/recall.
 
-    "aligned" ATE fits an SE(2) transform (Umeyama); "unaligned" compares in
-    the estimate's frame with the truth anchored at the first scan.
+    ATE RMSE per alignment, as ``evo_ape`` computes it (:func:`hslam.eval.metrics.ate`):
+    ``rmse_aligned`` after the rigid SE(2) alignment (Umeyama, no scale; ``--align``),
+    ``rmse_origin_aligned`` with the first poses made equal (``--align_origin``; the
+    same as comparing with the truth anchored at scan 0), ``rmse_unaligned`` with no
+    alignment (the estimate's world frame against the truth's: meaningful only when
+    the run starts in the truth's frame).
     """
-    local = truth_in_estimate_frame(result, gt)
     out = {}
     for name, open_loop in (("open_loop", True), ("closed", False)):
         est = Trajectory(result.stamps, result.world_poses(open_loop=open_loop))
-        out[f"ate_{name}"] = {"rmse_aligned": ate(est, local, align=True).rmse,
-                              "rmse_unaligned": ate(est, local, align=False).rmse}
+        out[f"ate_{name}"] = {"rmse_aligned": ate(est, gt, align=True).rmse,
+                              "rmse_origin_aligned": ate(est, gt, align=False, align_origin=True).rmse,
+                              "rmse_unaligned": ate(est, gt, align=False).rmse}
     truth = submap_truth(result, gt)
     out["nees"] = nees(result, truth).to_json()
     out["loops"] = loop_precision_recall(result, truth).to_json()

@@ -126,9 +126,25 @@ def align_se2(src_xy: np.ndarray, dst_xy: np.ndarray) -> np.ndarray:
     return np.array([t[0], t[1], theta])
 
 
+ALIGNMENTS = ("none", "origin", "rigid")
+
+
+def origin_alignment(est_pose: np.ndarray, gt_pose: np.ndarray) -> np.ndarray:
+    """The rigid motion ``T`` with ``T (+) est_pose = gt_pose``: the estimate moved so that its
+    (first) pose equals the ground truth's, as ``evo``'s ``--align_origin``."""
+    return se2.compose(gt_pose, se2.inverse(est_pose))
+
+
 @dataclass(frozen=True, eq=False)
 class AteResult:
-    """Absolute trajectory error: position error (m) of associated poses, optionally after SE(2) alignment."""
+    """Absolute trajectory error: position error (m) of associated poses after an alignment.
+
+    ``alignment`` names it, as ``evo_ape`` does: ``none`` (the poses as they
+    are), ``origin`` (the estimate moved so its first associated pose equals
+    the ground truth's; ``--align_origin``) or ``rigid`` (the SE(2) motion
+    that minimises the squared position errors, Umeyama 1991 without scale;
+    ``--align``).
+    """
 
     rmse: float
     mean: float
@@ -136,28 +152,39 @@ class AteResult:
     std: float
     max: float
     n: int
-    aligned: bool
-    T_gt_est: np.ndarray   # (3,) alignment applied to the estimate (zeros when not aligned)
+    alignment: str         # "none", "origin" or "rigid"
+    T_gt_est: np.ndarray   # (3,) alignment applied to the estimate (zeros when none)
     stamps: np.ndarray     # (n,) stamps of the associated estimated poses
     errors: np.ndarray     # (n,) m
     est_aligned: np.ndarray  # (n, 3) associated estimated poses in the ground-truth frame
 
     def to_json(self) -> dict:
         return {"rmse": self.rmse, "mean": self.mean, "median": self.median, "std": self.std, "max": self.max,
-                "n": self.n, "aligned": self.aligned, "T_gt_est": [float(v) for v in self.T_gt_est]}
+                "n": self.n, "alignment": self.alignment, "T_gt_est": [float(v) for v in self.T_gt_est]}
 
 
-def ate(est: Trajectory, gt: Trajectory, align: bool = True, tolerance: float = 0.1) -> AteResult:
-    """Absolute trajectory error (Sturm et al. 2012) with or without least-squares SE(2) alignment."""
+def ate(est: Trajectory, gt: Trajectory, align: bool = True, tolerance: float = 0.1,
+        align_origin: bool = False) -> AteResult:
+    """Absolute trajectory error (Sturm et al. 2012): RMSE etc. of the position errors
+    ``|t(T (+) est_i) - t(gt_i)|`` over associated poses, with ``T`` the rigid alignment
+    (``align``), the origin alignment (``align_origin``) or the identity (neither); as
+    ``evo_ape --align`` / ``--align_origin`` / no option (translation part)."""
+    if align and align_origin:
+        raise ValueError("choose one alignment: rigid (align) or origin (align_origin)")
     ie, ig = associate(est, gt, tolerance)
     if ie.size == 0:
         raise ValueError(f"no estimated pose has a ground-truth pose within {tolerance} s")
     pe, pg = est.poses[ie], gt.poses[ig]
-    T = align_se2(pe[:, :2], pg[:, :2]) if align else np.zeros(3)
+    if align:
+        alignment, T = "rigid", align_se2(pe[:, :2], pg[:, :2])
+    elif align_origin:
+        alignment, T = "origin", origin_alignment(pe[0], pg[0])
+    else:
+        alignment, T = "none", np.zeros(3)
     moved = se2.compose(T, pe).reshape(-1, 3)
     err = np.hypot(*(moved[:, :2] - pg[:, :2]).T)
     return AteResult(rmse=float(np.sqrt(np.mean(err**2))), mean=float(err.mean()), median=float(np.median(err)),
-                     std=float(err.std()), max=float(err.max()), n=int(err.size), aligned=align, T_gt_est=T,
+                     std=float(err.std()), max=float(err.max()), n=int(err.size), alignment=alignment, T_gt_est=T,
                      stamps=est.stamps[ie], errors=err, est_aligned=moved)
 
 
