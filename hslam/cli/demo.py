@@ -22,7 +22,11 @@ SIM_DIR = "sim"  # the simulated input, inside the output folder
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="simulate an office with moving people, run SLAM on it, score it (no data needed)",
-                       description=__doc__.split("\n\n")[1].replace("\n", " "))
+                       description="Simulate the shipped office scenario with its moving people (loops around two "
+                                   "blocks of rooms, drifting wheel odometry) into DIR/sim/, run SLAM over it as "
+                                   "hslam run does (moving-object layer on) into DIR -- every output of hslam run, "
+                                   "the before/after figure loop_closing.png included -- and print the accuracy "
+                                   "against the simulator's truth. About 20 s on 2 cores.")
     p.add_argument("-o", "--output", type=Path, default=Path("out/demo"), metavar="DIR",
                    help="output directory (default: %(default)s)")
     p.add_argument("--scans", type=int, default=SCANS, metavar="N",
