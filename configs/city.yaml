@@ -7,7 +7,7 @@ submaps:
   width: 160.0
   height: 200.0
   margin: 40.0
-  seed_scans: 30
+  seed_path: 24.0       # 3 s of street driving
   max_path: 0.0          # the seed's rule alone: a new submap only near the boundary
   drift_trans_per_m: 0.005
   drift_rot_deg_per_m: 0.05
@@ -24,11 +24,11 @@ local:
   min_window_deg: 2.0
   max_window_deg: 10.0
 loops:
-  every_scans: 20
-  pair_cooldown_scans: 200   # at 10 Hz and street speed: one constraint per submap pair every 20 s
+  every_path: 16.0
+  cloud_path: 8.0
+  pair_cooldown_path: 160.0  # at street speed: one constraint per submap pair every 20 s
   cloud_subsample: 0.4
   min_window_xy: 1.0
-  max_window_xy: 20.0
   sigma_xy: 0.1
   reach: 10.0
   max_cached: 4          # branch-and-bound grids of 160 m x 200 m submaps are ~25 MB each

@@ -52,7 +52,8 @@ local:  # local SLAM: search windows, match acceptance
   min_window_deg: 3.0  # smallest angular search half-width (deg)
   max_window_deg: 15.0  # largest angular search half-width (deg)
   match_range: 20.0  # only the part of the submap within this distance of the robot is matched against (m)
-  refresh_scans: 3  # rebuild the likelihood grid after this many insertions
+  refresh_distance: 0.1  # rebuild the likelihood grid after the scans inserted since cover this path (m) ...
+  refresh_angle_deg: 10.0  # ... or this much turning (deg)
   min_points: 20  # scans with fewer hit points are not matched (the prior is kept)
   min_score: 0.15  # matches scoring below this are rejected and the prior kept
   velocity_candidate: auto  # also match around the last corrected motion (constant velocity) and keep the better score: on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); auto = the odometry source's own choice (always for kiss_icp: it loses track on 2D scans; never for wheel)
@@ -67,7 +68,7 @@ submaps:  # submap extent and lifecycle
   max_distance: 20.0  # distance policy: path length per submap (m)
   max_scans: 400  # scan_count policy: scans per submap
   max_path: 15.0  # any policy: also start a new submap after this path length (m), bounding the drift a rigid submap carries; 0 = off
-  seed_scans: 20  # recent scans re-inserted into a new submap so the matcher never faces an empty grid
+  seed_path: 2.0  # the scans of the last this many metres of path are re-inserted into a new submap, so the matcher never faces an empty grid
   drift_trans_per_m: 0.01  # std of the relative pose between consecutive submaps, per metre travelled (m/m)
   drift_rot_deg_per_m: 0.2  # rotation std between consecutive submaps per metre travelled (deg/m)
   drift_rot_deg_per_rad: 0.5  # rotation std between consecutive submaps per radian turned (deg/rad)
@@ -86,32 +87,33 @@ odometry:  # motion prior
   min_trans_sigma: 0.02  # floor of the translation std per step (m)
   min_rot_sigma_deg: 1.0  # floor of the rotation std per step (deg)
   estimate_time_offset: true  # wheel odometry: estimate its time offset to the laser from the first scans (sets reader.odom_time_offset)
-  calibration_scans: 300  # scans of local SLAM used to estimate the odometry time offset
+  calibration_s: 120.0  # the log's first this many seconds of local SLAM estimate the odometry time offset
   max_time_offset: 0.3  # largest odometry time offset considered (s)
   velocity_timing: auto  # constant_velocity: scale the last motion by the time since the last scan (stamps) or repeat it per scan (scans); auto = stamps while the recent scan intervals are regular, else scans (Intel's stamps jitter from 1 ms to 0.9 s while its scans come at a steady rate)
   kiss_voxel_size: 0.1  # kiss-icp voxel size (m)
   kiss_max_range: 30.0  # kiss-icp max range (m)
 loops:  # loop detection and the global EKF
   enabled: true  # detect and close loops (hslam run --no-loops turns it off)
-  every_scans: 10  # try to close loops every this many scans
+  every_path: 0.5  # try to close loops after this much path since the last try (m) ...
+  every_angle_deg: 20.0  # ... or this much turning (deg)
   min_submap_gap: 2  # candidates are submaps at least this many before the active one
-  min_active_scans: 10  # the active submap needs this many scans before it closes loops
-  cloud_scans: 10  # recent scans stacked into the query cloud
+  cloud_path: 2.0  # the query cloud stacks the scans of the last this many metres of path
   max_candidates: 3  # candidates verified per attempt (the most likely first)
   min_overlap: 0.5  # verify only candidates that observed this fraction of the cloud at the predicted pose
   reach: 2.0  # a candidate must have observed cells within this distance of the robot (m)
   window_sigmas: 3.0  # search half-width in sigmas of the predicted relative pose
-  min_window_xy: 0.5  # smallest loop search half-width in x, y (m)
-  max_window_xy: 6.0  # largest loop search half-width in x, y (m)
-  min_window_deg: 5.0  # smallest loop search half-width in heading (deg)
-  max_window_deg: 30.0  # largest loop search half-width in heading (deg)
+  min_window_xy: 0.5  # smallest loop search half-width in x, y (m); no largest: an uncertain prediction is searched over its whole region, up to the candidate's extent
+  min_window_deg: 5.0  # smallest loop search half-width in heading (deg); at most 180
+  confirm_xy: 1.0  # a match found in a window wider than this (m) ...
+  confirm_deg: 10.0  # ... or than this (deg) is applied only when a later, independent query cloud matches the same relative pose (a wide window offers more chances for a wrong peak)
+  confirm_within: 5.0  # a pending match waits at most this many query-cloud lengths of path for its confirmation
   min_score: 0.55  # accept a loop only when the mean likelihood of the cloud is at least this
   min_saliency: 0.08  # accept only when (best - best distinct other) / best is at least this
   gate_probability: 0.999  # chi-square (3 dof) gate of the innovation
   sigma_xy: 0.03  # floor of the loop measurement std in x, y (m)
   sigma_deg: 0.5  # floor of the loop measurement std in heading (deg)
   drift_weight: 1.0  # how much of both submaps' internal drift covariance is added to a loop's covariance
-  pair_cooldown_scans: 50  # after an accepted loop between two submaps, wait this many scans to add another
+  pair_cooldown_path: 3.0  # after an accepted loop between two submaps, travel this far (m) before adding another
   origin_sigma: 0.001  # prior std of the first submap's pose (m, and rad)
   angular_step_deg: 0.5  # heading step of the loop search (deg); the best is refined off-lattice
   cloud_subsample: 0.1  # voxel size thinning the query cloud (m)

@@ -9,13 +9,14 @@ odometry samples), is the estimate:
 
     tau* = argmin_tau  mean_k ( dyaw_odom(t_k + tau) - dyaw_slam(k) )^2
 
-It is used only when it explains the increments clearly better than no offset.
+It is used only when it is robust: the stretch is cut into disjoint windows,
+each must prefer (nearly) the same offset and explain its increments clearly
+better than no offset; otherwise the estimate is "unknown" and 0 is used.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import logging
 
 import numpy as np
@@ -45,11 +46,30 @@ def best_offset(stamps, slam_yaw, odom_yaw, max_offset: float, step: float = 0.0
     return float(taus[k]), ratio
 
 
-class _Head:
-    """The first ``n`` scans of a reader, remembering each scan's odometry heading."""
+def robust_offset(stamps, slam_yaw, odom_yaw, max_offset: float, windows: int = 3, agree: float = 0.03,
+                  min_gain: float = 0.9) -> tuple[float, float]:
+    """``(tau, cost ratio)`` over the whole stretch, but ``tau = 0`` unless each of ``windows`` disjoint
+    windows finds an offset within ``agree`` seconds of it and better than no offset by ``min_gain``."""
+    tau, ratio = best_offset(stamps, slam_yaw, odom_yaw, max_offset, min_gain=min_gain)
+    if tau == 0.0:
+        return 0.0, ratio
+    for part in np.array_split(np.arange(len(stamps)), windows):
+        if part.size < 50:
+            return 0.0, ratio
+        t_w, r_w = best_offset(np.asarray(stamps)[part], np.asarray(slam_yaw)[part], np.asarray(odom_yaw)[part],
+                               max_offset, min_gain=min_gain)
+        if r_w > min_gain or abs(t_w - tau) > agree:
+            log.info("odometry time offset %.2f s rejected: a window of the stretch prefers %.2f s "
+                     "(heading mismatch %.2f of the zero-offset one)", tau, t_w, r_w)
+            return 0.0, ratio
+    return tau, ratio
 
-    def __init__(self, reader, n: int):
-        self.reader, self.n = reader, n
+
+class _Head:
+    """The scans of a reader's first ``seconds``, remembering each scan's odometry heading."""
+
+    def __init__(self, reader, seconds: float):
+        self.reader, self.seconds = reader, seconds
         self.path, self.format = reader.path, reader.format
         self.odom_yaw: list[float] = []
         self.missing_odometry = False
@@ -63,7 +83,11 @@ class _Head:
         return self.reader.config
 
     def scans(self):
-        for scan in itertools.islice(self.reader.scans(), self.n):
+        start = None
+        for scan in self.reader.scans():
+            start = scan.stamp if start is None else start
+            if scan.stamp - start > self.seconds:
+                return
             if scan.odom is None:
                 self.missing_odometry = True
                 return
@@ -71,8 +95,8 @@ class _Head:
             yield scan
 
 
-def estimate_time_offset(reader, cfg, scans: int, max_offset: float) -> tuple[float, float] | None:
-    """Run local SLAM (no loops) over the first ``scans`` scans and estimate the offset.
+def estimate_time_offset(reader, cfg, seconds: float, max_offset: float) -> tuple[float, float] | None:
+    """Run local SLAM (no loops) over the log's first ``seconds`` and estimate the offset.
 
     Returns ``(tau, cost ratio)``, or None when the log has no interpolated odometry
     (the offset would change nothing) or too few scans.
@@ -81,12 +105,12 @@ def estimate_time_offset(reader, cfg, scans: int, max_offset: float) -> tuple[fl
     from .pipeline import Pipeline
 
     probe = open_log(reader.path, dataclasses.replace(reader.config, odom_time_offset=0.0))
-    head = _Head(probe, scans)
+    head = _Head(probe, seconds)
     plain = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, estimate_time_offset=False))
     result = Pipeline(plain, loops=False).run(head)
-    if head.missing_odometry or not probe.interpolates_odometry or len(result.stamps) < 50:
+    if head.missing_odometry or not probe.interpolates_odometry or len(result.stamps) < 150:
         return None
-    tau, ratio = best_offset(result.stamps, result.world_poses(open_loop=True)[:, 2],
+    tau, ratio = robust_offset(result.stamps, result.world_poses(open_loop=True)[:, 2],
                              np.asarray(head.odom_yaw), max_offset)
     log.info("odometry time offset %.2f s (heading mismatch %.2f of the zero-offset one)", tau, ratio)
     return tau, ratio

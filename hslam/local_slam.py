@@ -39,7 +39,8 @@ class LocalConfig:
     min_window_deg: float = opt(3.0, "smallest angular search half-width (deg)")
     max_window_deg: float = opt(15.0, "largest angular search half-width (deg)")
     match_range: float = opt(20.0, "only the part of the submap within this distance of the robot is matched against (m)")
-    refresh_scans: int = opt(3, "rebuild the likelihood grid after this many insertions")
+    refresh_distance: float = opt(0.1, "rebuild the likelihood grid after the scans inserted since cover this path (m) ...")
+    refresh_angle_deg: float = opt(10.0, "... or this much turning (deg)")
     min_points: int = opt(20, "scans with fewer hit points are not matched (the prior is kept)")
     min_score: float = opt(0.15, "matches scoring below this are rejected and the prior kept")
     velocity_candidate: Literal["auto", "never", "on_failure", "always"] = opt(
@@ -74,22 +75,54 @@ class SubmapStart:
     finished: Submap  # the parent, now finished
 
 
+class RecentScans:
+    """The scans of the last ``keep`` metres of path (at least one), oldest first: they seed a new
+    submap and form the loop closer's query cloud. Bounded in metres, not scans, so a log with a
+    scan per metre and one with ten per metre look back over the same stretch of the world; a
+    robot turning in place adds scans without path, so a hard cap bounds memory."""
+
+    CAP = 1000
+
+    def __init__(self, keep: float):
+        self.keep = keep
+        self._items: collections.deque = collections.deque(maxlen=self.CAP)  # (T_submap_laser, pts, path at)
+        self._path = 0.0
+
+    def append(self, T_submap_laser, pts, step) -> None:
+        self._path += float(np.hypot(step[0], step[1]))
+        self._items.append((T_submap_laser, pts, self._path))
+        while len(self._items) > 1 and self._path - self._items[1][2] >= self.keep:
+            self._items.popleft()
+
+    def within(self, path: float) -> list:
+        """``(T_submap_laser, pts)`` of the scans less than ``path`` metres back (the last one always)."""
+        out = [(T, pts) for T, pts, at in self._items if self._path - at < path]
+        return out or [(T, pts) for T, pts, _ in list(self._items)[-1:]]
+
+    def move_to(self, T_old_new) -> None:
+        """Express the poses in a new submap frame ``T_old_new``."""
+        self._items = collections.deque(((se2.between(T_old_new, T), pts, at) for T, pts, at in self._items),
+                                        maxlen=self.CAP)
+
+
 class LocalSLAM:
     """The front end: one active submap, the scan matcher, the motion prior."""
 
     def __init__(self, cfg: LocalConfig, submap_cfg: SubmapConfig, grid_cfg: GridConfig,
-                 matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig, odometry, dynamic: DynamicConfig | None = None):
+                 matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig, odometry, dynamic: DynamicConfig | None = None,
+                 loop_cloud_path: float = 0.0):
         self.cfg, self.submap_cfg, self.grid_cfg = cfg, submap_cfg, grid_cfg
         self.dynamic = dynamic if dynamic is not None and dynamic.enabled else None  # moving-object layer
         self.matcher_cfg, self.prep_cfg, self.odometry = matcher_cfg, prep_cfg, odometry
         self.submap = Submap(0, submap_cfg, grid_cfg)
         self.pose = np.zeros(3)              # T_submap_laser of the last scan
         self._motion: np.ndarray | None = None  # the last accepted step; None after a rejected match
-        self._recent = collections.deque(maxlen=max(submap_cfg.seed_scans, 1))
+        self._recent = RecentScans(max(submap_cfg.seed_path, loop_cloud_path))
         self._lik: LikelihoodGrid | None = None
-        self._since_refresh = 0
+        self._since_refresh = np.zeros(2)  # path (m) and turning (rad) inserted since the last rebuild
         self._lik_center = np.zeros(2)
         self.n_scans = 0
+        self.travelled = np.zeros(2)  # path (m) and turning (rad) since the log began
         self.n_unmatched = 0
         self.n_still = 0
         self.n_velocity = 0  # scans whose accepted match came from the constant-velocity candidate
@@ -104,7 +137,9 @@ class LocalSLAM:
     # --- the likelihood grid the matcher scores against -----------------
     def _likelihood(self) -> LikelihoodGrid:
         far = np.hypot(*(self.pose[:2] - self._lik_center)) > self.cfg.match_range / 4
-        if self._lik is None or self._since_refresh >= self.cfg.refresh_scans or far:
+        stale = (self._since_refresh[0] >= self.cfg.refresh_distance
+                 or self._since_refresh[1] >= np.radians(self.cfg.refresh_angle_deg))
+        if self._lik is None or stale or far:
             g = self.submap.grid
             r = self.cfg.match_range
             (ix0, iy0), (ix1, iy1) = g.world_to_cell(self.pose[:2] - r)[0], g.world_to_cell(self.pose[:2] + r)[0]
@@ -116,7 +151,7 @@ class LocalSLAM:
             if self.dynamic is not None and g.moving is not None:  # the matcher sees stationary objects only
                 lo = stationary_view(lo, g.moving[iy0:iy1, ix0:ix1], self.dynamic, self.grid_cfg.l0)
             self._lik = LikelihoodGrid.from_log_odds(lo, origin, g.resolution, self.matcher_cfg.smoothing_sigma)
-            self._since_refresh = 0
+            self._since_refresh[:] = 0.0
             self._lik_center = self.pose[:2].copy()
         return self._lik
 
@@ -126,9 +161,17 @@ class LocalSLAM:
         return window_from_covariance(cov, c.window_sigmas, c.min_window_xy, c.max_window_xy,
                                       c.min_window_deg, c.max_window_deg)
 
-    def _insert(self, T_submap_laser, pts) -> None:
+    def _prior_sigma(self, cov: np.ndarray):
+        """The matcher's motion prior: the odometry step's own covariance (``matcher.motion_prior: odometry``)
+        or the config's fixed sigmas (``fixed``)."""
+        if self.matcher_cfg.prior_source != "odometry":
+            return None
+        return np.sqrt(max(cov[0, 0], cov[1, 1])), np.sqrt(cov[2, 2])
+
+    def _insert(self, T_submap_laser, pts, step=None) -> None:
         insert_scan(self.submap.grid, T_submap_laser, pts.hits, pts.misses, self.dynamic)
-        self._since_refresh += 1
+        if step is not None:
+            self._since_refresh += (np.hypot(step[0], step[1]), abs(step[2]))
 
     # --- one scan ---------------------------------------------------------
     def process(self, scan: Scan) -> tuple[ScanRecord, SubmapStart | None]:
@@ -140,12 +183,14 @@ class LocalSLAM:
         mpts = subsample(pts.hits, self.prep_cfg.matcher_subsample)
         pose, score, matched = prior, 0.0, False
         if self.n_scans >= self.cfg.skip_first_scans and mpts.shape[0] >= self.cfg.min_points:
-            res = match(self._likelihood(), mpts, prior, self.matcher_cfg, window=self._window(cov))
+            res = match(self._likelihood(), mpts, prior, self.matcher_cfg, window=self._window(cov),
+                        prior_sigma=self._prior_sigma(cov))
             mode = self._velocity_mode
             if self._motion is not None and (mode == "always" or (mode == "on_failure" and res.score < self.cfg.min_score)):
                 cv_prior = se2.compose(self.pose, self._motion)
                 cv_cov = velocity_covariance(self._motion, self.odometry.cfg)
-                cv = match(self._likelihood(), mpts, cv_prior, self.matcher_cfg, window=self._window(cv_cov))
+                cv = match(self._likelihood(), mpts, cv_prior, self.matcher_cfg, window=self._window(cv_cov),
+                           prior_sigma=self._prior_sigma(cv_cov))
                 if cv.score > res.score:
                     res = cv
                     self.n_velocity += res.score >= self.cfg.min_score
@@ -158,16 +203,18 @@ class LocalSLAM:
         self._motion = step if matched else None
         self.submap.record(scan.index, step)
         self.pose = pose
-        self._insert(pose, pts)
-        self._recent.append((pose, pts))
+        self.travelled += (np.hypot(step[0], step[1]), abs(step[2]))
+        self._insert(pose, pts, step)
+        self._recent.append(pose, pts, step)
         self.n_scans += 1
         record = ScanRecord(scan.index, scan.stamp, self.submap.index, pose.copy(), score, matched)
         start = self._start_submap() if self.submap.is_finished(pose) else None
         return record, start
 
-    def recent_hits(self, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The last ``n`` scans of the active submap as ``(T_submap_laser, hits)``."""
-        return [(T, pts.hits) for T, pts in list(self._recent)[-n:]]
+    def recent_hits(self, path: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The scans of the last ``path`` metres (at least the last scan) as ``(T_submap_laser, hits)``,
+        in the active submap's frame."""
+        return [(T, pts.hits) for T, pts in self._recent.within(path)]
 
     def _still(self, delta) -> bool:
         return bool(np.hypot(delta[0], delta[1]) < self.cfg.still_trans
@@ -188,9 +235,8 @@ class LocalSLAM:
         cov = parent.successor_covariance()
         self.submap = Submap(parent.index + 1, self.submap_cfg, self.grid_cfg)
         # the recent scans move into the new frame: they seed its grid and stay the recent scans
-        moved = [(se2.between(T_parent_new, T_parent_laser), pts) for T_parent_laser, pts in self._recent]
-        self._recent = collections.deque(moved, maxlen=self._recent.maxlen)
-        for T_new_laser, pts in moved:
+        self._recent.move_to(T_parent_new)
+        for T_new_laser, pts in self._recent.within(self.submap_cfg.seed_path):
             self._insert(T_new_laser, pts)
         self.pose = np.zeros(3)
         self._lik = None

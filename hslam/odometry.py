@@ -36,7 +36,7 @@ class OdometryConfig:
     min_rot_sigma_deg: float = opt(1.0, "floor of the rotation std per step (deg)")
     estimate_time_offset: bool = opt(
         True, "wheel odometry: estimate its time offset to the laser from the first scans (sets reader.odom_time_offset)")
-    calibration_scans: int = opt(300, "scans of local SLAM used to estimate the odometry time offset")
+    calibration_s: float = opt(120.0, "the log's first this many seconds of local SLAM estimate the odometry time offset")
     max_time_offset: float = opt(0.3, "largest odometry time offset considered (s)")
     velocity_timing: Literal["auto", "stamps", "scans"] = opt(
         "auto", "constant_velocity: scale the last motion by the time since the last scan (stamps) or repeat it per "

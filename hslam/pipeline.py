@@ -102,7 +102,8 @@ class Pipeline:
         odometry = make_odometry(cfg.odometry, has_odometry=first.odom is not None)
         if self.checkpoint_every and not getattr(odometry, "checkpointable", True):
             raise HslamError(f"checkpoints are not supported with odometry.source {odometry.name}")
-        local = LocalSLAM(cfg.local, cfg.submaps, cfg.grid, cfg.matcher, cfg.preprocess, odometry, cfg.dynamic)
+        local = LocalSLAM(cfg.local, cfg.submaps, cfg.grid, cfg.matcher, cfg.preprocess, odometry, cfg.dynamic,
+                          loop_cloud_path=cfg.loops.cloud_path if self.loops_enabled else 0.0)
         ekf = SubmapEKF(origin_sigma=(cfg.loops.origin_sigma,) * 3)
         spill = (self.checkpoint_dir / "submaps") if self.checkpoint_every else cfg.store.spill_dir
         store = SubmapStore(cfg.grid, cfg.store.budget_mb, spill)
@@ -165,7 +166,7 @@ class Pipeline:
             return reader, reader.config.odom_time_offset
         from .calibration import estimate_time_offset
 
-        found = estimate_time_offset(reader, self.cfg, cfg.calibration_scans, cfg.max_time_offset)
+        found = estimate_time_offset(reader, self.cfg, cfg.calibration_s, cfg.max_time_offset)
         if found is None:
             return reader, reader.config.odom_time_offset
         return self._with_offset(reader, found[0]), found[0]

@@ -102,7 +102,7 @@ def test_block_update_equals_filterpys_dense_joseph_update():
     H[:, 3 * i:3 * i + 3], H[:, 3 * j:3 * j + 3] = Ji, Jj
     dense.update(z.reshape(3, 1), HJacobian=lambda x: H,
                  Hx=lambda x: se2.between(x[3 * i:3 * i + 3, 0], x[3 * j:3 * j + 3, 0]).reshape(3, 1), R=R)
-    assert ekf.update_relative(i, j, z, R).accepted
+    assert ekf.update_relative(i, j, z, R, iterations=1).accepted  # one linearisation: the plain EKF
     np.testing.assert_allclose(ekf.x, dense.x[:, 0], atol=1e-12)
     np.testing.assert_allclose(ekf.P, 0.5 * (dense.P + dense.P.T), atol=1e-12)
 
@@ -118,3 +118,46 @@ def test_vectorised_relative_prediction_equals_the_single_one():
         z1, S1 = ekf.predict_relative(i, 7)
         np.testing.assert_allclose(z[row], z1, atol=1e-12)
         np.testing.assert_allclose(S[row], S1, atol=1e-12)
+
+
+def _loop_with_heading_error(deg: float) -> tuple[SubmapEKF, np.ndarray, np.ndarray]:
+    """Submap 1 at the origin with an uncertain heading (20 deg), submap 2 10 m ahead with an
+    uncertain position, and a tight measurement of submap 2 in submap 1's frame as seen from a
+    heading ``deg`` off: ``z = R(-theta_1) (t_2 - t_1)`` is nonlinear in ``theta_1``."""
+    ekf = SubmapEKF()
+    ekf.add_submap(0, [0.0, 0.0, 0.0], np.diag([1e-3, 1e-3, np.radians(20.0)]) ** 2)
+    ekf.add_submap(0, [10.0, 0.0, 0.0], np.diag([2.0, 2.0, np.radians(20.0)]) ** 2)
+    true_1 = np.array([0.0, 0.0, np.radians(deg)])
+    z = se2.between(true_1, ekf.pose(2))
+    return ekf, z, np.diag([1e-3, 1e-3, 1e-4]) ** 2
+
+
+def test_iterated_update_fits_a_large_correction_better_than_one_linearisation():
+    # the posterior's predicted relative pose should reproduce a tight measurement; one linearised
+    # update leaves a residual from the linearisation of the rotation, the IEKF does not
+    residual = {}
+    for it in (1, 10):
+        ekf, z, R = _loop_with_heading_error(15.0)
+        assert ekf.update_relative(1, 2, z, R, iterations=it, probability=1 - 1e-12).accepted
+        d = ekf.predict_relative(1, 2)[0] - z
+        residual[it] = float(np.hypot(d[0], d[1]))
+    assert residual[10] < 0.2 * residual[1] and residual[10] < 0.01, residual
+
+
+def test_small_corrections_converge_to_the_plain_update():
+    ekf1, z, R = _loop_with_heading_error(0.01)
+    ekf2, _, _ = _loop_with_heading_error(0.01)
+    ekf1.update_relative(1, 2, z, R, iterations=1)
+    ekf2.update_relative(1, 2, z, R)
+    np.testing.assert_allclose(ekf1.x, ekf2.x, atol=1e-5)
+
+
+def test_snapshot_restore_undoes_an_update():
+    ekf, z, R = _loop_with_heading_error(5.0)
+    snap = ekf.snapshot()
+    x, P = ekf.x, ekf.P
+    ekf.update_relative(1, 2, z, R, probability=1 - 1e-12)
+    assert not np.allclose(ekf.x, x)
+    ekf.restore(snap)
+    np.testing.assert_array_equal(ekf.x, x)
+    np.testing.assert_array_equal(ekf.P, P)

@@ -8,8 +8,10 @@ from __future__ import annotations
 import collections
 import dataclasses
 import logging
+from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import chi2
 
 from .. import se2
 from ..mapping.store import SubmapMeta, SubmapStore
@@ -35,9 +37,12 @@ class LoopCloser:
         self.prep_cfg = prep_cfg
         self.store = store
         self._matchers: collections.OrderedDict[int, BranchBoundMatcher] = collections.OrderedDict()
-        self._last_accepted: dict[tuple[int, int], int] = {}
+        self._last_accepted: dict[tuple[int, int], float] = {}  # pair -> path (m) at its last accepted loop
         self.attempts: list[LoopAttempt] = []
-        self._since = 0
+        self._last_try = np.zeros(2)  # local.travelled at the last try
+        self._last_tried: dict[tuple[int, int], float] = {}  # pair -> path (m) at its last verification
+        self._pending: dict[tuple[int, int], _Pending] = {}  # wide-window matches awaiting confirmation
+        self._applied: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # loops in the EKF: (i, j, z, R)
         self._drift: dict[int, np.ndarray] = {}
 
     def __getstate__(self):
@@ -85,56 +90,119 @@ class LoopCloser:
         return out[: self.cfg.max_candidates]
 
     @staticmethod
-    def _overlap(meta: SubmapMeta, T_i_laser, cloud) -> float:
-        """Fraction of the cloud that falls on cells the submap observed, at the predicted pose."""
-        return float(np.count_nonzero(meta.observed_at(se2.transform_points(T_i_laser, cloud)))) / cloud.shape[0]
+    def _overlap(meta: SubmapMeta, T_i_laser, cloud, slack: float) -> float:
+        """Fraction of the cloud that falls within ``slack`` (the search window's reach) of cells the
+        submap observed, at the predicted pose: an uncertain prediction is not screened out on a guess."""
+        hits = meta.observed_within(se2.transform_points(T_i_laser, cloud), slack)
+        return float(np.count_nonzero(hits)) / cloud.shape[0]
 
     def step(self, rec, local, ekf: SubmapEKF) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
         """Try to close loops after scan ``rec``; returns the accepted ``(i, j, z, R)``."""
-        self._since += 1
         cfg = self.cfg
-        if self._since < cfg.every_scans or local.submap.n_scans < cfg.min_active_scans or not self._drift:
+        moved = local.travelled - self._last_try
+        if not self._drift or (moved[0] < cfg.every_path and moved[1] < np.radians(cfg.every_angle_deg)):
             return []
-        self._since = 0
+        self._last_try = local.travelled.copy()
+        path = float(local.travelled[0])
         j, T_j_laser = rec.submap, rec.T_submap_laser
         candidates = self._candidates(j, T_j_laser, ekf)
         if not candidates:
             return []
-        cloud = subsample(relative_cloud(local.recent_hits(cfg.cloud_scans), T_j_laser), cfg.cloud_subsample)
+        cloud = subsample(relative_cloud(local.recent_hits(cfg.cloud_path), T_j_laser), cfg.cloud_subsample)
         if cloud.shape[0] < 20:
             return []
+        r_max = float(np.sqrt((cloud ** 2).sum(axis=1).max()))
         accepted = []
         for _, i, T_i_laser, cov in candidates:
             last = self._last_accepted.get((i, j))
-            if last is not None and rec.index - last < cfg.pair_cooldown_scans:
+            if last is not None and path - last < cfg.pair_cooldown_path:
                 continue
-            if self._overlap(self.store.meta[i], T_i_laser, cloud) < cfg.min_overlap:
+            tried = self._last_tried.get((i, j))
+            if tried is not None and path - tried < cfg.cloud_path:
+                continue  # the cloud still shares most scans with the last one tried here: same answer
+            self._last_tried[(i, j)] = path
+            pending = self._pending.get((i, j))
+            if pending is not None and path - pending.path > cfg.confirm_within * cfg.cloud_path:
+                del self._pending[(i, j)]  # too old to confirm: forget it
+                pending = None
+            if pending is not None:  # verified again after a cloud_path: an independent cloud
+                T_i_laser = se2.compose(pending.z, T_j_laser)
+                window = (cfg.min_window_xy, cfg.min_window_xy, np.radians(cfg.min_window_deg))
+            else:
+                window = search_window(cov, cfg, self._extent_radius(i))
+            # how far the cloud may move beyond what the narrowest window allows: no slack for a
+            # confident prediction (the screen is exact there), more as the prediction gets uncertain
+            extra_xy = max(window[0] - cfg.min_window_xy, 0.0)
+            extra_th = min(max(window[2] - np.radians(cfg.min_window_deg), 0.0), np.pi / 2)
+            slack = extra_xy + r_max * np.sin(extra_th)
+            if self._overlap(self.store.meta[i], T_i_laser, cloud, slack) < cfg.min_overlap:
                 continue
             drift = self._drift[i] + local.submap.successor_covariance()
-            attempt = self._verify(rec.index, i, j, T_i_laser, cov, cloud, T_j_laser, ekf, drift)
+            attempt = self._verify(rec.index, i, j, T_i_laser, window, cloud, T_j_laser, ekf, drift, pending, path)
             self.attempts.append(attempt)
             if attempt.accepted:
-                self._last_accepted[(i, j)] = rec.index
+                self._last_accepted[(i, j)] = path
+                self._applied.append((i, j, attempt.z, attempt.covariance))
                 accepted.append((i, j, attempt.z, attempt.covariance))
                 log.info("loop %d -> %d accepted at scan %d (score %.2f, saliency %.2f)",
                          i, j, rec.index, attempt.score, attempt.saliency)
         return accepted
 
-    def _verify(self, scan, i, j, T_i_laser, cov, cloud, T_j_laser, ekf, drift) -> LoopAttempt:
+    def _extent_radius(self, i: int) -> float:
+        x0, y0, x1, y1 = self.store.meta[i].extent
+        return 0.5 * float(np.hypot(x1 - x0, y1 - y0)) + self.cfg.reach
+
+    def _verify(self, scan, i, j, T_i_laser, window, cloud, T_j_laser, ekf, drift, pending, path) -> LoopAttempt:
         cfg = self.cfg
-        res = self._matcher(i).match(cloud, T_i_laser, window=search_window(cov, cfg))
+        res = self._matcher(i).match(cloud, T_i_laser, window=window)
         nothing = np.zeros(3)
         if res is None:
-            return LoopAttempt(scan, i, j, nothing, np.eye(3), 0.0, 0.0, np.nan, False, "no match")
+            return LoopAttempt(scan, i, j, nothing, np.eye(3), 0.0, 0.0, np.nan, False, "no match", window)
         z = se2.compose(res.pose, se2.inverse(T_j_laser))
         Ja, _ = se2.compose_jacobians(res.pose, se2.inverse(T_j_laser))
         floor = np.diag([cfg.sigma_xy ** 2, cfg.sigma_xy ** 2, np.radians(cfg.sigma_deg) ** 2])
         R = Ja @ res.covariance @ Ja.T + floor + self.cfg.drift_weight * drift
         saliency = res.saliency / max(res.score, 1e-9)
+
+        def attempt(m2, ok, reason):
+            return LoopAttempt(scan, i, j, z, R, res.score, saliency, m2, ok, reason, window)
+
         if res.score < cfg.min_score:
-            return LoopAttempt(scan, i, j, z, R, res.score, saliency, np.nan, False, "low score")
+            return attempt(np.nan, False, "low score")
         if saliency < cfg.min_saliency:
-            return LoopAttempt(scan, i, j, z, R, res.score, saliency, np.nan, False, "ambiguous")
+            return attempt(np.nan, False, "ambiguous")
+        if pending is not None:
+            del self._pending[(i, j)]
+            if not _agree(z, R, pending.z, pending.R, cfg.gate_probability):
+                return attempt(np.nan, False, "unconfirmed")
+        elif window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg):
+            self._pending[(i, j)] = _Pending(z, R, path)
+            return attempt(np.nan, False, "pending")
+        snap = ekf.snapshot()
+        before = [ekf.gate(a, b, zz, RR, cfg.gate_probability).accepted for a, b, zz, RR in self._applied]
         g = ekf.update_relative(i, j, z, R, cfg.gate_probability)
-        return LoopAttempt(scan, i, j, z, R, res.score, saliency, g.mahalanobis2, g.accepted,
-                           "accepted" if g.accepted else "gate")
+        if not g.accepted:
+            return attempt(g.mahalanobis2, False, "gate")
+        broken = [k for k, (a, b, zz, RR) in enumerate(self._applied)
+                  if before[k] and not ekf.gate(a, b, zz, RR, cfg.gate_probability).accepted]
+        if broken:  # the loops accepted before no longer fit: the new one is the suspect
+            ekf.restore(snap)
+            log.info("loop %d -> %d rolled back: it breaks %d earlier loops", i, j, len(broken))
+            return attempt(g.mahalanobis2, False, "inconsistent")
+        return attempt(g.mahalanobis2, True, "accepted")
+
+
+@dataclass(frozen=True, eq=False)
+class _Pending:
+    """A wide-window match waiting for an independent confirmation."""
+
+    z: np.ndarray   # T_i_j
+    R: np.ndarray
+    path: float     # local.travelled path when it was found (m)
+
+
+def _agree(z1, R1, z2, R2, probability: float) -> bool:
+    """Whether two measurements of one relative pose agree (chi-square, 3 dof)."""
+    d = np.asarray(z1, float) - np.asarray(z2, float)
+    d[2] = se2.wrap(d[2])
+    return float(d @ np.linalg.solve(R1 + R2, d)) <= float(chi2.ppf(probability, 3))

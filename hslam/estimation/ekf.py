@@ -65,9 +65,12 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
     def update(self, *args, **kwargs):
         raise NotImplementedError("use update_blocks: the dense update costs O(n^3)")
 
-    def update_blocks(self, z, hx, blocks, R, residual, n: int | None = None) -> None:
+    def update_blocks(self, z, hx, blocks, R, residual, n: int | None = None, dx=None) -> None:
         """``blocks``: ``[(first state index, 3x3 Jacobian block), ...]``; ``hx`` = h(x); only the
-        first ``n`` state dimensions are in use (the rest is spare capacity, left untouched)."""
+        first ``n`` state dimensions are in use (the rest is spare capacity, left untouched).
+        ``dx``: for an iterated update (IEKF), ``x_prior - x_i`` of the linearisation point ``x_i``
+        (``hx`` and the blocks are then taken at ``x_i``); the state becomes
+        ``x_prior + K (y - H dx)`` and ``P`` the posterior of that linearisation."""
         n = self.x.shape[0] if n is None else n
         P = self.P[:n, :n]
         PHt = sum(P[:, k:k + 3] @ J.T for k, J in blocks)
@@ -76,6 +79,8 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
         self.SI = np.linalg.inv(S)
         self.K = PHt @ self.SI
         self.y = residual(z, hx)
+        if dx is not None:
+            self.y = self.y - sum(J @ dx[k:k + 3] for k, J in blocks)
         self.x[:n] += self.K @ self.y
         KPHt = self.K @ PHt.T
         P -= KPHt
@@ -86,6 +91,15 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
         self.z = z.copy()
         self.x_post = self.x
         self._log_likelihood = self._likelihood = self._mahalanobis = None
+
+    def gain_step(self, z, hx, blocks, R, residual, dx, n: int) -> np.ndarray:
+        """One Gauss-Newton step of the iterated update: ``K_i (y_i - H_i dx)`` at the iterate
+        (``P`` is not changed). O(n) for the few touched blocks."""
+        P = self.P[:n, :n]
+        PHt = sum(P[:, k:k + 3] @ J.T for k, J in blocks)
+        S = sum(J @ PHt[k:k + 3, :] for k, J in blocks) + R
+        y = residual(z, hx) - sum(J @ dx[k:k + 3] for k, J in blocks)
+        return PHt @ np.linalg.solve(S, y)
 
 
 def _residual(z, hx):
@@ -213,15 +227,53 @@ class SubmapEKF:
         thr = float(chi2.ppf(probability, 3))
         return GateResult(d2 <= thr, d2, thr, y)
 
-    def update_relative(self, i: int, j: int, z, R, probability: float = 0.999) -> GateResult:
-        """Gate, then (if accepted) apply the EKF update for ``z = T_i_j``."""
+    def update_relative(self, i: int, j: int, z, R, probability: float = 0.999,
+                        iterations: int = 10, tolerance: float = 1e-6) -> GateResult:
+        """Gate, then (if accepted) apply the iterated EKF update (Bell & Cathey 1993) for ``z = T_i_j``.
+
+        One linearised update with a heading error of several degrees bends the submap chain
+        instead of rotating it; the IEKF relinearises ``h`` at each iterate
+        ``x_{k+1} = x0 + K_k (z (-) h(x_k) - H_k (x0 - x_k))`` until the step is below
+        ``tolerance`` (m and rad), then takes ``P`` from the last linearisation. A small
+        correction converges in one step: the plain EKF update.
+        """
         g = self.gate(i, j, z, R, probability)
         if not g.accepted:
             return g
-        Ji, Jj = se2.between_jacobians(self.pose(i), self.pose(j))
-        hx = se2.between(self.pose(i), self.pose(j)).reshape(3, 1)
-        self._kf.update_blocks(np.asarray(z, float).reshape(3, 1), hx, [(3 * i, Ji), (3 * j, Jj)],
-                               np.asarray(R, float), _residual, n=self._n)
-        th = self._kf.x[2:self._n:3, 0]
-        self._kf.x[2:self._n:3, 0] = se2.wrap(th)
+        n, kf = self._n, self._kf
+        zc = np.asarray(z, float).reshape(3, 1)
+        R = np.asarray(R, float)
+        x0 = kf.x[:n].copy()
+        xi = x0.copy()  # the linearisation point; the update below is taken at the last one
+        for _ in range(max(iterations, 1) - 1):
+            blocks, hx = self._linearise(xi, i, j)
+            new = x0 + kf.gain_step(zc, hx, blocks, R, _residual, x0 - xi, n)
+            if float(np.max(np.abs(new - xi))) < tolerance:
+                break
+            xi = new
+        blocks, hx = self._linearise(xi, i, j)
+        kf.update_blocks(zc, hx, blocks, R, _residual, n=n, dx=x0 - xi)
+        self._wrap_headings()
         return g
+
+    @staticmethod
+    def _linearise(x, i: int, j: int):
+        mi, mj = x[3 * i:3 * i + 3, 0], x[3 * j:3 * j + 3, 0]
+        Ji, Jj = se2.between_jacobians(mi, mj)
+        return [(3 * i, Ji), (3 * j, Jj)], se2.between(mi, mj).reshape(3, 1)
+
+    def _wrap_headings(self) -> None:
+        self._kf.x[2:self._n:3, 0] = se2.wrap(self._kf.x[2:self._n:3, 0])
+
+    # --- undo ------------------------------------------------------------------
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
+        """The state and covariance in use, to :meth:`restore` after a rejected update."""
+        return self._kf.x[:self._n].copy(), self._kf.P[:self._n, :self._n].copy()
+
+    def restore(self, snap: tuple[np.ndarray, np.ndarray]) -> None:
+        x, P = snap
+        n = x.shape[0]
+        if n != self._n:
+            raise ValueError(f"snapshot of {n // 3} submaps, the filter has {self.n_submaps}")
+        self._kf.x[:n] = x
+        self._kf.P[:n, :n] = P

@@ -1,6 +1,6 @@
 """Loop detection and closing ("data association in the large", seed 001).
 
-Every ``every_scans`` scans, the old submaps whose predicted pose relative to
+Every ``every_path`` metres (or ``every_angle_deg`` of turning), the old submaps whose predicted pose relative to
 the active one (from the EKF, with its covariance) puts the robot inside what
 they observed become candidates. The recent scans, stacked into one cloud in
 the current laser frame, are matched against each candidate's grid with the
@@ -25,25 +25,28 @@ from ..options import opt
 @dataclass(frozen=True)
 class LoopConfig:
     enabled: bool = opt(True, "detect and close loops (hslam run --no-loops turns it off)")
-    every_scans: int = opt(10, "try to close loops every this many scans")
+    every_path: float = opt(0.5, "try to close loops after this much path since the last try (m) ...")
+    every_angle_deg: float = opt(20.0, "... or this much turning (deg)")
     min_submap_gap: int = opt(2, "candidates are submaps at least this many before the active one")
-    min_active_scans: int = opt(10, "the active submap needs this many scans before it closes loops")
-    cloud_scans: int = opt(10, "recent scans stacked into the query cloud")
+    cloud_path: float = opt(2.0, "the query cloud stacks the scans of the last this many metres of path")
     max_candidates: int = opt(3, "candidates verified per attempt (the most likely first)")
     min_overlap: float = opt(0.5, "verify only candidates that observed this fraction of the cloud at the predicted pose")
     reach: float = opt(2.0, "a candidate must have observed cells within this distance of the robot (m)")
     window_sigmas: float = opt(3.0, "search half-width in sigmas of the predicted relative pose")
-    min_window_xy: float = opt(0.5, "smallest loop search half-width in x, y (m)")
-    max_window_xy: float = opt(6.0, "largest loop search half-width in x, y (m)")
-    min_window_deg: float = opt(5.0, "smallest loop search half-width in heading (deg)")
-    max_window_deg: float = opt(30.0, "largest loop search half-width in heading (deg)")
+    min_window_xy: float = opt(0.5, "smallest loop search half-width in x, y (m); no largest: an uncertain "
+                                    "prediction is searched over its whole region, up to the candidate's extent")
+    min_window_deg: float = opt(5.0, "smallest loop search half-width in heading (deg); at most 180")
+    confirm_xy: float = opt(1.0, "a match found in a window wider than this (m) ...")
+    confirm_deg: float = opt(10.0, "... or than this (deg) is applied only when a later, independent query cloud "
+                                   "matches the same relative pose (a wide window offers more chances for a wrong peak)")
+    confirm_within: float = opt(5.0, "a pending match waits at most this many query-cloud lengths of path for its confirmation")
     min_score: float = opt(0.55, "accept a loop only when the mean likelihood of the cloud is at least this")
     min_saliency: float = opt(0.08, "accept only when (best - best distinct other) / best is at least this")
     gate_probability: float = opt(0.999, "chi-square (3 dof) gate of the innovation")
     sigma_xy: float = opt(0.03, "floor of the loop measurement std in x, y (m)")
     sigma_deg: float = opt(0.5, "floor of the loop measurement std in heading (deg)")
     drift_weight: float = opt(1.0, "how much of both submaps' internal drift covariance is added to a loop's covariance")
-    pair_cooldown_scans: int = opt(50, "after an accepted loop between two submaps, wait this many scans to add another")
+    pair_cooldown_path: float = opt(3.0, "after an accepted loop between two submaps, travel this far (m) before adding another")
     origin_sigma: float = opt(1e-3, "prior std of the first submap's pose (m, and rad)")
     angular_step_deg: float = opt(0.5, "heading step of the loop search (deg); the best is refined off-lattice")
     cloud_subsample: float = opt(0.1, "voxel size thinning the query cloud (m)")
@@ -63,13 +66,16 @@ class LoopAttempt:
     saliency: float
     mahalanobis2: float
     accepted: bool
-    reason: str                # "accepted" or why not
+    reason: str                # "accepted" or why not ("pending": waits for a confirming match)
+    window: tuple = (0.0, 0.0, 0.0)  # search half-widths (x m, y m, theta rad)
 
 
-def search_window(cov: np.ndarray, cfg: LoopConfig) -> tuple[float, float, float]:
-    """Half-widths ``(x, y, theta rad)`` from the predicted covariance, clipped."""
-    return window_from_covariance(cov, cfg.window_sigmas, cfg.min_window_xy, cfg.max_window_xy,
-                                  cfg.min_window_deg, cfg.max_window_deg)
+def search_window(cov: np.ndarray, cfg: LoopConfig, max_xy: float) -> tuple[float, float, float]:
+    """Half-widths ``(x, y, theta rad)``: ``window_sigmas`` of the predicted covariance, at least the
+    configured minimum, never clipped below the uncertainty; ``max_xy`` (the candidate's extent) and
+    180 deg bound it, since beyond them the whole region is searched already."""
+    return window_from_covariance(cov, cfg.window_sigmas, cfg.min_window_xy, max(max_xy, cfg.min_window_xy),
+                                  cfg.min_window_deg, 180.0)
 
 
 def relative_cloud(recent, T_submap_laser_now) -> np.ndarray:

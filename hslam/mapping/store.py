@@ -55,6 +55,40 @@ class SubmapMeta:
         out[inside] = (self.packed[cy, cx >> 3] >> (7 - (cx & 7))) & 1 == 1
         return out
 
+    def observed_within(self, xy, slack: float) -> np.ndarray:
+        """Whether each point ``(n, 2)`` lies within about ``slack`` metres of an observed cell: exact
+        (:meth:`observed_at`) for a slack under one block, else on blocks of ``BLOCK`` cells, never
+        saying no where the exact answer would be yes (loop screening under an uncertain prediction)."""
+        if slack < self.BLOCK * self.resolution:
+            return self.observed_at(xy)
+        dist = self._block_distance()
+        b = np.floor((np.asarray(xy, float).reshape(-1, 2) - self.origin) / (self.BLOCK * self.resolution))
+        b = b.astype(np.int64)
+        ny, nx = dist.shape
+        # outside the grid: the distance to its nearest block plus that block's own distance
+        bx, by = np.clip(b[:, 0], 0, nx - 1), np.clip(b[:, 1], 0, ny - 1)
+        outside = np.maximum(np.abs(b[:, 0] - bx), np.abs(b[:, 1] - by))
+        return (dist[by, bx] + outside - 1) * self.BLOCK * self.resolution <= slack
+
+    BLOCK = 8  # cells per block side of the coarse distance-to-observed map
+
+    def _block_distance(self) -> np.ndarray:
+        """Chessboard distance (blocks) from each block to the nearest block holding an observed cell."""
+        cached = self.__dict__.get("_dist")
+        if cached is None:
+            from scipy.ndimage import distance_transform_cdt
+
+            ny, nx = self.shape
+            obs = np.unpackbits(self.packed, axis=1, count=nx).astype(bool)
+            k = self.BLOCK
+            pad = np.zeros((-(-ny // k) * k, -(-nx // k) * k), dtype=bool)
+            pad[:ny, :nx] = obs
+            blocks = pad.reshape(pad.shape[0] // k, k, pad.shape[1] // k, k).any(axis=(1, 3))
+            cached = (distance_transform_cdt(~blocks, metric="chessboard") if blocks.any()
+                      else np.full(blocks.shape, 1 << 20)).astype(np.int32)
+            object.__setattr__(self, "_dist", cached)
+        return cached
+
     def observed_near(self, xy, reach: float) -> bool:
         """Whether any cell within ``reach`` (a square) of point ``xy`` was observed."""
         (cx, cy), r = self._cells(xy)[0], int(np.ceil(reach / self.resolution))

@@ -30,7 +30,8 @@ class SubmapConfig:
     max_scans: int = opt(400, "scan_count policy: scans per submap")
     max_path: float = opt(15.0, "any policy: also start a new submap after this path length (m), bounding the drift "
                                "a rigid submap carries; 0 = off")
-    seed_scans: int = opt(20, "recent scans re-inserted into a new submap so the matcher never faces an empty grid")
+    seed_path: float = opt(2.0, "the scans of the last this many metres of path are re-inserted into a new submap, "
+                                "so the matcher never faces an empty grid")
     drift_trans_per_m: float = opt(0.01, "std of the relative pose between consecutive submaps, per metre travelled (m/m)")
     drift_rot_deg_per_m: float = opt(0.2, "rotation std between consecutive submaps per metre travelled (deg/m)")
     drift_rot_deg_per_rad: float = opt(0.5, "rotation std between consecutive submaps per radian turned (deg/rad)")
@@ -42,8 +43,8 @@ class SubmapConfig:
         if self.policy == "boundary" and 2 * self.margin >= min(self.width, self.height):
             raise ConfigError(f"submaps.margin {self.margin} leaves no room inside a "
                               f"{self.width} x {self.height} m submap")
-        if self.seed_scans < 0 or self.max_scans < 1 or self.max_distance <= 0:
-            raise ConfigError("submaps.seed_scans >= 0, max_scans >= 1, max_distance > 0 required")
+        if not (self.seed_path >= 0 and self.max_scans >= 1 and self.max_distance > 0):
+            raise ConfigError("submaps.seed_path >= 0, max_scans >= 1, max_distance > 0 required")
 
 
 class Submap:
