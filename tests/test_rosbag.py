@@ -215,3 +215,150 @@ def test_mit_csail_bag_equals_carmen_text(datasets):
         assert np.max(np.abs(d)) < 1e-4
         n += 1
     assert n == 1988
+
+
+# --- the laser offset through the /tf_static tree (issue 12 item 4) -------------------------------
+
+
+def _tf_bag(path, statics, lasers=(("/scan", "laser"),), odom_child="base_link", odom="odom", n_scans=12):
+    """Scans at 10 Hz on each ``(topic, frame_id)`` of ``lasers``; ``statics`` = ``[(parent, child, [x, y, th])]``
+    on /tf_static (one message each); odometry of frame ``odom_child`` on /odom or /tf."""
+    ts = _store(True)
+    m = _Msgs(ts)
+    ser = ts.serialize_ros1
+    ranges = np.full(N_BEAMS, 5.0)
+    with Writer1(path) as w:
+        c_static = w.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
+        c_scan = {t: w.add_connection(t, "sensor_msgs/msg/LaserScan", typestore=ts) for t, _ in lasers}
+        c_odom = w.add_connection("/odom" if odom == "odom" else "/tf",
+                                  "nav_msgs/msg/Odometry" if odom == "odom" else "tf2_msgs/msg/TFMessage",
+                                  typestore=ts)
+        for parent, child, p in statics:
+            w.write(c_static, int(99e9), ser(m.tf(99.0, parent, child, p), "tf2_msgs/msg/TFMessage"))
+        for i in range(n_scans):
+            t = 100.0 + 0.1 * i
+            pose = [0.1 * i, 0.0, 0.0]
+            if odom == "odom":
+                msg = m.odom(t, pose)
+                msg.child_frame_id = odom_child
+                w.write(c_odom, int(t * 1e9), ser(msg, "nav_msgs/msg/Odometry"))
+            else:
+                w.write(c_odom, int(t * 1e9), ser(m.tf(t, "odom", odom_child, pose), "tf2_msgs/msg/TFMessage"))
+            for topic, frame in lasers:
+                scan = m.scan(t, ranges)
+                scan.header.frame_id = frame
+                w.write(c_scan[topic], int(t * 1e9) + 1, ser(scan, "sensor_msgs/msg/LaserScan"))
+    return path
+
+
+def _offset(path, **cfg):
+    scans = list(open_log(path, ReaderConfig(**cfg)).scans())
+    assert len({tuple(s.T_base_laser) for s in scans}) == 1
+    return scans[0].T_base_laser
+
+
+def test_laser_is_not_the_first_child_of_base(tmp_path):
+    """base_link -> imu_link, -> camera_link, -> laser: the laser's own transform, not the first one."""
+    path = _tf_bag(tmp_path / "tree.bag", [("base_link", "imu_link", [0.05, 0.0, 0.0]),
+                                           ("base_link", "camera_link", [0.3, 0.0, 0.0]),
+                                           ("base_link", "laser", [0.2, -0.1, 0.3])])
+    np.testing.assert_allclose(_offset(path), [0.2, -0.1, 0.3], atol=1e-9)
+
+
+def test_chained_static_transforms(tmp_path):
+    """base_link -> mast (0.1 m ahead, turned 90 deg) -> laser (0.2 m along the mast's x): composed."""
+    path = _tf_bag(tmp_path / "chain.bag", [("base_link", "imu_link", [0.05, 0.0, 0.0]),
+                                            ("mast", "laser", [0.2, 0.0, 0.0]),
+                                            ("base_link", "mast", [0.1, 0.0, np.pi / 2])])
+    np.testing.assert_allclose(_offset(path), [0.1, 0.2, np.pi / 2], atol=1e-9)
+    reader = open_log(path)
+    info = reader.info().to_json()
+    (entry,) = info["laser_offset"]
+    assert entry["chain"] == "base_link -> mast -> laser" and entry["source"] == "/tf_static"
+    assert entry["x"] == pytest.approx(0.1) and entry["y"] == pytest.approx(0.2)
+    assert entry["theta_deg"] == pytest.approx(90.0)
+
+
+def test_reversed_edge_is_inverted(tmp_path):
+    """laser -> base_link published (the laser as parent): the inverse is the offset."""
+    T_base_laser = np.array([0.3, 0.1, 0.5])
+    c, s = np.cos(0.5), np.sin(0.5)
+    T_laser_base = [-c * 0.3 - s * 0.1, s * 0.3 - c * 0.1, -0.5]
+    path = _tf_bag(tmp_path / "rev.bag", [("/laser", "/base_link", T_laser_base)],
+                   lasers=(("/scan", "/laser"),))
+    np.testing.assert_allclose(_offset(path), T_base_laser, atol=1e-9)
+    (entry,) = open_log(path).info().to_json()["laser_offset"]
+    assert entry["chain"] == "base_link <- laser"
+
+
+def test_disconnected_laser_frame_warns_or_fails_in_strict(tmp_path, caplog):
+    path = _tf_bag(tmp_path / "apart.bag", [("base_link", "imu_link", [0.05, 0.0, 0.0])],
+                   lasers=(("/scan", "hokuyo_link"),))
+    with caplog.at_level("WARNING", logger="hslam.io"):
+        np.testing.assert_allclose(_offset(path), 0.0)
+    (warning,) = [r.getMessage() for r in caplog.records if "laser offset" in r.getMessage()]
+    assert "'hokuyo_link'" in warning and "'base_link'" in warning and "taken as zero" in warning
+    with pytest.raises(LogFormatError, match=r"scan frame 'hokuyo_link' is not connected to base frame 'base_link'"):
+        list(open_log(path, ReaderConfig(on_error="strict")).scans())
+    # an explicit offset needs no tree
+    np.testing.assert_allclose(_offset(path, laser_offset=[0.1, 0.0, 0.0], on_error="strict"), [0.1, 0.0, 0.0])
+
+
+def test_no_tf_static_names_the_frames(tmp_path):
+    path = _tf_bag(tmp_path / "bare.bag", [])
+    with pytest.raises(LogFormatError, match=r"'laser' is not connected to base frame 'base_link': the bag has no"):
+        list(open_log(path, ReaderConfig(on_error="strict")).scans())
+    np.testing.assert_allclose(_offset(path, base_frame="laser", on_error="strict"), 0.0)  # scans in the base frame
+
+
+def test_several_lasers_each_from_its_frame(tmp_path):
+    statics = [("base_link", "front_laser", [0.25, 0.0, 0.0]), ("base_link", "rear_mount", [-0.2, 0.0, np.pi]),
+               ("rear_mount", "rear_laser", [0.05, 0.0, 0.0])]
+    path = _tf_bag(tmp_path / "two.bag", statics, lasers=(("/front/scan", "front_laser"), ("/rear/scan", "rear_laser")))
+    np.testing.assert_allclose(_offset(path, scan_topic="/front/scan"), [0.25, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(_offset(path, scan_topic="/rear/scan"), [-0.25, 0.0, np.pi], atol=1e-9)
+
+
+def test_base_and_odom_frames_configurable(tmp_path):
+    """base_footprint -> base_link -> laser; odometry of base_footprint on /tf from 'world'."""
+    statics = [("base_footprint", "base_link", [0.1, 0.0, 0.0]), ("base_link", "laser", [0.2, 0.0, 0.0])]
+    path = _tf_bag(tmp_path / "fp.bag", statics, odom_child="base_footprint", odom="tf")
+    np.testing.assert_allclose(_offset(path), [0.2, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(_offset(path, base_frame="base_footprint"), [0.3, 0.0, 0.0], atol=1e-9)
+    # odometry of base_footprint moved onto base_link: 0.1 m ahead of it
+    scans = list(open_log(path).scans())
+    np.testing.assert_allclose(scans[5].odom, [0.5 + 0.1, 0.0, 0.0], atol=1e-6)
+    scans = list(open_log(path, ReaderConfig(base_frame="base_footprint")).scans())
+    np.testing.assert_allclose(scans[5].odom, [0.5, 0.0, 0.0], atol=1e-6)
+    # the odometry frame is named in /tf: another name finds no odometry
+    assert all(s.odom is None for s in open_log(path, ReaderConfig(odom_frame="world")).scans())
+
+
+def test_frame_options_validated():
+    from hslam.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="reader.base_frame"):
+        ReaderConfig(base_frame="")
+
+
+def test_info_prints_offset_rate_and_limits(tmp_path):
+    import subprocess
+    import sys
+
+    path = _tf_bag(tmp_path / "chain.bag", [("base_link", "mast", [0.1, 0.0, np.pi / 2]),
+                                            ("mast", "laser", [0.2, 0.0, 0.0])])
+    r = subprocess.run([sys.executable, "-m", "hslam", "info", "--quiet", str(path)], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "x 0.100 m, y 0.200 m, theta 90.00 deg (/tf_static base_link -> mast -> laser)" in out
+    assert "10.00 Hz (median)" in out
+    assert "range_min 0.1 m, range_max 30 m" in out and "no-return at >= 30 m" in out
+
+
+@pytest.mark.realdata
+def test_fr_clinic_laser_ahead_of_base(datasets):
+    """The datasets README: fr-clinic's laser sits 0.22 m ahead of base_link (/tf_static)."""
+    reader = open_log(datasets / "freiburg" / "fr-clinic.bag")
+    first = next(iter(reader.scans()))
+    np.testing.assert_allclose(first.T_base_laser, [0.22, 0.0, 0.0], atol=1e-9)

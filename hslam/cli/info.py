@@ -41,10 +41,32 @@ def _counted(scans, progress):
     return counted
 
 
+_SHOWN_APART = ("skipped", "laser_offset", "scan_rate_hz", "range_min", "no_return_m", "message_range_limits")
+
+
+def _m(values) -> str:
+    return ", ".join(f"{v:g}" for v in values) or "none"
+
+
 def _table(info: dict) -> str:
     rows = [(k, info[k]) for k in ("path", "format", "scans", "beams", "duration_s", "has_odometry", "has_poses")]
-    rows += [(k, v) for k, v in info.items() if k not in dict(rows) and k != "skipped"]
+    rows += [(k, v) for k, v in info.items() if k not in dict(rows) and k not in _SHOWN_APART]
     rows[4] = ("duration_s", f"{info['duration_s']:.3f}")
+    rate = info.get("scan_rate_hz")
+    rows.append(("scan rate", "unknown (fewer than two stamps)" if rate is None else f"{rate:.2f} Hz (median)"))
+    limits = f"range_min {_m(info.get('range_min', []))} m; no-return at >= {_m(info.get('no_return_m', []))} m"
+    if info.get("message_range_limits"):
+        limits += " (messages: " + "; ".join(f"range_min {a:g} m, range_max {b:g} m"
+                                            for a, b in info["message_range_limits"]) + ")"
+    rows.append(("range limits", limits))
+    for k, o in enumerate(info.get("laser_offset", [])):
+        where = o.get("chain") or o.get("source", "")
+        if o.get("source") == "none":
+            where = f"none: '{o.get('frame')}' not connected to '{o.get('base_frame')}'"
+        elif o.get("source") == "/tf_static":
+            where = f"/tf_static {where}"
+        rows.append(("laser offset" if k == 0 else "", f"x {o['x']:.3f} m, y {o['y']:.3f} m, "
+                                                       f"theta {o['theta_deg']:.2f} deg ({where})"))
     width = max(len(k) for k in [k for k, _ in rows] + [f"  {k}" for k in info["skipped"]])
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
     lines.append(f"{'skipped':<{width}}  {'' if info['skipped'] else 'none'}".rstrip())

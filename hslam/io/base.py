@@ -90,17 +90,34 @@ class LogReader:
             log.warning("%s: %s%s", loc, what, more)
 
     def info(self) -> LogInfo:
-        """Iterate the log once and summarise it."""
-        n, beams, t0, t1, has_odom = 0, set(), np.inf, -np.inf, False
+        """Iterate the log once and summarise it: counts, the scan rate (median of the intervals),
+        the range limits each scan carried and the laser offset it will be given."""
+        n, beams, has_odom = 0, set(), False
+        stamps, limits, offsets = [], set(), {}
         for s in self.scans():
             n += 1
             beams.add(s.n_beams)
-            t0, t1 = min(t0, s.stamp), max(t1, s.stamp)
+            stamps.append(s.stamp)
             has_odom = has_odom or s.odom is not None
+            limits.add((s.range_min, s.range_max))
+            if len(offsets) < 5:
+                offsets.setdefault(tuple(np.round(s.T_base_laser, 9)), None)
+        t = np.sort(np.asarray(stamps))
+        dt = np.diff(t)
+        dt = dt[dt > 0]
+        extra = {"start_stamp": float(t[0]) if n else None,
+                 "scan_rate_hz": float(1.0 / np.median(dt)) if dt.size else None,
+                 "range_min": sorted({float(a) for a, _ in limits}),
+                 "no_return_m": sorted({float(b) for _, b in limits}),
+                 **self.extra}
+        if "laser_offset" not in extra:
+            extra["laser_offset"] = [{"x": o[0], "y": o[1], "theta_deg": math.degrees(o[2]),
+                                      "source": "reader.laser_offset" if self.config.laser_offset is not None
+                                      else f"{self.format} log"}
+                                     for o in offsets]
         return LogInfo(path=str(self.path), format=self.format, scans=n, beams=sorted(beams),
-                       duration_s=float(t1 - t0) if n else 0.0, has_odometry=has_odom,
-                       has_poses=self.has_given_poses, skipped=self.stats.as_dict(),
-                       extra={"start_stamp": float(t0) if n else None, **self.extra})
+                       duration_s=float(t[-1] - t[0]) if n else 0.0, has_odometry=has_odom,
+                       has_poses=self.has_given_poses, skipped=self.stats.as_dict(), extra=extra)
 
 
 def _wrap(a: float) -> float:

@@ -30,7 +30,10 @@ class ReaderConfig:
         "auto", "bags: odometry from nav_msgs/Odometry (odom), from /tf odom->base (tf), or auto = odom if present")
     odom_time_offset: float = opt(0.0, "seconds added to a scan's stamp before odometry is looked up there")
     laser_offset: list[float] | None = opt(
-        None, "T_base_laser [x, y, theta]; null = from the log (/tf_static base->laser, PARAM robot_frontlaser_offset)")
+        None, "T_base_laser [x, y, theta]; null = from the log (bags: the scan's frame looked up in the /tf_static "
+              "tree; CARMEN: PARAM robot_frontlaser_offset)")
+    base_frame: str = opt("base_link", "bags: the robot base frame the laser offset and the odometry refer to")
+    odom_frame: str = opt("odom", "bags: the odometry frame (parent of the base in /tf when odom_source is tf)")
     given_poses: Literal["auto", "yes", "no"] = opt(
         "auto", "CARMEN: are FLASER pose fields a given (corrected) path? auto = yes if they differ from the "
                 "odometry fields somewhere or the log carries NEFF records (written by SLAM, not by robots)")
@@ -47,5 +50,8 @@ class ReaderConfig:
             raise ConfigError(f"reader.no_return_range: {self.no_return_range} must be positive")
         if self.laser_offset is not None and len(self.laser_offset) != 3:
             raise ConfigError(f"reader.laser_offset: expected [x, y, theta], got {self.laser_offset!r}")
+        for key in ("base_frame", "odom_frame"):
+            if not getattr(self, key).strip("/ "):
+                raise ConfigError(f"reader.{key}: must name a frame, got {getattr(self, key)!r}")
         if self.max_pending < 1:
             raise ConfigError(f"reader.max_pending: {self.max_pending} must be at least 1")

@@ -2,7 +2,10 @@
 
 Reads ``sensor_msgs/LaserScan`` on one topic, odometry from
 ``nav_msgs/Odometry`` or ``/tf`` (``odom -> base``), and the laser mounting
-offset from ``/tf_static``. Only the connections needed are deserialised;
+offset from ``/tf_static``: each scan's ``header.frame_id`` is looked up in the
+tree of static transforms (chained, edges walked either way) from
+``reader.base_frame``; a scan frame not connected to it gets offset zero and a
+warning (an error in strict mode). Only the connections needed are deserialised;
 messages stream in bag time order and each scan waits (bounded) in an
 ``OdomSync`` until odometry past its stamp arrives, then gets the odometry
 interpolated at ``header.stamp + odom_time_offset``. Scans before the first
@@ -20,12 +23,12 @@ import numpy as np
 from ..errors import LogFormatError
 from ..types import Scan
 from .base import AngleCache, LogReader, OdomSync, ReadStats, ScanGuard
+from .tftree import StaticTree, chain_text, compose, frame_name
 
 SCAN_TYPES = ("sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan")
 ODOM_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/Odometry")
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage", "tf/tfMessage")
-ODOM_FRAME = "odom"
-BASE_FRAMES = ("base_link", "base_footprint")
+BASE_FRAMES = ("base_link", "base_footprint")  # /tf odometry children taken as the base when not in the tree
 
 
 def _yaw(q) -> float:
@@ -83,7 +86,10 @@ class BagReader(LogReader):
 
     def _stream(self, reader) -> Iterator[Scan]:
         scan_c, odom_c, tf_c, static_c = self._connections(reader)
-        T_base_laser = self._static_offset(reader, static_c)
+        self._tree = self._static_tree(reader, static_c)
+        self._offsets: dict[str, dict] = {}   # scan frame -> its offset entry (see _offset)
+        self._odom_frames: dict[str, np.ndarray | None] = {}  # odometry child frame -> T_child_base
+        self._limits: set = set()             # the messages' (range_min, range_max)
         sync = OdomSync(self.config.odom_time_offset, self.config.max_pending)
         angles, guard, i = AngleCache(self.config), ScanGuard(self), -1
         wanted = {c.id for c in scan_c}
@@ -103,7 +109,7 @@ class BagReader(LogReader):
                 self.bad(f"message {i}", conn.topic, f"cannot deserialise {conn.msgtype} ({e})")
                 continue
             if conn.id in wanted:
-                stamp, kwargs = self._scan_kwargs(msg, angles, T_base_laser)
+                stamp, kwargs = self._scan_kwargs(msg, angles, self._offset(msg.header.frame_id))
                 item = (kwargs, f"message {i}")
                 released = sync.add_scan(stamp, item) if odom_c or tf_c else [(item, None)]
             else:
@@ -117,7 +123,9 @@ class BagReader(LogReader):
         if guard.count == 0:
             bad = ", ".join(f"{v} bad {k}" for k, v in sorted(self.stats.bad.items())) or "none read"
             raise LogFormatError(self.path, None, f"no usable LaserScan messages on {scan_c[0].topic} ({bad})")
-        self.extra = {"scan_topic": scan_c[0].topic, "odom_topics": sorted({c.topic for c in odom_c + tf_c})}
+        self.extra = {"scan_topic": scan_c[0].topic, "odom_topics": sorted({c.topic for c in odom_c + tf_c}),
+                      "laser_offset": [{k: v for k, v in e.items() if k != "T"} for e in self._offsets.values()],
+                      "message_range_limits": [list(v) for v in sorted(self._limits)]}
 
     def _connections(self, reader):
         """Split the bag's connections into scan, odometry, /tf and /tf_static; count the rest skipped."""
@@ -148,19 +156,49 @@ class BagReader(LogReader):
                 self.stats.skipped[f"{c.topic} ({c.msgtype})"] += c.msgcount
         return scans, odom, tf, static
 
-    def _static_offset(self, reader, static_c) -> np.ndarray:
-        """T_base_laser from the config or the first base -> laser transform in /tf_static."""
-        if self.config.laser_offset is not None:
-            return np.asarray(self.config.laser_offset, dtype=float)
+    def _static_tree(self, reader, static_c) -> StaticTree:
+        """Every transform on /tf_static (a bag may hold several messages, each several transforms)."""
+        tree = StaticTree()
         try:
             for conn, _, raw in reader.messages(connections=static_c) if static_c else ():
                 for tf in reader.deserialize(raw, conn.msgtype).transforms:
-                    if tf.header.frame_id in BASE_FRAMES:
-                        return _xyyaw(tf.transform)
+                    tree.add(tf.header.frame_id, tf.child_frame_id, _xyyaw(tf.transform))
         except Exception as e:  # a cut or corrupt bag
-            self.bad("/tf_static", "/tf_static", f"cannot read the laser offset ({type(e).__name__}: {e})",
-                     action="laser offset taken as zero")
-        return np.zeros(3)
+            self.bad("/tf_static", "/tf_static", f"cannot read /tf_static ({type(e).__name__}: {e})",
+                     action="the static transforms read so far are used")
+        return tree
+
+    def _offset(self, frame: str) -> np.ndarray:
+        """T_base_laser of scans in ``frame``: reader.laser_offset, else ``frame`` looked up in the
+        /tf_static tree from reader.base_frame (zero and a warning when they are not connected)."""
+        entry = self._offsets.get(frame)
+        if entry is None:
+            entry = self._offsets[frame] = self._lookup_offset(frame)
+        return entry["T"]
+
+    def _lookup_offset(self, frame: str) -> dict:
+        base, name = frame_name(self.config.base_frame), frame_name(frame)
+        if self.config.laser_offset is not None:
+            T, source, chain = np.asarray(self.config.laser_offset, dtype=float), "reader.laser_offset", None
+        else:
+            found = self._tree.lookup(base, name) if name else None
+            if found is not None:
+                T, chain = found
+                source, chain = "/tf_static", chain_text(chain)
+            else:
+                T, source, chain = np.zeros(3), "none", None
+                if not name:
+                    what = "LaserScan messages carry no header.frame_id"
+                elif not len(self._tree):
+                    what = f"scan frame '{name}' is not connected to base frame '{base}': the bag has no /tf_static"
+                else:
+                    what = (f"scan frame '{name}' is not connected to base frame '{base}' in /tf_static "
+                            f"(frames there: {', '.join(self._tree.frames)})")
+                self.bad("/tf_static", "laser offset", f"{what}; set reader.base_frame or reader.laser_offset",
+                         action="laser offset taken as zero")
+        T.flags.writeable = False
+        return {"T": T, "frame": name, "base_frame": base, "x": float(T[0]), "y": float(T[1]),
+                "theta_deg": math.degrees(float(T[2])), "source": source, "chain": chain}
 
     def _scan_kwargs(self, msg, angles: AngleCache, T_base_laser) -> tuple[float, dict]:
         stamp = _stamp(msg.header)
@@ -168,21 +206,43 @@ class BagReader(LogReader):
         rmax = min(float(msg.range_max), self.config.no_return_range) if msg.range_max > 0 \
             else self.config.no_return_range
         rmin = float(msg.range_min) if math.isfinite(msg.range_min) else 0.0
+        self._limits.add((float(msg.range_min), float(msg.range_max)))
         kwargs = dict(stamp=stamp, ranges=ranges, range_max=rmax, range_min=rmin,
                       angles=angles.get(ranges.shape[0], float(msg.angle_min), float(msg.angle_increment)),
                       T_base_laser=T_base_laser)
         return stamp, kwargs
 
     def _odometry(self, msg, sync: OdomSync, where: str) -> list:
+        """Odometry of reader.base_frame: a child frame linked to it in /tf_static is moved onto it."""
         if hasattr(msg, "transforms"):
+            odom_frame = frame_name(self.config.odom_frame)
             for tf in msg.transforms:
-                if tf.header.frame_id == ODOM_FRAME and tf.child_frame_id in BASE_FRAMES:
-                    p = _xyyaw(tf.transform)
-                    return self._add_odom(sync, where, _stamp(tf.header), p[0], p[1], p[2])
+                if frame_name(tf.header.frame_id) == odom_frame:
+                    T = self._child_to_base(tf.child_frame_id)
+                    if T is not None:
+                        p = _xyyaw(tf.transform)
+                        p = compose(p, T) if T.any() else p
+                        return self._add_odom(sync, where, _stamp(tf.header), p[0], p[1], p[2])
             return []
         pose = msg.pose.pose
-        return self._add_odom(sync, where, _stamp(msg.header), pose.position.x, pose.position.y,
-                              _yaw(pose.orientation))
+        p = (pose.position.x, pose.position.y, _yaw(pose.orientation))
+        T = self._child_to_base(msg.child_frame_id, tf=False)
+        if T is not None and T.any():
+            p = compose(p, T)
+        return self._add_odom(sync, where, _stamp(msg.header), p[0], p[1], p[2])
+
+    def _child_to_base(self, child: str, tf: bool = True) -> np.ndarray | None:
+        """T_child_base for odometry of frame ``child``; None: not the base (a /tf transform to skip).
+        Odometry messages of a frame outside the tree, and /tf children named base_link or
+        base_footprint, are taken as the base itself (zero)."""
+        child = frame_name(child)
+        if child not in self._odom_frames:
+            found = self._tree.lookup(child, self.config.base_frame) if child else None
+            if found is not None:
+                self._odom_frames[child] = found[0]
+            else:
+                self._odom_frames[child] = None if tf and child not in BASE_FRAMES else np.zeros(3)
+        return self._odom_frames[child]
 
     def _add_odom(self, sync: OdomSync, where: str, t, x, y, yaw) -> list:
         if not all(math.isfinite(v) for v in (t, x, y, yaw)):
