@@ -40,7 +40,7 @@ from pathlib import Path
 from .config import Config, dump_config, load_config
 from .errors import ConfigError
 from .io.atomic import atomic_write_text
-from .options import from_dict, read_yaml, to_dict
+from .options import from_dict, read_yaml, short, to_dict
 
 _TOP_KEYS = {"logs": True, "configs": False, "sweep": False, "loops": False, "retries": False}
 _LOG_KEYS = {"path": True, "relations": False, "ground_truth": False, "name": False}
@@ -92,7 +92,7 @@ class Manifest:
 def _mapping(data, spec: dict[str, bool], where: str) -> dict:
     """``data`` checked as a mapping with the keys of ``spec`` (key -> required)."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping, got {data!r}")
+        raise ConfigError(f"{where}: expected a mapping, got {short(data)}")
     unknown = sorted(set(map(str, data)) - set(spec))
     if unknown:
         raise ConfigError(f"{where}.{unknown[0]}: unknown key (known: {', '.join(sorted(spec))})".lstrip("."))
@@ -104,13 +104,13 @@ def _mapping(data, spec: dict[str, bool], where: str) -> dict:
 
 def _list(data, where: str) -> list:
     if not isinstance(data, list) or not data:
-        raise ConfigError(f"{where}: expected a non-empty list, got {data!r}")
+        raise ConfigError(f"{where}: expected a non-empty list, got {short(data)}")
     return data
 
 
 def _path(value, base: Path, where: str) -> Path:
     if not isinstance(value, str) or not value:
-        raise ConfigError(f"{where}: expected a path, got {value!r}")
+        raise ConfigError(f"{where}: expected a path, got {short(value)}")
     return (base / Path(value).expanduser()).resolve()
 
 
@@ -142,7 +142,7 @@ def _configs(data, base: Path) -> list[tuple[str, dict]]:
         cfg = load_config(_path(entry["file"], base, f"{where}.file")) if "file" in entry else Config()
         overrides = entry.get("overrides") or {}
         if not isinstance(overrides, dict):
-            raise ConfigError(f"{where}.overrides: expected a mapping, got {overrides!r}")
+            raise ConfigError(f"{where}.overrides: expected a mapping, got {short(overrides)}")
         entries.append((str(entry["name"]), _merge(to_dict(cfg), overrides)))
     return entries
 
@@ -162,7 +162,7 @@ def _sweep_points(data) -> list[tuple[tuple[str, object], ...]]:
     if data is None:
         return [()]
     if not isinstance(data, dict):
-        raise ConfigError(f"sweep: expected a mapping of dotted keys to lists, got {data!r}")
+        raise ConfigError(f"sweep: expected a mapping of dotted keys to lists, got {short(data)}")
     for key, values in data.items():
         _list(values, f"sweep.{key}")
     keys = [str(k) for k in data]
@@ -189,9 +189,9 @@ def _expand(path: Path, data: dict) -> Manifest:
     base = path.resolve().parent
     loops, retries = data.get("loops", True), data.get("retries", 1)
     if not isinstance(loops, bool):
-        raise ConfigError(f"loops: expected true or false, got {loops!r}")
+        raise ConfigError(f"loops: expected true or false, got {short(loops)}")
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
-        raise ConfigError(f"retries: expected an integer >= 0, got {retries!r}")
+        raise ConfigError(f"retries: expected an integer >= 0, got {short(retries)}")
     logs = _logs(data["logs"], base)
     configs = _configs(data.get("configs") or [{"name": "default"}], base)
     points = _sweep_points(data.get("sweep"))

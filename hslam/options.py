@@ -36,37 +36,37 @@ def _check(value, tp, where: str):
                 return _check(value, alt, where)
             except ConfigError as e:
                 errors.append(str(e))
-        raise ConfigError(f"{where}: {value!r} is none of {tp}")
+        raise ConfigError(f"{where}: {short(value)} is none of {tp}")
     if origin is typing.Literal:
         if value not in typing.get_args(tp):
-            raise ConfigError(f"{where}: {value!r} is not one of {list(typing.get_args(tp))}")
+            raise ConfigError(f"{where}: {short(value)} is not one of {list(typing.get_args(tp))}")
         return value
     if tp is type(None):
         if value is not None:
-            raise ConfigError(f"{where}: expected null, got {value!r}")
+            raise ConfigError(f"{where}: expected null, got {short(value)}")
         return None
     if is_dataclass(tp):
         return from_dict(tp, value, where)
     if origin in (list, tuple):
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            raise ConfigError(f"{where}: expected a list, got {short(value)}")
         (item,) = typing.get_args(tp)[:1] or (typing.Any,)
         return [_check(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
+            raise ConfigError(f"{where}: expected a number, got {short(value)}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+            raise ConfigError(f"{where}: expected an integer, got {short(value)}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{where}: expected true or false, got {short(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
+            raise ConfigError(f"{where}: expected a string, got {short(value)}")
         return value
     return value
 
@@ -76,13 +76,14 @@ def from_dict(cls, data, where: str = ""):
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{where or cls.__name__}: expected a mapping, got {data!r}")
+        raise ConfigError(f"{where or cls.__name__}: expected a mapping, got {short(data)}")
     hints = typing.get_type_hints(cls)
     known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(data) - set(known))
+    unknown = sorted((k for k in data if not isinstance(k, str) or k not in known), key=str)
     if unknown:
         prefix = f"{where}." if where else ""
-        raise ConfigError(f"unknown config key {prefix}{unknown[0]} (known: {', '.join(sorted(known))})")
+        raise ConfigError(f"unknown config key {prefix}{short(unknown[0]).strip(chr(39))} "
+                          f"(known: {', '.join(sorted(known))})")
     kwargs = {}
     for name, value in data.items():
         path = f"{where}.{name}" if where else name
@@ -116,16 +117,80 @@ def describe(cls, prefix: str = "") -> list[tuple[str, object, str]]:
     return rows
 
 
+# Bounds of a YAML document hslam reads: an alias expands to a copy of its anchor's
+# node, so a few hundred bytes of nested aliases can stand for billions of nodes.
+MAX_YAML_NODES = 100_000
+SHORT_VALUE = 80  # characters of a value quoted in an error message
+
+
+def short(value, limit: int = SHORT_VALUE) -> str:
+    """``repr(value)`` cut to ``limit`` characters, without expanding a huge or deep value first."""
+    import reprlib
+
+    r = reprlib.Repr()
+    r.maxlevel, r.maxlist, r.maxtuple, r.maxdict, r.maxset = 3, 6, 6, 6, 6
+    r.maxstring = r.maxother = r.maxlong = limit
+    text = r.repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _loader_class():
+    """A ``yaml.SafeLoader`` that counts the nodes every alias stands for (``MAX_YAML_NODES``)
+    and refuses recursive aliases, as a ``ConfigError``."""
+    import yaml
+    from yaml.events import AliasEvent
+
+    class BoundedLoader(yaml.SafeLoader):
+        def __init__(self, stream, path):
+            super().__init__(stream)
+            self.hslam_path = path
+            self.hslam_sizes = {}  # id(node) -> nodes it expands to, set once the node is composed
+
+        def hslam_fail(self, mark, what: str):
+            line = f":{mark.line + 1}" if mark is not None else ""
+            raise ConfigError(f"{self.hslam_path}{line}: {what}")
+
+        def compose_node(self, parent, index):
+            if self.check_event(AliasEvent):
+                event = self.peek_event()
+                node = super().compose_node(parent, index)
+                if id(node) not in self.hslam_sizes:
+                    self.hslam_fail(event.start_mark, f"alias *{event.anchor[:40]} refers to the node it is in "
+                                                      "(a recursive alias)")
+                return node
+            node = super().compose_node(parent, index)
+            if isinstance(node.value, list):
+                kids = [n for item in node.value for n in (item if isinstance(item, tuple) else (item,))]
+                size = 1 + sum(self.hslam_sizes[id(k)] for k in kids)
+            else:
+                size = 1
+            if size > MAX_YAML_NODES:
+                self.hslam_fail(node.start_mark, f"the document expands to more than {MAX_YAML_NODES} values "
+                                                 "(aliases of aliases?); refused")
+            self.hslam_sizes[id(node)] = size
+            return node
+
+    return BoundedLoader
+
+
 def read_yaml(path, what: str = "config file"):
-    """The YAML document in ``path``; ConfigError naming the file when it is missing or not YAML."""
+    """The YAML document in ``path``; ConfigError naming the file when it is missing, not YAML,
+    or expands (through aliases) beyond ``MAX_YAML_NODES`` values."""
     from pathlib import Path
 
     import yaml
 
     path = Path(path)
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such {what}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
+    loader = _loader_class()(text, path)
+    try:
+        return loader.get_single_data()
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    finally:
+        loader.dispose()

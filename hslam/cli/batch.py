@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import re
 from pathlib import Path
 
 
@@ -28,6 +29,74 @@ def register(sub) -> None:
     p.set_defaults(func=main)
 
 
+CONNECT_TIMEOUT_S = 5.0   # TCP connect, then the scheduler's first message
+MAX_HANDSHAKE = 1 << 20  # a Dask handshake is well below a MiB; a larger length is someone else's bytes
+_ADDRESS = re.compile(r"^(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[^\s:/\[\]]+)"
+                      r":(?P<port>\d{1,5})/?$")
+
+
+def parse_scheduler(address: str) -> tuple[str, str, int]:
+    """``(scheme, host, port)`` of ``tcp://HOST:PORT`` (or ``tls://``, or bare ``HOST:PORT``);
+    ``ConfigError`` for anything else."""
+    from ..errors import ConfigError
+
+    m = _ADDRESS.match(address.strip())
+    if m is None:
+        raise ConfigError(f"--scheduler {address[:80]}: not a scheduler address (expected tcp://HOST:PORT)")
+    scheme = (m["scheme"] or "tcp").lower()
+    if scheme not in ("tcp", "tls"):
+        raise ConfigError(f"--scheduler {address[:80]}: unsupported scheme {scheme}:// (expected tcp:// or tls://)")
+    port = int(m["port"])
+    if not 0 < port < 65536:
+        raise ConfigError(f"--scheduler {address[:80]}: port {port} is out of range")
+    return scheme, m["host"].strip("[]"), port
+
+
+def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """``HslamError`` unless a Dask scheduler answers at ``address`` within ``timeout`` seconds.
+
+    Dask's own client waits for a handshake without a deadline (an HTTP server on
+    the port: forever) and trusts its length prefix (someone else's bytes: an
+    exabyte allocation). So: connect with a timeout and read the first 8 bytes
+    (a Dask scheduler sends its handshake at once, length first) with one too.
+    """
+    import socket
+    import struct
+
+    from ..errors import HslamError
+
+    scheme, host, port = parse_scheduler(address)
+    where = f"--scheduler {address[:80]}"
+    try:
+        sock = socket.create_connection((host, port), timeout=timeout)
+    except socket.timeout:
+        raise HslamError(f"{where}: no answer within {timeout:g} s (host down or port filtered?)") from None
+    except OSError as e:
+        raise HslamError(f"{where}: cannot connect ({e.strerror or e})") from None
+    if scheme != "tcp":
+        sock.close()
+        return
+    with sock:
+        head = b""
+        try:
+            while len(head) < 8:
+                chunk = sock.recv(8 - len(head))
+                if not chunk:
+                    break
+                head += chunk
+        except socket.timeout:
+            raise HslamError(f"{where}: connected, but nothing answered like a Dask scheduler within {timeout:g} s "
+                             "(is it another kind of server?)") from None
+        except OSError as e:
+            raise HslamError(f"{where}: connection failed ({e.strerror or e})") from None
+    if len(head) < 8:
+        raise HslamError(f"{where}: the server closed the connection without a Dask handshake")
+    (n,) = struct.unpack("<Q", head)
+    if not 0 < n <= MAX_HANDSHAKE:
+        shown = head.decode("latin-1").encode("unicode_escape").decode("ascii")
+        raise HslamError(f"{where}: not a Dask scheduler (it sent {shown!r}...)")
+
+
 def _connect(args):
     """A context manager yielding a Dask client for ``--scheduler`` or a new local cluster."""
     import logging
@@ -42,10 +111,14 @@ def _connect(args):
     @contextlib.contextmanager
     def connect():
         if args.scheduler:
+            probe_scheduler(args.scheduler)
             try:
-                client = Client(args.scheduler, timeout=10)
-            except OSError as e:
-                raise HslamError(f"--scheduler {args.scheduler}: cannot connect ({e})") from None
+                client = Client(args.scheduler, timeout=CONNECT_TIMEOUT_S * 2)
+            except HslamError:
+                raise
+            except Exception as e:  # noqa: BLE001 - whatever distributed raises is one line here
+                raise HslamError(f"--scheduler {args.scheduler[:80]}: cannot connect ({type(e).__name__}: "
+                                 f"{str(e)[:200]})") from None
             with client:
                 yield client
         else:
@@ -65,6 +138,8 @@ def main(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise ConfigError(f"--workers {args.workers}: must be at least 1")
+    if args.scheduler is not None:
+        parse_scheduler(args.scheduler)  # a malformed address fails before the manifest is read
     if args.output.exists() and not args.output.is_dir():
         raise ConfigError(f"-o {args.output}: is a file, not a folder (give a folder for the results)")
     manifest = load_manifest(args.manifest)

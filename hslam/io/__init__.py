@@ -15,6 +15,8 @@ case                                 behaviour
 ===================================  ===================================================
 empty file, random bytes, directory  fatal: "empty file" / "unknown log format"
   without metadata.yaml
+FIFO, device (/dev/zero), socket     fatal: "a FIFO (named pipe), not a log file", refused
+                                       before anything opens it
 no usable laser record at all        fatal: "no FLASER/... laser messages (record types
   (incl. all scans empty or bad)       found: ..., N bad ...)"
 cut bag, bag without LaserScan       fatal: "cannot open bag" (hint: rosbag reindex) /
@@ -49,6 +51,8 @@ from __future__ import annotations
 
 import gzip
 import importlib
+import os
+import stat
 import zlib
 from pathlib import Path
 
@@ -72,7 +76,7 @@ CARMEN_TYPES = frozenset(
     "FLASER RLASER LASER3 LASER4 ROBOTLASER0 ROBOTLASER1 ROBOTLASER2 RAWLASER1 RAWLASER2 RAWLASER3 "
     "RAWLASER4 ODOM PARAM SYNC NEFF TRUEPOS POSITIONLASER GPS-RMC GPS-GGA SONAR BUMPER".split())
 
-__all__ = ["READERS", "LogReader", "ReadStats", "ReaderConfig", "guess_format", "open_log"]
+__all__ = ["READERS", "LogReader", "ReadStats", "ReaderConfig", "check_regular", "guess_format", "open_log"]
 
 
 def _looks_like_carmen(head: bytes) -> bool:
@@ -94,9 +98,32 @@ def _gunzip_head(path: Path) -> bytes:
             raise LogFormatError(path, None, f"gzip stream is cut or corrupt ({e})") from None
 
 
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def check_regular(path) -> None:
+    """``LogFormatError`` unless ``path`` is a regular file or a folder (symlinks followed).
+    A FIFO would block the first read until some writer comes, ``/dev/zero`` never ends:
+    refused before anything opens them."""
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise FileNotFoundError(2, "No such file or directory", str(path)) from None
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise LogFormatError(path, None, f"{_file_kind(mode)}, not a log file; hslam reads regular files "
+                                         "(or a ROS2 bag folder) only")
+
+
 def guess_format(path) -> str:
     """The reader name for ``path`` from its content (not its name, except ROS2 storage files)."""
     path = Path(path)
+    check_regular(path)
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             return "rosbag"
@@ -121,8 +148,7 @@ def open_log(path, config: ReaderConfig | None = None) -> LogReader:
     """Open ``path`` with the reader ``config.format`` names, or the one its content suggests."""
     config = config or ReaderConfig()
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(2, "No such file or directory", str(path))
+    check_regular(path)
     name = guess_format(path) if config.format == "auto" else config.format
     module, cls = READERS[name].split(":")
     return getattr(importlib.import_module(module), cls)(path, config)

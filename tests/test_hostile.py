@@ -1,0 +1,163 @@
+"""Issue 13: hostile files, bad configs and faults end in one clear line (exit 2), never a
+traceback, a hang or unbounded memory. Each case runs the CLI in a subprocess with a timeout."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from hslam.errors import ConfigError, HslamError
+
+LOG_LINE = "FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 h 1.0\n"
+
+
+def hslam(*args, timeout: float = 60, cwd=None) -> tuple[int, str]:
+    """Run ``python -m hslam ARGS``; (exit status, stderr)."""
+    proc = subprocess.run([sys.executable, "-m", "hslam", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=cwd)
+    return proc.returncode, proc.stderr
+
+
+def one_error(rc: int, err: str, *needles: str) -> str:
+    """Exit 2 with a single ``hslam: error:`` line holding every needle; no traceback."""
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2, err
+    assert len(lines) == 1 and lines[0].startswith("hslam: error: "), err
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+@pytest.fixture
+def log(tmp_path) -> Path:
+    path = tmp_path / "x.clf"
+    path.write_text(LOG_LINE)
+    return path
+
+
+# -- item 2: hangs -------------------------------------------------------------------------------
+
+def test_fifo_as_log_is_refused_at_once(tmp_path):
+    fifo = tmp_path / "f.clf"
+    os.mkfifo(fifo)
+    t0 = time.monotonic()
+    one_error(*hslam("info", fifo, timeout=30), "f.clf", "FIFO")
+    one_error(*hslam("run", fifo, "-o", tmp_path / "out", "--quiet", timeout=30), "FIFO")
+    assert time.monotonic() - t0 < 30
+    assert not (tmp_path / "out").exists()
+
+
+def test_character_device_is_refused_even_with_a_format():
+    one_error(*hslam("info", "/dev/zero", "--format", "carmen", timeout=30), "/dev/zero", "character device")
+
+
+def _alias_bomb(levels: int = 9) -> str:
+    names = "abcdefghijklmnop"[:levels]
+    text = f"{names[0]}: &{names[0]} [" + ",".join(['"lol"'] * 9) + "]\n"
+    for prev, name in zip(names, names[1:]):
+        text += f"{name}: &{name} [" + ",".join([f"*{prev}"] * 9) + "]\n"
+    return text
+
+
+def test_yaml_alias_bomb_is_refused(tmp_path, log):
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text(_alias_bomb())
+    assert len(bomb.read_bytes()) < 400
+    one_error(*hslam("run", log, "-c", bomb, "-o", tmp_path / "o", "--quiet", timeout=30), "bomb.yaml",
+              "expands to more than")
+    # the same bomb as a value: refused before any message could expand it
+    inner = tmp_path / "inner.yaml"
+    inner.write_text(_alias_bomb().replace("i: &i", "grid: {resolution: ") .rstrip() + "}\n")
+    one_error(*hslam("run", log, "-c", inner, "-o", tmp_path / "o", "--quiet", timeout=30), "inner.yaml")
+
+
+def test_small_aliases_still_work_and_recursive_ones_are_refused(tmp_path):
+    from hslam.options import read_yaml
+
+    ok = tmp_path / "ok.yaml"
+    ok.write_text("a: &r {resolution: 0.1}\nb: *r\n")
+    assert read_yaml(ok) == {"a": {"resolution": 0.1}, "b": {"resolution": 0.1}}
+    rec = tmp_path / "rec.yaml"
+    rec.write_text("grid: &a {p0: *a}\n")
+    with pytest.raises(ConfigError, match="recursive alias"):
+        read_yaml(rec)
+
+
+def test_long_values_are_shortened_in_messages(tmp_path, log):
+    cfg = tmp_path / "long.yaml"
+    cfg.write_text("grid: {resolution: [" + ",".join(["123456789"] * 5000) + "]}\n")
+    line = one_error(*hslam("run", log, "-c", cfg, "-o", tmp_path / "o", "--quiet", timeout=30), "grid.resolution")
+    assert len(line) < 250
+
+
+class _Server:
+    """A TCP server on 127.0.0.1 that accepts and either stays silent or sends ``reply``."""
+
+    def __init__(self, reply: bytes | None):
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.reply, self.conns = reply, []
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self):
+        while True:
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                return
+            self.conns.append(conn)
+            if self.reply is not None:
+                conn.sendall(self.reply)
+
+    def close(self):
+        for c in self.conns:
+            c.close()
+        self.sock.close()
+
+
+def _manifest(tmp_path, log) -> Path:
+    path = tmp_path / "m.yaml"
+    path.write_text(f"logs:\n  - path: {log}\n")
+    return path
+
+
+def test_scheduler_that_speaks_http_gives_one_error(tmp_path, log):
+    server = _Server(b"HTTP/1.0 400 Bad Request\r\n\r\n")
+    try:
+        one_error(*hslam("batch", _manifest(tmp_path, log), "-o", tmp_path / "b", "--scheduler",
+                         f"tcp://127.0.0.1:{server.port}", timeout=30), "not a Dask scheduler")
+    finally:
+        server.close()
+
+
+def test_silent_scheduler_times_out():
+    from hslam.cli.batch import probe_scheduler
+
+    server = _Server(None)  # like http.server: waits for a request line that never comes
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(HslamError, match="nothing answered like a Dask scheduler"):
+            probe_scheduler(f"tcp://127.0.0.1:{server.port}", timeout=0.5)
+        assert time.monotonic() - t0 < 5
+    finally:
+        server.close()
+
+
+def test_refused_and_malformed_scheduler_addresses(tmp_path, log):
+    s = socket.create_server(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nothing listens there now
+    m = _manifest(tmp_path, log)
+    one_error(*hslam("batch", m, "-o", tmp_path / "b", "--scheduler", f"tcp://127.0.0.1:{port}", timeout=30),
+              "cannot connect")
+    one_error(*hslam("batch", m, "-o", tmp_path / "b", "--scheduler", "notaurl", timeout=30),
+              "notaurl", "not a scheduler address")
+    one_error(*hslam("batch", m, "-o", tmp_path / "b", "--scheduler", "http://h:80", timeout=30), "scheme")
