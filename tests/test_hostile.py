@@ -161,3 +161,30 @@ def test_refused_and_malformed_scheduler_addresses(tmp_path, log):
     one_error(*hslam("batch", m, "-o", tmp_path / "b", "--scheduler", "notaurl", timeout=30),
               "notaurl", "not a scheduler address")
     one_error(*hslam("batch", m, "-o", tmp_path / "b", "--scheduler", "http://h:80", timeout=30), "scheme")
+
+
+# -- item 3: unbounded memory --------------------------------------------------------------------
+
+def test_gzip_bomb_line_is_capped(tmp_path):
+    import gzip
+
+    from hslam.io.carmen import MAX_LINE
+
+    bomb = tmp_path / "bomb.clf.gz"
+    with gzip.open(bomb, "wb", compresslevel=9) as f:
+        f.write(LOG_LINE.encode())
+        zeros = b"\0" * (1 << 20)
+        for _ in range((MAX_LINE >> 20) + 2):  # 18 MiB of NULs, no newline
+            f.write(zeros)
+    assert bomb.stat().st_size < 4 << 20
+    line = one_error(*hslam("info", bomb, timeout=60), "bomb.clf.gz:2", "longer than 16 MiB")
+    assert len(line) < 250
+    one_error(*hslam("info", bomb, "--format", "carmen", timeout=60), "bomb.clf.gz:2")
+
+
+def test_lines_below_the_cap_are_read(tmp_path):
+    from hslam.io import open_log
+
+    path = tmp_path / "ok.clf"
+    path.write_text(LOG_LINE + "# " + "x" * (1 << 20) + "\n" + LOG_LINE.replace(" 1.0 h 1.0", " 2.0 h 2.0"))
+    assert len(list(open_log(path).scans())) == 2

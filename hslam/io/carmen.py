@@ -38,6 +38,9 @@ _ALL_LASERS = frozenset(("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2",
                          "RAWLASER1", "RAWLASER2", "RAWLASER3", "RAWLASER4"))
 _OFFSET_PARAM = {"front": "robot_frontlaser_offset", "rear": "robot_rearlaser_offset"}
 _POSE_TOL = 1e-9
+# The longest line read: a record of 10^5 readings is about 1 MB; /dev/zero or a gzip bomb
+# of NULs is one endless "line" that would be read until memory runs out.
+MAX_LINE = 16 << 20
 _RECORD_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*$")  # what a record type looks like
 
 
@@ -153,17 +156,20 @@ class CarmenReader(LogReader):
     def _lines(self):
         lineno = 0
         with _open_text(self.path) as f:
-            it = iter(f)
             while True:
                 try:
-                    line = next(it)
-                except StopIteration:
-                    return
+                    line = f.readline(MAX_LINE + 1)
                 except (EOFError, OSError, zlib.error) as e:
                     self.bad(lineno + 1, "gzip", f"gzip stream is cut or corrupt ({e})",
                              action="the rest of the log is lost")
                     return
+                if not line:
+                    return
                 lineno += 1
+                if len(line) > MAX_LINE:
+                    raise LogFormatError(self.path, lineno, f"line longer than {MAX_LINE >> 20} MiB without a "
+                                                            "newline (starts with "
+                                                            f"{line[:20]!r}); not a CARMEN log")
                 yield lineno, line
 
     def _record(self, line: str, lineno: int) -> list:
