@@ -126,5 +126,6 @@ store:  # finished submaps: memory budget and spilling
 output:  # what hslam run writes
   mosaic_resolution: null  # cell size of the mosaic (m); null = the submaps' cell size
   write_submaps: true  # write every submap (log-odds crop and world pose) to DIR/submaps/
-  figures: true  # write the figures (submap boundaries, before/after loop closing)
+  figures: true  # write the figures (submap boundaries, before/after loop closing, open-loop map)
+  figure_format: png  # file format of submaps.* and loop_closing.* (hslam run --figure-format); maps stay PNG
   progress: true  # show a progress bar on a terminal

@@ -37,7 +37,7 @@ class RunResult:
 
     stamps: np.ndarray            # (n,) scan stamps
     scan_submap: np.ndarray       # (n,) submap index of each scan
-    T_submap_laser: np.ndarray    # (n, 3) each scan's pose in its submap
+    T_submap_laser: np.ndarray    # (n, 3) each scan's laser pose in its submap
     submap_poses: np.ndarray      # (k, 3) EKF posterior T_world_submap
     submap_poses_open_loop: np.ndarray  # (k, 3) the chain before any loop update
     covariance: np.ndarray        # (3k, 3k) EKF covariance
@@ -48,11 +48,19 @@ class RunResult:
     timings: dict = field(default_factory=dict)
     memory: dict = field(default_factory=dict)
     calibration: dict = field(default_factory=dict)
+    T_base_laser: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the laser's mounting offset
 
-    def world_poses(self, open_loop: bool = False) -> np.ndarray:
-        """Every scan's world pose ``T_world_submap (+) T_submap_laser``."""
+    def world_poses(self, open_loop: bool = False, frame: str = "base") -> np.ndarray:
+        """Every scan's world pose: of the robot base, ``T_world_submap (+) T_submap_laser (-) T_base_laser``
+        (``frame="base"``, what odometry and most ground truth describe), or of the laser
+        (``frame="laser"``). The world frame is submap 0's, i.e. the first laser pose."""
         m = self.submap_poses_open_loop if open_loop else self.submap_poses
-        return se2.compose(m[self.scan_submap], self.T_submap_laser)
+        laser = se2.compose(m[self.scan_submap], self.T_submap_laser)
+        if frame == "laser":
+            return laser
+        if frame != "base":
+            raise ValueError(f"frame must be 'base' or 'laser', got {frame!r}")
+        return se2.compose(laser, se2.inverse(self.T_base_laser))
 
 
 @dataclass
@@ -70,6 +78,7 @@ class _State:
     poses: list = field(default_factory=list)
     slam_s: float = 0.0
     odom_time_offset: float | None = None  # the reader's offset this run used (estimated or configured)
+    T_base_laser: np.ndarray = field(default_factory=lambda: np.zeros(3))  # of the first scan
     peak_rss_mb: dict = field(default_factory=dict)  # scans -> peak RSS so far (MB), every PROFILE_EVERY scans
 
 
@@ -142,6 +151,7 @@ class Pipeline:
                 raise HslamError(f"{reader.path}: the log has no scans")
             state = self._start(first)
             state.odom_time_offset = offset
+            state.T_base_laser = np.asarray(first.T_base_laser, dtype=float).copy()
             scans = itertools.chain([first], scans)
         if progress is not None and state.stamps:
             progress(len(state.stamps))
@@ -213,6 +223,7 @@ class Pipeline:
                     "submaps_spilled": store.spills, "submaps_loaded": store.loads,
                     "reader_skipped": reader.stats.as_dict()},
             calibration={"odom_time_offset": state.odom_time_offset},
+            T_base_laser=state.T_base_laser,
             memory={"peak_rss_mb_at_scans": dict(state.peak_rss_mb),
                     "ekf_covariance_mb": state.ekf.covariance_nbytes / 2**20,
                     "submap_index_mb": store.index_nbytes / 2**20,

@@ -41,7 +41,7 @@ class LoopCloser:
         self.attempts: list[LoopAttempt] = []
         self._last_try = np.zeros(2)  # local.travelled at the last try
         self._last_tried: dict[tuple[int, int], float] = {}  # pair -> path (m) at its last verification
-        self._pending: dict[tuple[int, int], _Pending] = {}  # wide-window matches awaiting confirmation
+        self._pending: dict[int, _Pending] = {}  # old submap -> a wide-window match awaiting confirmation
         self._applied: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # loops in the EKF: (i, j, z, R)
         self._drift: dict[int, np.ndarray] = {}
 
@@ -105,31 +105,28 @@ class LoopCloser:
         self._last_try = local.travelled.copy()
         path = float(local.travelled[0])
         j, T_j_laser = rec.submap, rec.T_submap_laser
-        candidates = self._candidates(j, T_j_laser, ekf)
-        if not candidates:
+        for i in [i for i, p in self._pending.items() if path - p.path > cfg.confirm_within * cfg.cloud_path]:
+            del self._pending[i]  # too old to confirm: forget it
+        # wide-window matches whose next, independent cloud is here are verified first, narrowly
+        queue = [(i, *self._hypothesis(p, j, T_j_laser, ekf), p) for i, p in self._pending.items()
+                 if path - p.path >= cfg.cloud_path]
+        queue += [(i, T, search_window(cov, cfg, self._extent_radius(i)), None)
+                  for _, i, T, cov in self._candidates(j, T_j_laser, ekf) if i not in self._pending]
+        if not queue:
             return []
         cloud = subsample(relative_cloud(local.recent_hits(cfg.cloud_path), T_j_laser), cfg.cloud_subsample)
         if cloud.shape[0] < 20:
             return []
         r_max = float(np.sqrt((cloud ** 2).sum(axis=1).max()))
         accepted = []
-        for _, i, T_i_laser, cov in candidates:
+        for i, T_i_laser, window, pending in queue:
             last = self._last_accepted.get((i, j))
             if last is not None and path - last < cfg.pair_cooldown_path:
                 continue
             tried = self._last_tried.get((i, j))
-            if tried is not None and path - tried < cfg.cloud_path:
+            if pending is None and tried is not None and path - tried < cfg.cloud_path:
                 continue  # the cloud still shares most scans with the last one tried here: same answer
             self._last_tried[(i, j)] = path
-            pending = self._pending.get((i, j))
-            if pending is not None and path - pending.path > cfg.confirm_within * cfg.cloud_path:
-                del self._pending[(i, j)]  # too old to confirm: forget it
-                pending = None
-            if pending is not None:  # verified again after a cloud_path: an independent cloud
-                T_i_laser = se2.compose(pending.z, T_j_laser)
-                window = (cfg.min_window_xy, cfg.min_window_xy, np.radians(cfg.min_window_deg))
-            else:
-                window = search_window(cov, cfg, self._extent_radius(i))
             # how far the cloud may move beyond what the narrowest window allows: no slack for a
             # confident prediction (the screen is exact there), more as the prediction gets uncertain
             extra_xy = max(window[0] - cfg.min_window_xy, 0.0)
@@ -147,6 +144,13 @@ class LoopCloser:
                 log.info("loop %d -> %d accepted at scan %d (score %.2f, saliency %.2f)",
                          i, j, rec.index, attempt.score, attempt.saliency)
         return accepted
+
+    def _hypothesis(self, p: "_Pending", j: int, T_j_laser, ekf: SubmapEKF):
+        """Where a pending match puts the robot in submap ``i`` now (carried along the chain when the
+        active submap changed since), and the narrow window that verifies it."""
+        z = p.z if p.j == j else se2.compose(p.z, ekf.predict_relative(p.j, j)[0])
+        cfg = self.cfg
+        return se2.compose(z, T_j_laser), (cfg.min_window_xy, cfg.min_window_xy, np.radians(cfg.min_window_deg))
 
     def _extent_radius(self, i: int) -> float:
         x0, y0, x1, y1 = self.store.meta[i].extent
@@ -172,11 +176,16 @@ class LoopCloser:
         if saliency < cfg.min_saliency:
             return attempt(np.nan, False, "ambiguous")
         if pending is not None:
-            del self._pending[(i, j)]
-            if not _agree(z, R, pending.z, pending.R, cfg.gate_probability):
+            del self._pending[i]
+            z_then, R_then = pending.z, pending.R
+            if pending.j != j:  # carried along the chain, with its uncertainty
+                z_chain, S_chain = ekf.predict_relative(pending.j, j)
+                J1, J2 = se2.compose_jacobians(pending.z, z_chain)
+                z_then, R_then = se2.compose(pending.z, z_chain), J1 @ pending.R @ J1.T + J2 @ S_chain @ J2.T
+            if not _agree(z, R, z_then, R_then, cfg.gate_probability):
                 return attempt(np.nan, False, "unconfirmed")
         elif window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg):
-            self._pending[(i, j)] = _Pending(z, R, path)
+            self._pending[i] = _Pending(z, R, j, path)
             return attempt(np.nan, False, "pending")
         snap = ekf.snapshot()
         before = [ekf.gate(a, b, zz, RR, cfg.gate_probability).accepted for a, b, zz, RR in self._applied]
@@ -198,6 +207,7 @@ class _Pending:
 
     z: np.ndarray   # T_i_j
     R: np.ndarray
+    j: int          # the active submap when it was found
     path: float     # local.travelled path when it was found (m)
 
 
