@@ -3,12 +3,17 @@
 Every section is a frozen dataclass whose fields are made with :func:`opt`,
 which carries a one-line doc string. :func:`from_dict` builds a section from
 a mapping and rejects unknown keys and wrong types at every level, naming the
-offending key path.
+offending key path; NaN never passes for a number, nor does an infinity unless
+the option accepts one (:func:`accepts_inf`). :func:`read_yaml` refuses
+duplicate keys, nesting deeper than ``MAX_YAML_DEPTH`` and aliases expanding to
+more than ``MAX_YAML_NODES`` values.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 import types
 import typing
 from dataclasses import MISSING, field, fields, is_dataclass
@@ -16,26 +21,43 @@ from dataclasses import MISSING, field, fields, is_dataclass
 from .errors import ConfigError
 
 
-def opt(default, doc: str):
-    """A config field with a default and a one-line description."""
+def opt(default, doc: str, *, allow_inf: bool = False):
+    """A config field with a default and a one-line description.
+
+    Float values must be finite unless ``allow_inf`` (or the doc names ``inf``,
+    e.g. "inf = no limit"); NaN is never accepted.
+    """
+    meta = {"doc": doc, "allow_inf": allow_inf}
     if isinstance(default, (list, dict)):
-        return field(default_factory=lambda d=default: type(d)(d), metadata={"doc": doc})
+        return field(default_factory=lambda d=default: type(d)(d), metadata=meta)
     if is_dataclass(default):
-        return field(default_factory=lambda d=default: dataclasses.replace(d), metadata={"doc": doc})
-    return field(default=default, metadata={"doc": doc})
+        return field(default_factory=lambda d=default: dataclasses.replace(d), metadata=meta)
+    return field(default=default, metadata=meta)
 
 
-def _check(value, tp, where: str):
+_INF_DOC = re.compile(r"(?<![A-Za-z])[+-]?\.?inf(inity)?(?![A-Za-z])", re.IGNORECASE)
+
+
+def accepts_inf(f) -> bool:
+    """Whether field ``f`` takes an infinite float: ``opt(..., allow_inf=True)`` or a doc naming inf."""
+    return bool(f.metadata.get("allow_inf")) or bool(_INF_DOC.search(f.metadata.get("doc", "")))
+
+
+def _check(value, tp, where: str, allow_inf: bool = False):
     origin = typing.get_origin(tp)
     if tp is typing.Any:
         return value
     if origin in (typing.Union, types.UnionType):
         errors = []
-        for alt in typing.get_args(tp):
+        alts = typing.get_args(tp)
+        for alt in alts:
             try:
-                return _check(value, alt, where)
+                return _check(value, alt, where, allow_inf)
             except ConfigError as e:
-                errors.append(str(e))
+                errors.append((alt, e))
+        real = [(alt, e) for alt, e in errors if alt is not type(None)]
+        if value is not None and len(real) == 1:  # "X or null": the X error says more
+            raise real[0][1]
         raise ConfigError(f"{where}: {short(value)} is none of {tp}")
     if origin is typing.Literal:
         if value not in typing.get_args(tp):
@@ -51,11 +73,19 @@ def _check(value, tp, where: str):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where}: expected a list, got {short(value)}")
         (item,) = typing.get_args(tp)[:1] or (typing.Any,)
-        return [_check(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
+        return [_check(v, item, f"{where}[{i}]", allow_inf) for i, v in enumerate(value)]
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {short(value)}")
-        return float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond any float
+            raise ConfigError(f"{where}: {short(value)} is too large for a number") from None
+        if math.isnan(number):
+            raise ConfigError(f"{where}: NaN is not accepted (give a finite number)")
+        if math.isinf(number) and not allow_inf:
+            raise ConfigError(f"{where}: {number} is not accepted (give a finite number)")
+        return number
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where}: expected an integer, got {short(value)}")
@@ -87,7 +117,10 @@ def from_dict(cls, data, where: str = ""):
     kwargs = {}
     for name, value in data.items():
         path = f"{where}.{name}" if where else name
-        kwargs[name] = _check(value, hints[name], path)
+        try:
+            kwargs[name] = _check(value, hints[name], path, accepts_inf(known[name]))
+        except RecursionError:
+            raise ConfigError(f"{path}: nested too deeply") from None
     obj = cls(**kwargs)
     validate = getattr(obj, "validate", None)
     if callable(validate):
@@ -120,6 +153,7 @@ def describe(cls, prefix: str = "") -> list[tuple[str, object, str]]:
 # Bounds of a YAML document hslam reads: an alias expands to a copy of its anchor's
 # node, so a few hundred bytes of nested aliases can stand for billions of nodes.
 MAX_YAML_NODES = 100_000
+MAX_YAML_DEPTH = 64  # nested mappings/lists (configs need a handful; PyYAML itself recurses)
 SHORT_VALUE = 80  # characters of a value quoted in an error message
 
 
@@ -135,20 +169,27 @@ def short(value, limit: int = SHORT_VALUE) -> str:
 
 
 def _loader_class():
-    """A ``yaml.SafeLoader`` that counts the nodes every alias stands for (``MAX_YAML_NODES``)
-    and refuses recursive aliases, as a ``ConfigError``."""
+    """A ``yaml.SafeLoader`` that counts the nodes every alias stands for (``MAX_YAML_NODES``),
+    bounds nesting (``MAX_YAML_DEPTH``) and refuses recursive aliases and duplicate keys
+    (naming the key path), each as a ``ConfigError``."""
     import yaml
     from yaml.events import AliasEvent
+    from yaml.nodes import MappingNode, ScalarNode
 
     class BoundedLoader(yaml.SafeLoader):
         def __init__(self, stream, path):
             super().__init__(stream)
             self.hslam_path = path
-            self.hslam_sizes = {}  # id(node) -> nodes it expands to, set once the node is composed
+            self.hslam_keys = []   # key path of the node being composed
+            self.hslam_sizes = {}  # id(node) -> (values it expands to, depth), once the node is composed
 
         def hslam_fail(self, mark, what: str):
             line = f":{mark.line + 1}" if mark is not None else ""
             raise ConfigError(f"{self.hslam_path}{line}: {what}")
+
+        def hslam_where(self) -> str:
+            text = "".join(k if k.startswith("[") else f".{k}" for k in self.hslam_keys if k).lstrip(".")
+            return f" at {text[:60]}..." if len(text) > 60 else (f" at {text}" if text else "")
 
         def compose_node(self, parent, index):
             if self.check_event(AliasEvent):
@@ -158,16 +199,45 @@ def _loader_class():
                     self.hslam_fail(event.start_mark, f"alias *{event.anchor[:40]} refers to the node it is in "
                                                       "(a recursive alias)")
                 return node
-            node = super().compose_node(parent, index)
+            if isinstance(index, ScalarNode):
+                label = str(index.value)[:40]
+            else:  # a list item, or a mapping's key / the document (no path of their own)
+                label = f"[{index}]" if isinstance(index, int) else ""
+            self.hslam_keys.append(label)
+            if len(self.hslam_keys) > MAX_YAML_DEPTH:
+                self.hslam_fail(self.peek_event().start_mark,
+                                f"nested deeper than {MAX_YAML_DEPTH} levels{self.hslam_where()}")
+            try:
+                node = super().compose_node(parent, index)
+            finally:
+                self.hslam_keys.pop()
+            size, depth = 1, 1
             if isinstance(node.value, list):
                 kids = [n for item in node.value for n in (item if isinstance(item, tuple) else (item,))]
-                size = 1 + sum(self.hslam_sizes[id(k)] for k in kids)
-            else:
-                size = 1
+                for k in kids:
+                    size += self.hslam_sizes[id(k)][0]
+                    depth = max(depth, self.hslam_sizes[id(k)][1] + 1)
             if size > MAX_YAML_NODES:
                 self.hslam_fail(node.start_mark, f"the document expands to more than {MAX_YAML_NODES} values "
                                                  "(aliases of aliases?); refused")
-            self.hslam_sizes[id(node)] = size
+            if depth > MAX_YAML_DEPTH:
+                self.hslam_fail(node.start_mark, f"nested deeper than {MAX_YAML_DEPTH} levels (through aliases)")
+            self.hslam_sizes[id(node)] = (size, depth)
+            return node
+
+        def compose_mapping_node(self, anchor):
+            node = super().compose_mapping_node(anchor)
+            seen = {}
+            for key, _ in node.value:
+                if not isinstance(key, ScalarNode) or key.tag == "tag:yaml.org,2002:merge":
+                    continue
+                ident = (key.tag, key.value)
+                if ident in seen:
+                    path = ".".join([*(k for k in self.hslam_keys if k), str(key.value)[:40]])
+                    path = path.replace(".[", "[").lstrip(".")
+                    self.hslam_fail(key.start_mark, f"duplicate key {path} (first on line {seen[ident] + 1}); "
+                                                    "give each key once")
+                seen[ident] = key.start_mark.line
             return node
 
     return BoundedLoader
@@ -175,7 +245,8 @@ def _loader_class():
 
 def read_yaml(path, what: str = "config file"):
     """The YAML document in ``path``; ConfigError naming the file when it is missing, not YAML,
-    or expands (through aliases) beyond ``MAX_YAML_NODES`` values."""
+    holds a duplicate key, nests deeper than ``MAX_YAML_DEPTH`` or expands (through aliases)
+    beyond ``MAX_YAML_NODES`` values."""
     from pathlib import Path
 
     import yaml

@@ -188,3 +188,144 @@ def test_lines_below_the_cap_are_read(tmp_path):
     path = tmp_path / "ok.clf"
     path.write_text(LOG_LINE + "# " + "x" * (1 << 20) + "\n" + LOG_LINE.replace(" 1.0 h 1.0", " 2.0 h 2.0"))
     assert len(list(open_log(path).scans())) == 2
+
+
+# -- item 4: config values (the generic checks of hslam.options) ---------------------------------
+
+def _nested(key: str, value) -> dict:
+    out = value
+    for part in reversed(key.split(".")):
+        out = {part: out}
+    return out
+
+
+def _keys():
+    from hslam.config import Config
+    from hslam.options import describe
+
+    return [k for k, _, _ in describe(Config)]
+
+
+def _accepts_inf(key: str) -> bool:
+    import dataclasses
+
+    from hslam.config import Config
+    from hslam.options import accepts_inf
+
+    cls, parts = Config, key.split(".")
+    for part in parts[:-1]:
+        cls = type(getattr(cls(), part))
+    return accepts_inf(next(f for f in dataclasses.fields(cls) if f.name == parts[-1]))
+
+
+@pytest.mark.parametrize("key", _keys())
+def test_nan_and_inf_are_refused_for_every_key(key):
+    from hslam.config import Config
+    from hslam.options import from_dict
+
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        from_dict(Config, _nested(key, float("nan")))
+    for inf in (float("inf"), float("-inf")):
+        if _accepts_inf(key):
+            continue
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            from_dict(Config, _nested(key, inf))
+
+
+def test_inf_is_accepted_where_an_option_says_so():
+    from dataclasses import dataclass
+
+    from hslam.options import from_dict, opt
+
+    @dataclass(frozen=True)
+    class Section:
+        cap: float = opt(1.0, "a cap; .inf = no cap")
+        limit: float = opt(1.0, "a limit", allow_inf=True)
+        plain: float = opt(1.0, "information only")  # "information" does not name inf
+
+    s = from_dict(Section, {"cap": float("inf"), "limit": float("inf")})
+    assert s.cap == s.limit == float("inf")
+    with pytest.raises(ConfigError, match="plain"):
+        from_dict(Section, {"plain": float("inf")})
+    with pytest.raises(ConfigError, match="cap"):
+        from_dict(Section, {"cap": float("nan")})
+
+
+def test_config_nan_and_inf_through_the_cli(tmp_path, log):
+    for name, text, needle in (("nan.yaml", "grid: {resolution: .nan}\n", "grid.resolution"),
+                               ("inf.yaml", "preprocess: {free_cap: .inf}\n", "preprocess.free_cap"),
+                               ("off.yaml", "reader: {laser_offset: [0, 0, -.inf]}\n", "reader.laser_offset[2]")):
+        (tmp_path / name).write_text(text)
+        one_error(*hslam("run", log, "-c", tmp_path / name, "-o", tmp_path / "o", "--quiet", timeout=30),
+                  name, needle, "finite")
+    assert not (tmp_path / "o").exists()
+    one_error(*hslam("map", log, "-o", tmp_path / "m", "--resolution", "nan", timeout=30), "grid.resolution")
+
+
+def test_duplicate_keys_name_their_path(tmp_path):
+    from hslam.options import read_yaml
+
+    cfg = tmp_path / "dup.yaml"
+    cfg.write_text("grid:\n  resolution: 0.1\n  p0: 0.5\n  resolution: 0.2\n")
+    with pytest.raises(ConfigError, match=r"dup.yaml:4: duplicate key grid.resolution \(first on line 2\)"):
+        read_yaml(cfg)
+    cfg.write_text("logs:\n  - path: a\n    path: b\n")
+    with pytest.raises(ConfigError, match=r"duplicate key logs\[0\].path"):
+        read_yaml(cfg)
+    cfg.write_text("base: &b {x: 1}\nsec:\n  <<: *b\n  x: 2\n")  # a merge key overridden: not a duplicate
+    assert read_yaml(cfg)["sec"] == {"x": 2}
+
+
+def test_deep_nesting_is_a_config_error(tmp_path, log):
+    from hslam.options import from_dict, read_yaml
+    from hslam.config import Config
+
+    deep = tmp_path / "deep.yaml"
+    deep.write_text("grid: " + "[" * 5000 + "]" * 5000 + "\n")
+    one_error(*hslam("run", log, "-c", deep, "-o", tmp_path / "o", "--quiet", timeout=30), "deep.yaml",
+              "nested deeper than")
+    deep.write_text("".join("  " * i + f"k{i}:\n" for i in range(3000)))
+    with pytest.raises(ConfigError, match="nested deeper than"):
+        read_yaml(deep)
+    value = []
+    for _ in range(100_000):  # not from YAML (e.g. a job file): still no RecursionError
+        value = [value]
+    with pytest.raises(ConfigError, match="reader.laser_offset"):
+        from_dict(Config, {"reader": {"laser_offset": value}})
+
+
+def test_every_key_takes_hostile_values_with_a_clear_error_or_a_valid_config():
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from hslam.config import Config
+    from hslam.options import from_dict
+
+    leaves = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**400, 10**400),
+                       st.booleans(), st.none(), st.text(max_size=5),
+                       st.sampled_from([float("nan"), float("inf"), -1e308, 1e308, -1, 0, 10**30]))
+    values = st.recursive(leaves, lambda inner: st.lists(inner, max_size=4) |
+                          st.dictionaries(st.text(max_size=3), inner, max_size=3), max_leaves=8)
+
+    @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(key=st.sampled_from(_keys()), value=values)
+    def check(key, value):
+        try:
+            cfg = from_dict(Config, _nested(key, value))
+        except ConfigError as e:
+            assert "\n" not in str(e) and len(str(e)) < 400
+            return
+        import math
+
+        def finite(v):
+            if isinstance(v, float):
+                return not math.isnan(v) and (not math.isinf(v) or _accepts_inf(key))
+            if isinstance(v, (list, tuple)):
+                return all(finite(x) for x in v)
+            return True
+        got = cfg
+        for part in key.split("."):
+            got = getattr(got, part)
+        assert finite(got), (key, got)
+
+    check()
