@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import yaml
 
@@ -31,7 +32,9 @@ from .preprocess import PreprocessConfig
 class OutputConfig:
     mosaic_resolution: float | None = opt(None, "cell size of the mosaic (m); null = the submaps' cell size")
     write_submaps: bool = opt(True, "write every submap (log-odds crop and world pose) to DIR/submaps/")
-    figures: bool = opt(True, "write the figures (submap boundaries, before/after loop closing)")
+    figures: bool = opt(True, "write the figures (submap boundaries, before/after loop closing, open-loop map)")
+    figure_format: Literal["png", "pdf", "svg"] = opt(
+        "png", "file format of submaps.* and loop_closing.* (hslam run --figure-format); maps stay PNG")
     progress: bool = opt(True, "show a progress bar on a terminal")
 
 

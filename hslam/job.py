@@ -105,7 +105,7 @@ def _run(job: dict, cfg: Config, out: Path, progress, resume: bool) -> dict:
     result = pipeline.run(reader, progress=progress, resume=resume)
     t_slam = time.perf_counter() - t0
     write_run_info(out, info)
-    files = write_all(out, result, cfg)
+    files = write_all(out, result, cfg, truth=truth)
     wall = time.perf_counter() - t0
     report = {
         "log": str(log), "format": reader.format, "loops_enabled": loops, "resumed": resume,

@@ -28,8 +28,10 @@ from .types import Trajectory
 
 # Every file a run writes into its output folder (besides submaps/NNNN.npz and checkpoint/):
 # what ``--overwrite`` removes, and nothing else.
+FIGURES = ("submaps", "loop_closing")  # written as NAME.<output.figure_format>
 OUTPUT_FILES = ("trajectory.tum", "trajectory_open_loop.tum", "trajectory.kitti", "loops.csv", "graph.g2o",
-                "map.pgm", "map.yaml", "map.png", "map_moving.png", "submaps.png", "loop_closing.png",
+                "map.pgm", "map.yaml", "map.png", "map_moving.png", "map_open_loop.png",
+                *(f"{name}.{ext}" for name in FIGURES for ext in ("png", "pdf", "svg")),
                 "config.yaml", "report.json", "run.json")
 SUBMAPS_DIR = "submaps"        # NNNN.npz
 CHECKPOINT_DIR = "checkpoint"  # hslam's while a run checkpoints (it holds job.json)
@@ -165,16 +167,22 @@ def write_submaps(out: Path, result: RunResult) -> None:
             f.write(buf.getvalue())
 
 
-def write_mosaic(out: Path, result: RunResult, cfg: Config, name: str = "map", open_loop: bool = False):
+def write_mosaic(out: Path, result: RunResult, cfg: Config, name: str = "map", open_loop: bool = False,
+                 png_only: bool = False):
+    """The mosaic at the corrected (or ``open_loop``) submap poses: ``NAME.pgm``/``NAME.yaml`` (map_server;
+    not with ``png_only``), ``NAME.png`` with a scale bar, and ``NAME_moving.png`` when the moving layer
+    is on (not with ``png_only``)."""
     poses = result.submap_poses_open_loop if open_loop else result.submap_poses
     extents = [m.extent for m in result.grids.meta]  # sizes the mosaic without loading a submap
     if cfg.dynamic.enabled:  # moving objects filtered out of the map, drawn apart (seed 001, Figure 3.25)
         grid = filtered_mosaic(result.grids, poses, cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution, extents)
-        render_png(grid, out / f"{name}_moving.png", legend="seed")
+        if not png_only:
+            render_png(grid, out / f"{name}_moving.png", legend="seed", scale_bar=True)
     else:
         grid = mosaic(result.grids, poses, cfg.grid, cfg.output.mosaic_resolution, extents=extents)
-    write_map_server(grid, out, name)
-    render_png(grid, out / f"{name}.png")
+    if not png_only:
+        write_map_server(grid, out, name)
+    render_png(grid, out / f"{name}.png", scale_bar=True)
     return grid
 
 
@@ -195,26 +203,45 @@ def write_graph(out: Path, result: RunResult) -> None:
     write_g2o(out / "graph.g2o", result.submap_poses, edges)
 
 
-def write_figures(out: Path, result: RunResult) -> None:
-    from matplotlib.figure import Figure
+def truth_in_world(result: RunResult, truth: Trajectory | None) -> np.ndarray | None:
+    """The ground-truth path in the estimate's world frame (anchored at the first scan, as the
+    open-loop ATE is: drift shows), for overlaying on the figures; None without a truth that
+    covers the first scan."""
+    if truth is None:
+        return None
+    from . import se2
+    from .eval.consistency import anchor
 
+    try:
+        T = anchor(result, truth)
+    except ValueError:
+        return None
+    return np.asarray(se2.between(T, truth.poses)).reshape(-1, 3)
+
+
+def write_figures(out: Path, result: RunResult, figure_format: str = "png",
+                  truth: Trajectory | None = None) -> list[str]:
+    """``submaps.FMT`` and ``loop_closing.FMT`` (ground truth overlaid when given), sized for a
+    paper's column; returns the file names."""
     from . import plotting
 
-    fig = Figure(figsize=(8, 8))
-    plotting.plot_submap_boundaries(fig.add_subplot(1, 1, 1), result.world_poses(), result.scan_submap,
-                                    [m.extent for m in result.grids.meta], result.submap_poses)
-    plotting.save_figure(fig, out / "submaps.png")
-    fig = Figure(figsize=(14, 7))
-    plotting.plot_loop_closing(fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2), result)
-    plotting.save_figure(fig, out / "loop_closing.png")
+    names = [f"{name}.{figure_format}" for name in FIGURES]
+    with plotting.paper_style():
+        fig = plotting.submaps_figure(result.world_poses(), result.scan_submap,
+                                      [m.extent for m in result.grids.meta], result.submap_poses)
+        plotting.save_figure(fig, out / names[0], dpi=plotting.PAPER_DPI)
+        fig = plotting.loop_closing_figure(result, truth_in_world(result, truth))
+        plotting.save_figure(fig, out / names[1], dpi=plotting.PAPER_DPI)
+    return names
 
 
 def write_report(out: Path, report: dict) -> None:
     atomic_write_text(out / "report.json", json.dumps(report, indent=2, sort_keys=True) + "\n")
 
 
-def write_all(out: Path, result: RunResult, cfg: Config) -> dict:
-    """Write every output of a run into ``out``; returns the file names written."""
+def write_all(out: Path, result: RunResult, cfg: Config, truth: Trajectory | None = None) -> dict:
+    """Write every output of a run into ``out`` (``truth``: ground truth for the figures);
+    returns the file names written."""
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "config.yaml", dump_config(cfg))
     write_trajectories(out, result)
@@ -224,5 +251,6 @@ def write_all(out: Path, result: RunResult, cfg: Config) -> dict:
         write_submaps(out, result)
     write_mosaic(out, result, cfg)
     if cfg.output.figures:
-        write_figures(out, result)
+        write_mosaic(out, result, cfg, name="map_open_loop", open_loop=True, png_only=True)
+        write_figures(out, result, cfg.output.figure_format, truth)
     return {"files": sorted(p.name for p in out.iterdir() if not p.name.startswith("."))}

@@ -28,6 +28,9 @@ def register(sub) -> None:
                    help="write a checkpoint into DIR/checkpoint every N scans (removed when the run ends)")
     p.add_argument("--resume", type=Path, metavar="DIR",
                    help="continue the checkpointed run in DIR (log, config and options come from it)")
+    p.add_argument("--figure-format", choices=["png", "pdf", "svg"],
+                   help="file format of the figures submaps.* and loop_closing.* (overrides output.figure_format; "
+                        "default png); the maps stay PNG")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
@@ -42,6 +45,8 @@ def _configure(args):
         cfg = dataclasses.replace(cfg, reader=dataclasses.replace(cfg.reader, format=args.format))
     if args.odometry:
         cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source=args.odometry))
+    if args.figure_format:
+        cfg = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, figure_format=args.figure_format))
     return cfg
 
 

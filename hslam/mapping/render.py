@@ -10,7 +10,10 @@ moving (free or unknown), darker than gray is stationary occupancy (by
 probability, black at ``p(l_max)``), whiter than gray is moving evidence
 (``grid.moving``; white from ``MOVING_FULL`` events on).
 
-The picture is cropped to the observed area plus a small margin, with north (+y) up.
+The picture is cropped to the observed area plus a small margin, with north (+y) up;
+``scale_bar=True`` draws a bar of a round length (1, 2 or 5 times a power of ten
+metres, about a fifth of the width) with its length written above it, in the
+lower left corner.
 """
 
 from __future__ import annotations
@@ -68,12 +71,60 @@ def seed_legend(grid: OccupancyGrid) -> np.ndarray:
     return _banded(grid, shade)
 
 
+def nice_length(target_m: float) -> float:
+    """The largest 1, 2 or 5 times a power of ten not above ``target_m`` (at least 1 mm)."""
+    target_m = max(float(target_m), 1e-3)
+    p = 10.0 ** np.floor(np.log10(target_m))
+    return float(max(m * p for m in (1.0, 2.0, 5.0) if m * p <= target_m * (1 + 1e-9)))
+
+
+def _length_text(m: float) -> str:
+    return f"{m:g} m" if m >= 1 else f"{m * 100:g} cm"
+
+
+def _font(size: int):
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)
+    except (TypeError, OSError):  # Pillow without FreeType: the fixed bitmap font
+        return ImageFont.load_default()
+
+
+def draw_scale_bar(img, m_per_px: float):
+    """Draw a scale bar onto ``img`` (a PIL grayscale image) in place; returns its length in metres."""
+    from PIL import ImageDraw
+
+    w, h = img.size
+    length = nice_length(0.2 * w * m_per_px)
+    bar = max(int(round(length / m_per_px)), 1)
+    thick = max(2, round(min(w, h) / 120))
+    size = int(np.clip(min(w, h) / 25, 10, 48))
+    font = _font(size)
+    draw = ImageDraw.Draw(img)
+    text = _length_text(length)
+    tb = draw.textbbox((0, 0), text, font=font)
+    pad = max(3, size // 3)
+    x0 = pad * 2
+    y1 = h - pad * 2
+    box_w = max(bar, tb[2] - tb[0]) + 2 * pad
+    box_h = (tb[3] - tb[1]) + thick + 3 * pad
+    draw.rectangle([x0 - pad, y1 - box_h, x0 - pad + box_w, y1 + pad // 2], fill=255, outline=0)
+    draw.rectangle([x0, y1 - thick, x0 + bar - 1, y1 - 1], fill=0)
+    tick = max(thick // 2, 1)
+    for x in (x0, x0 + bar - tick):  # end ticks, inside the bar's length
+        draw.rectangle([x, y1 - 3 * thick, x + tick - 1, y1 - 1], fill=0)
+    draw.text((x0 + (bar - (tb[2] - tb[0])) / 2 - tb[0], y1 - 3 * thick - pad // 2 - tb[3]), text, fill=0, font=font)
+    return length
+
+
 def render_png(grid: OccupancyGrid, path, margin_m: float = 0.5, scale: int = 1,
-               legend: str = "occupancy") -> tuple[int, int]:
+               legend: str = "occupancy", scale_bar: bool = False) -> tuple[int, int]:
     """Write ``grid`` as a grayscale PNG at ``path`` (atomically); returns ``(width, height)`` in pixels.
 
     ``legend`` is ``"occupancy"`` (:func:`grayscale`) or ``"seed"`` (:func:`seed_legend`);
-    ``scale`` > 1 enlarges every cell to ``scale`` x ``scale`` pixels (nearest).
+    ``scale`` > 1 enlarges every cell to ``scale`` x ``scale`` pixels (nearest); ``scale_bar`` draws
+    one (:func:`draw_scale_bar`).
     """
     shading = {"occupancy": grayscale, "seed": seed_legend}.get(legend)
     if shading is None:
@@ -86,6 +137,8 @@ def render_png(grid: OccupancyGrid, path, margin_m: float = 0.5, scale: int = 1,
     img = Image.fromarray(np.ascontiguousarray(pixels))
     if scale > 1:
         img = img.resize((img.width * scale, img.height * scale), Image.NEAREST)
+    if scale_bar:
+        draw_scale_bar(img, grid.resolution / scale)
     buf = io.BytesIO()
     img.save(buf, format="PNG", optimize=True)
     atomic_write_bytes(path, buf.getvalue())
