@@ -329,3 +329,44 @@ def test_every_key_takes_hostile_values_with_a_clear_error_or_a_valid_config():
         assert finite(got), (key, got)
 
     check()
+
+
+# -- item 8: eval --------------------------------------------------------------------------------
+
+def _tum(path: Path, n: int) -> Path:
+    path.write_text("".join(f"{i + 1}.0 {i} 0 0 0 0 0 1\n" for i in range(n)))
+    return path
+
+
+def test_eval_binary_files_are_one_error(tmp_path):
+    good = _tum(tmp_path / "good.tum", 3)
+    binary = tmp_path / "bin.tum"
+    binary.write_bytes(bytes(range(128, 256)) * 20)
+    nul = tmp_path / "nul.tum"
+    nul.write_bytes(b"1.0 0 0 0 0 0 0 1\n" + b"\0" * 100)
+    one_error(*hslam("eval", binary, "--ground-truth", good, timeout=30), "bin.tum:1", "not UTF-8")
+    one_error(*hslam("eval", good, "--ground-truth", binary, timeout=30), "bin.tum:1")
+    one_error(*hslam("eval", good, "--relations", binary, timeout=30), "bin.tum:1")
+    one_error(*hslam("eval", good, "--ground-truth", nul, timeout=30), "nul.tum:2", "NUL")
+    fifo = tmp_path / "f.tum"
+    os.mkfifo(fifo)
+    one_error(*hslam("eval", fifo, "--ground-truth", good, timeout=30), "f.tum", "not a regular file")
+
+
+def test_eval_one_pose_is_an_error_not_ate_zero(tmp_path):
+    one, three = _tum(tmp_path / "one.tum", 1), _tum(tmp_path / "three.tum", 3)
+    one_error(*hslam("eval", one, "--ground-truth", three, timeout=30), "one.tum", "only 1 pose")
+    one_error(*hslam("eval", three, "--ground-truth", one, timeout=30), "three.tum", "only 1 pose", "one.tum")
+    one_error(*hslam("eval", one, "--relations", three, timeout=30), "one.tum", "only 1 pose")
+    rc, err = hslam("eval", three, "--ground-truth", three, "--delta", "50", timeout=30)
+    assert rc == 0 and "RPE is undefined" in err and "Traceback" not in err
+
+
+def test_eval_empty_relations_file_is_named(tmp_path):
+    three = _tum(tmp_path / "three.tum", 3)
+    for name, text in (("empty.rel", ""), ("comments.rel", "# t1 t2 x y z roll pitch yaw\n\n")):
+        (tmp_path / name).write_text(text)
+        line = one_error(*hslam("eval", three, "--relations", tmp_path / name, timeout=30), name, "no relations")
+        assert "three.tum" not in line
+    (tmp_path / "empty.tum").write_text("")
+    one_error(*hslam("eval", tmp_path / "empty.tum", "--ground-truth", three, timeout=30), "empty.tum", "no poses")

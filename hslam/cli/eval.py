@@ -49,6 +49,9 @@ def run(args) -> int:
     if args.relations and (args.align or args.align_origin):
         raise HslamError("--align / --align-origin apply to ATE (--ground-truth); the relations metric is relative")
     traj = read_trajectory(args.trajectory, stamps=args.stamps)
+    if len(traj) < 2:
+        raise HslamError(f"{args.trajectory}: only {len(traj)} pose; a trajectory needs at least 2 poses to be scored "
+                         "(one pose is always at its own place)")
     if args.relations:
         result = metrics.relations_error(traj, read_relations(args.relations), args.tolerance, args.max_span)
         if result.n == 0:
@@ -67,6 +70,12 @@ def run(args) -> int:
             rel = metrics.rpe(traj, gt, args.delta, tolerance=args.tolerance)
         except ValueError as e:
             raise HslamError(f"{args.trajectory}: {e}") from None
+        if a.n < 2:
+            raise HslamError(f"{args.trajectory}: only {a.n} pose has a ground-truth pose within {args.tolerance} s "
+                             f"({args.ground_truth}: {len(gt)} pose{'s' if len(gt) != 1 else ''}); ATE needs at least 2 matched poses")
+        if rel.n == 0:
+            print(f"hslam: warning: no pose pairs {args.delta:g} m of path apart: RPE is undefined (nan); "
+                  "a smaller --delta may help", file=sys.stderr)
         report = {"ate": a.to_json(), "rpe": rel.to_json(), "tolerance": args.tolerance}
         text = _ground_truth_table(a, rel)
         series = (a.stamps, a.errors, f"ATE ({_ALIGNMENT_LABEL[a.alignment]})", True)

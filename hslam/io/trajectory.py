@@ -8,12 +8,15 @@ stream (``io.StringIO`` works); writing to a path is atomic. Rows are kept in
 file order, and stamps that go backwards are an error rather than silently
 sorted away, since they usually mean two logs were concatenated. A malformed row
 raises :class:`hslam.errors.FormatError` naming the file, line and what the
-format requires.
+format requires; so do a binary file (not UTF-8, NUL bytes, a line over
+``MAX_LINE``), a FIFO or device, and a file without any row.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -34,14 +37,50 @@ def stream_name(path_or_file) -> str:
     return str(getattr(path_or_file, "name", None) or ("<stream>" if hasattr(path_or_file, "read") else path_or_file))
 
 
+MAX_LINE = 1 << 20  # characters of one row: a trajectory row is ~100; more is no text file
+
+
+def check_text_file(path) -> None:
+    """``FormatError`` unless ``path`` is a regular file: a FIFO would block the read, a device never end."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise FileNotFoundError(2, "No such file or directory", str(path)) from None
+    if stat.S_ISDIR(mode):
+        raise FormatError(f"{path}: a folder, not a file")
+    if not stat.S_ISREG(mode):
+        raise FormatError(f"{path}: not a regular file (a FIFO or device?); give a text file")
+
+
 @contextlib.contextmanager
 def reading(path_or_file):
-    """A text stream for reading: ``path_or_file`` itself if it is one, else the opened path."""
+    """A text stream for reading: ``path_or_file`` itself if it is one, else the opened path
+    (a regular file only)."""
     if hasattr(path_or_file, "read"):
         yield path_or_file
     else:
+        check_text_file(path_or_file)
         with open(path_or_file, encoding="utf-8") as f:
             yield f
+
+
+def text_lines(f, name: str):
+    """``(line number, line)`` of text stream ``f``; ``FormatError`` for bytes that are no UTF-8
+    text (a binary file) or a line longer than ``MAX_LINE``."""
+    lineno = 0
+    while True:
+        try:
+            line = f.readline(MAX_LINE + 1)
+        except UnicodeDecodeError:
+            raise FormatError(f"{name}:{lineno + 1}: not UTF-8 text (a binary file?)") from None
+        if not line:
+            return
+        lineno += 1
+        if len(line) > MAX_LINE:
+            raise FormatError(f"{name}:{lineno}: a line longer than {MAX_LINE >> 20} MiB (not a text file?)")
+        if "\0" in line:
+            raise FormatError(f"{name}:{lineno}: NUL bytes (a binary file?)")
+        yield lineno, line
 
 
 @contextlib.contextmanager
@@ -63,7 +102,7 @@ def read_rows(path_or_file, ncols: int, requires: str) -> tuple[np.ndarray, np.n
     name = stream_name(path_or_file)
     rows, lines = [], []
     with reading(path_or_file) as f:
-        for lineno, line in enumerate(f, start=1):
+        for lineno, line in text_lines(f, name):
             text = line.strip()
             if not text or text.startswith("#"):
                 continue
@@ -146,9 +185,11 @@ def write_kitti(path_or_file, traj) -> None:
 def read_trajectory(path, stamps=None) -> Trajectory:
     """Read a TUM or KITTI file, telling them apart by the column count of the first data row."""
     name = str(path)
-    with open(path, encoding="utf-8") as f:
-        first = next((ln for ln in f if ln.strip() and not ln.lstrip().startswith("#")), None)
-    ncols = len(first.replace(",", " ").split()) if first else 0
+    with reading(path) as f:
+        first = next((ln for _, ln in text_lines(f, name) if ln.strip() and not ln.lstrip().startswith("#")), None)
+    if first is None:
+        raise FormatError(f"{name}: no poses (the file is empty or only comments)")
+    ncols = len(first.replace(",", " ").split())
     if ncols == TUM_COLUMNS:
         return read_tum(path)
     if ncols == KITTI_COLUMNS:
