@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         grid = build_map(counted, grid_cfg, prep_cfg)
     out.mkdir(parents=True, exist_ok=True)
     write_map_server(grid, out)
-    render_png(grid, out / "map.png")
+    render_png(grid, out / "map.png", scale_bar=True)
     ny, nx = grid.shape
     print(f"map: {counted.n} scans -> {out}/map.{{pgm,yaml,png}}: {nx} x {ny} cells of {grid.resolution} m "
           f"({nx * grid.resolution:.1f} x {ny * grid.resolution:.1f} m, origin {grid.origin[0]:.2f} "
