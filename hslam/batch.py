@@ -39,7 +39,7 @@ from pathlib import Path
 
 from .config import Config, dump_config, load_config
 from .errors import ConfigError
-from .io.atomic import atomic_write_text
+from .io.atomic import INCOMPLETE_NAME, atomic_write_text
 from .options import from_dict, read_yaml, short, to_dict
 
 _TOP_KEYS = {"logs": True, "configs": False, "sweep": False, "loops": False, "retries": False}
@@ -218,6 +218,8 @@ def job_dir(out: Path, job: Job) -> Path:
 def finished_report(job: Job, out: Path) -> dict | None:
     """The report of ``job`` when a previous batch finished it with the same config and command."""
     d = job_dir(out, job)
+    if (d / INCOMPLETE_NAME).exists():  # a run died after its report, before its very last step
+        return None
     try:
         report = json.loads((d / "report.json").read_text(encoding="utf-8"))
         same = (d / "job_config.yaml").read_text(encoding="utf-8") == job.config_text(d)

@@ -1,17 +1,25 @@
 """One run of the main job: open the log, run the pipeline, write every
 output and the report. Shared by ``hslam run`` and ``hslam batch``.
+
+The run holds ``DIR/.lock`` (``fcntl.flock``) throughout, so a second run into
+the same folder is refused, and ``DIR/.incomplete`` exists from the start until
+the very last step (after ``report.json``): a folder holding it has partial
+outputs (a crash, a full disk, a kill). Both files are gone after a run that
+finished, and after one that failed before writing anything.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import resource
 import shutil
 import time
 from pathlib import Path
 
 from .config import Config
-from .io.atomic import atomic_write_text
+from .io.atomic import INCOMPLETE_NAME, LOCK_NAME, FolderLock, atomic_write_text, check_unlocked
 from .options import from_dict, to_dict
 from .errors import HslamError
 from .io import open_log
@@ -58,6 +66,7 @@ def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth:
     """
     log, out = Path(log), Path(out)
     inputs = [p for p in (log, ground_truth, relations, *keep) if p is not None]
+    check_unlocked(out)
     check_output_dir(out, overwrite, keep=inputs)
     job = {"log": str(log.resolve()), "config": to_dict(cfg), "loops": loops, "checkpoint_every": checkpoint_every,
            "ground_truth": str(ground_truth) if ground_truth else None,
@@ -87,10 +96,44 @@ def resume_job(out: Path, progress=None, command: list[str] | None = None) -> di
 
 
 def _run(job: dict, cfg: Config, out: Path, progress, resume: bool) -> dict:
+    """Run ``job`` into ``out`` holding ``out/.lock`` (a second run into ``out`` is refused) with
+    ``out/.incomplete`` present until the very end: outputs next to it are partial. A run that
+    fails before writing anything (a bad log or reference) leaves ``out`` as it found it."""
+    out = Path(out)
+    created = not out.exists()
+    marker = out / INCOMPLETE_NAME
+    had_marker = marker.exists()
+    with FolderLock(out):  # creates out: a folder that cannot be written fails here, before any work
+        try:
+            atomic_write_text(marker, f"hslam run in progress (pid {os.getpid()}, started "
+                                      f"{time.strftime('%Y-%m-%d %H:%M:%S')}): the outputs in this folder are "
+                                      "incomplete while this file exists\n")
+        except OSError as e:
+            raise HslamError(f"-o {out}: cannot write there ({e.strerror or e})") from None
+        state = {"writing": False}
+        try:
+            report = _work(job, cfg, out, progress, resume, state)
+        except BaseException:
+            if not state["writing"] and not had_marker:  # nothing written: leave no trace
+                with contextlib.suppress(OSError):
+                    marker.unlink()
+                    if created:
+                        (out / LOCK_NAME).unlink(missing_ok=True)
+                        out.rmdir()
+            raise
+        try:
+            marker.unlink()  # the very last step: from now on the folder is complete
+        except OSError as e:
+            raise HslamError(f"-o {out}: cannot remove {marker} ({e.strerror or e}); the run finished") from None
+    return report
+
+
+def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, state: dict) -> dict:
     log, loops, every = Path(job["log"]), job["loops"], job["checkpoint_every"]
     ground_truth, relations = job["ground_truth"], job["relations"]
     reader = open_log(log, cfg.reader)
     truth, rel = _read_references(ground_truth, relations)
+    state["writing"] = True
     if not resume:
         if job.get("overwrite"):
             clear_outputs(out, keep=job.get("keep", ()))
@@ -104,8 +147,11 @@ def _run(job: dict, cfg: Config, out: Path, progress, resume: bool) -> dict:
                         checkpoint_every=every)
     result = pipeline.run(reader, progress=progress, resume=resume)
     t_slam = time.perf_counter() - t0
-    write_run_info(out, info)
-    files = write_all(out, result, cfg, truth=truth)
+    try:
+        write_run_info(out, info)
+        files = write_all(out, result, cfg, truth=truth)
+    except OSError as e:  # a full disk, a folder made read-only meanwhile: one line, and .incomplete stays
+        raise HslamError(_write_failed(out, e)) from None
     wall = time.perf_counter() - t0
     report = {
         "log": str(log), "format": reader.format, "loops_enabled": loops, "resumed": resume,
@@ -121,7 +167,16 @@ def _run(job: dict, cfg: Config, out: Path, progress, resume: bool) -> dict:
             raise HslamError(f"{ground_truth}: {e}") from None
     if rel is not None:
         report["relations"] = _accuracy(result, rel)
-    write_report(out, report)
+    try:
+        write_report(out, report)
+    except OSError as e:
+        raise HslamError(_write_failed(out, e)) from None
     if every:
         shutil.rmtree(out / CHECKPOINT_DIR, ignore_errors=True)
     return report
+
+
+def _write_failed(out: Path, e: OSError) -> str:
+    where = f" ({e.filename})" if e.filename else ""
+    return (f"-o {out}: writing the outputs failed: {e.strerror or e}{where}; the folder holds partial "
+            f"outputs ({out / INCOMPLETE_NAME} marks them)")

@@ -370,3 +370,135 @@ def test_eval_empty_relations_file_is_named(tmp_path):
         assert "three.tum" not in line
     (tmp_path / "empty.tum").write_text("")
     one_error(*hslam("eval", tmp_path / "empty.tum", "--ground-truth", three, timeout=30), "empty.tum", "no poses")
+
+
+# -- item 6: output faults (-o unwritable, partial outputs, two runs into one folder) -------------
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory) -> Path:
+    from hslam.cli import main
+
+    d = tmp_path_factory.mktemp("sim")
+    assert main(["sim", "office", "-o", str(d), "--seed", "0", "--scans", "30", "--format", "carmen",
+                 "--no-progress"]) == 0
+    return d / "log.clf.gz"
+
+
+def test_finished_run_leaves_neither_lock_nor_marker(sim_log, tmp_path):
+    out = tmp_path / "out"
+    rc, err = hslam("run", sim_log, "-o", out, "--quiet", timeout=120)
+    assert rc == 0, err
+    assert (out / "report.json").is_file()
+    assert not (out / ".incomplete").exists() and not (out / ".lock").exists()
+
+
+def test_second_run_into_a_locked_folder_is_refused(sim_log, tmp_path):
+    from hslam.io.atomic import FolderLock
+
+    out = tmp_path / "out"
+    with FolderLock(out):  # as a run in progress holds it
+        for extra in ((), ("--overwrite",)):
+            one_error(*hslam("run", sim_log, "-o", out, "--quiet", *extra, timeout=60),
+                      str(out), "another hslam run is writing into this folder", f"pid {os.getpid()}")
+        assert sorted(p.name for p in out.iterdir()) == [".lock"]
+    assert list(out.iterdir()) == []  # released and removed
+    # a stale lock file (its run was killed: the kernel dropped the lock) does not block
+    (out / ".lock").write_text("999999\n")
+    rc, err = hslam("run", sim_log, "-o", out, "--quiet", "--overwrite", timeout=120)
+    assert rc == 0, err
+    assert not (out / ".lock").exists()
+
+
+def test_unwritable_output_folder_is_one_line_before_any_work(sim_log, tmp_path, monkeypatch, capsys):
+    import errno
+
+    from hslam import job
+    from hslam.cli import main
+    from hslam.io import atomic
+
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o555)
+    try:
+        if not os.access(out, os.W_OK):  # not root: the real thing
+            one_error(*hslam("run", sim_log, "-o", out, "--quiet", timeout=60), str(out), "not writable")
+        real_open = os.open
+
+        def read_only(path, *a, **k):
+            if Path(path).parent == out:
+                raise OSError(errno.EROFS, "Read-only file system", str(path))
+            return real_open(path, *a, **k)
+
+        monkeypatch.setattr(atomic.os, "open", read_only)
+        worked = []
+        monkeypatch.setattr(job, "open_log", lambda *a, **k: worked.append(1))
+        assert main(["run", str(sim_log), "-o", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err == f"hslam: error: -o {out}: cannot write there (Read-only file system)", err
+        assert not worked, "the log was opened before -o was found unwritable"
+    finally:
+        out.chmod(0o755)
+
+
+def test_failed_output_write_is_one_line_and_stays_marked_incomplete(sim_log, tmp_path, monkeypatch, capsys):
+    import errno
+
+    from hslam import job
+    from hslam.cli import main
+
+    def full(out, *a, **k):
+        (Path(out) / "trajectory.tum").write_text("partial")
+        raise OSError(errno.ENOSPC, "No space left on device", str(Path(out) / "map.pgm"))
+
+    monkeypatch.setattr(job, "write_all", full)
+    out = tmp_path / "full"
+    assert main(["run", str(sim_log), "-o", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"hslam: error: -o {out}: writing the outputs failed: No space left on device")
+    assert "\n" not in err and "Traceback" not in err
+    assert (out / ".incomplete").is_file() and not (out / "report.json").exists()
+    assert not (out / ".lock").exists()
+
+
+def test_marker_goes_only_after_the_report(sim_log, tmp_path, monkeypatch):
+    from hslam import job
+
+    seen = []
+    real = job.write_report
+
+    def spy(out, report):
+        seen.append((Path(out) / ".incomplete").exists())
+        real(out, report)
+
+    monkeypatch.setattr(job, "write_report", spy)
+    out = tmp_path / "o"
+    job.run_job(sim_log, job.Config(), out)
+    assert seen == [True] and (out / "report.json").is_file() and not (out / ".incomplete").exists()
+
+
+def test_a_failure_before_any_output_leaves_no_trace(sim_log, tmp_path):
+    bad = tmp_path / "bad.tum"
+    bad.write_text("1 2 3\n")
+    out = tmp_path / "o"
+    one_error(*hslam("run", sim_log, "-o", out, "--quiet", "--ground-truth", bad, timeout=60), "bad.tum:1")
+    assert not out.exists()
+    out.mkdir()
+    one_error(*hslam("run", sim_log, "-o", out, "--quiet", "--ground-truth", bad, timeout=60), "bad.tum:1")
+    assert list(out.iterdir()) == []
+
+
+def test_batch_does_not_skip_a_job_marked_incomplete(tmp_path):
+    import yaml
+
+    from hslam.batch import finished_report, job_dir, load_manifest, run_job_task  # noqa: F401
+
+    m = tmp_path / "m.yaml"
+    m.write_text(yaml.safe_dump({"logs": [{"path": "x.clf"}]}))
+    (job,) = load_manifest(m).jobs
+    d = job_dir(tmp_path / "b", job)
+    d.mkdir(parents=True)
+    (d / "job_config.yaml").write_text(job.config_text(d))
+    (d / "report.json").write_text('{"wall_s": 1.0}')
+    assert finished_report(job, tmp_path / "b") is not None
+    (d / ".incomplete").write_text("")
+    assert finished_report(job, tmp_path / "b") is None

@@ -55,6 +55,7 @@ def main(args: argparse.Namespace) -> int:
     from ..errors import HslamError
     from ..job import checkpointed_job, resume_job, run_job
     from ..options import from_dict
+    from ..io.atomic import check_unlocked
     from ..outputs import check_output_dir
     from .progress import LogProgress, wanted
 
@@ -73,6 +74,7 @@ def main(args: argparse.Namespace) -> int:
         cfg, log = from_dict(Config, job["config"]), Path(job["log"])
     out = args.resume or args.output or Path("out") / args.log.name.split(".")[0]
     if args.resume is None:  # before any work: a bad -o must not cost a whole run
+        check_unlocked(out)  # another run writing there: say so, rather than "not empty"
         check_output_dir(out, args.overwrite, keep=[log, *keep])
     with LogProgress(log, cfg.reader, desc=log.name, enabled=wanted(args.quiet, cfg.output.progress)) as bar:
         if args.resume is not None:

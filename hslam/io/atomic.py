@@ -1,7 +1,8 @@
 """Atomic file writes: write to a temporary file beside the target, then rename.
 
 A crash leaves either the old file or none, never a half-written one that
-looks complete.
+looks complete. :class:`FolderLock` keeps a second run out of a folder a run
+is writing into.
 """
 
 from __future__ import annotations
@@ -52,3 +53,114 @@ def _default_mode() -> int:
 
 
 _MODE = _default_mode()
+
+
+# -- an output folder held by one run ----------------------------------------------------------
+
+LOCK_NAME = ".lock"              # flock'ed for the whole run, removed at its end
+INCOMPLETE_NAME = ".incomplete"  # written first, removed as the very last step
+
+
+def _holder(path: Path) -> str:
+    try:
+        pid = path.read_text(encoding="ascii").strip()
+    except (OSError, UnicodeDecodeError):
+        return ""
+    return f" (pid {pid})" if pid.isdigit() else ""
+
+
+class FolderLock:
+    """An exclusive ``fcntl.flock`` on ``FOLDER/.lock`` for as long as a run writes into ``FOLDER``.
+
+    ``acquire()`` creates the folder (and so checks it is writable before any
+    work) and raises ``HslamError`` in one line when it cannot be written or
+    another run holds it. ``release()`` removes the lock file. A killed run's
+    lock file is stale: the kernel dropped its lock, the next run takes it.
+    """
+
+    def __init__(self, folder, what: str = "-o"):
+        self.folder, self.what = Path(folder), what
+        self.path = self.folder / LOCK_NAME
+        self.fd: int | None = None
+
+    def _fail(self, e: OSError):
+        from ..errors import HslamError
+
+        raise HslamError(f"{self.what} {self.folder}: cannot write there ({e.strerror or e})") from None
+
+    def acquire(self) -> "FolderLock":
+        import fcntl
+
+        from ..errors import HslamError
+
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            self._fail(e)
+        for _ in range(10):
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, _MODE)
+            except OSError as e:
+                self._fail(e)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise HslamError(f"{self.what} {self.folder}: another hslam run is writing into this folder"
+                                 f"{_holder(self.path)}; wait for it to end or choose another folder") from None
+            except OSError as e:
+                os.close(fd)
+                self._fail(e)
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:  # the holder removed the file as we opened it: lock the new one
+                os.close(fd)
+                continue
+            try:
+                os.ftruncate(fd, 0)
+                os.write(fd, f"{os.getpid()}\n".encode("ascii"))
+            except OSError as e:
+                os.close(fd)
+                self._fail(e)
+            self.fd = fd
+            return self
+        raise HslamError(f"{self.what} {self.folder}: cannot take {self.path} (other runs keep replacing it)")
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        with contextlib.suppress(OSError):
+            os.unlink(self.path)  # while still held: a run opening it now sees another inode and retries
+        os.close(self.fd)
+        self.fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+        return False
+
+
+def check_unlocked(folder, what: str = "-o") -> None:
+    """``HslamError`` when another run holds ``FOLDER/.lock`` (for a clear error before other checks)."""
+    import fcntl
+
+    from ..errors import HslamError
+
+    path = Path(folder) / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return  # no lock file (or unreadable: acquire() will tell)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise HslamError(f"{what} {folder}: another hslam run is writing into this folder{_holder(path)}; "
+                         "wait for it to end or choose another folder") from None
+    except OSError:
+        return
+    finally:
+        os.close(fd)
