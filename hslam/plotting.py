@@ -153,9 +153,10 @@ COLORS = {"truth": "black", "path": "tab:blue", "submaps": "tab:orange", "loops"
 
 
 def plot_loop_closing(ax_before, ax_after, result, truth_xy: np.ndarray | None = None,
-                      n_sigma: float = 3.0) -> tuple[float, float, float, float]:
+                      n_sigma: float = 3.0, max_ellipse: float = 0.25) -> tuple[float, float, float, float]:
     """Before (open-loop chain) and after (EKF posterior) loop closing on the same limits and
-    scale: trajectory, submap poses, accepted loop edges, the covariance ellipses (after) and the
+    scale: trajectory, submap poses, accepted loop edges, the covariance ellipses (after; those
+    wider than ``max_ellipse`` of the view are left out and counted in the legend) and the
     ground truth ``truth_xy`` (in the estimate's world frame) when given; a legend on each panel.
     Returns the shared limits ``(x0, x1, y0, y1)``."""
     from matplotlib.collections import LineCollection
@@ -178,8 +179,13 @@ def plot_loop_closing(ax_before, ax_after, result, truth_xy: np.ndarray | None =
                                              linewidths=0.4, alpha=0.6 if len(loops) > 30 else 1.0))
         ax.plot([], [], lw=0.5, color=COLORS["loops"], label="loop edges")
         if ax is ax_after:
-            ax.add_collection(LineCollection(ellipses, colors=COLORS["ellipses"], linewidths=0.4))
-            ax.plot([], [], lw=0.4, color=COLORS["ellipses"], label=f"{n_sigma:g}$\\sigma$ ellipses")
+            # an ellipse wider than a quarter of the view hides the map under it: left out, and counted
+            span = max_ellipse * max(lim[1] - lim[0], lim[3] - lim[2])
+            shown = [e for e in ellipses if np.ptp(e, axis=0).max() <= span]
+            ax.add_collection(LineCollection(shown, colors=COLORS["ellipses"], linewidths=0.4))
+            left_out = len(ellipses) - len(shown)
+            ax.plot([], [], lw=0.4, color=COLORS["ellipses"], label=f"{n_sigma:g}$\\sigma$ ellipses" +
+                    (f" ({left_out} too wide to draw)" if left_out else ""))
         ax.set_title(title)
         _equal_axes(ax, lim)
         _legend_below(ax, ncol=3 if ax.get_position().width * ax.figure.get_figwidth() > 2.5 else 2)
@@ -203,7 +209,7 @@ def _aspect(lim) -> float:
 
 
 # Margins (inches) of the fixed panel layout: the figures keep their size whatever the data.
-_LEFT, _RIGHT, _TOP, _GAP = 0.42, 0.08, 0.2, 0.12
+_LEFT, _RIGHT, _TOP, _GAP = 0.5, 0.08, 0.2, 0.12
 _ROW_IN = 0.105  # one legend row at PAPER_STYLE's legend.fontsize
 
 

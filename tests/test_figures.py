@@ -247,3 +247,13 @@ def test_cli_figure_format(short_log, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["run", str(short_log / "log.clf.gz"), "--figure-format", "gif"])
     assert e.value.code == 2
+
+
+def test_ellipses_wider_than_the_view_are_left_out_and_counted():
+    result = _Result()
+    result.covariance[3:5, 3:5] = np.eye(2) * 1e4  # submap 1: a 3-sigma ellipse 600 m wide
+    _, before, after = _two_axes()
+    plotting.plot_loop_closing(before, after, result)
+    (ellipses,) = [c for c in after.collections if len(c.get_paths()) == len(result.submap_poses) - 1]
+    labels = [t.get_text() for t in after.get_legend().get_texts()]
+    assert any("(1 too wide to draw)" in t for t in labels)
