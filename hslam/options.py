@@ -153,6 +153,7 @@ def describe(cls, prefix: str = "") -> list[tuple[str, object, str]]:
 # Bounds of a YAML document hslam reads: an alias expands to a copy of its anchor's
 # node, so a few hundred bytes of nested aliases can stand for billions of nodes.
 MAX_YAML_NODES = 100_000
+MAX_YAML_BYTES = 16 << 20  # characters read from a YAML file
 MAX_YAML_DEPTH = 64  # nested mappings/lists (configs need a handful; PyYAML itself recurses)
 SHORT_VALUE = 80  # characters of a value quoted in an error message
 
@@ -251,13 +252,24 @@ def read_yaml(path, what: str = "config file"):
 
     import yaml
 
+    import os
+    import stat
+
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        mode = os.stat(path).st_mode
+        if stat.S_ISDIR(mode):
+            raise ConfigError(f"{path}: a folder, not a {what}")
+        if not stat.S_ISREG(mode):  # a FIFO would block the read, /dev/zero never end
+            raise ConfigError(f"{path}: not a regular file (a FIFO or device?); give a YAML {what}")
+        with open(path, encoding="utf-8") as f:
+            text = f.read(MAX_YAML_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such {what}") from None
     except UnicodeDecodeError as e:
         raise ConfigError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
+    if len(text) > MAX_YAML_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_YAML_BYTES >> 20} MiB; not a {what}")
     loader = _loader_class()(text, path)
     try:
         return loader.get_single_data()

@@ -502,3 +502,21 @@ def test_batch_does_not_skip_a_job_marked_incomplete(tmp_path):
     assert finished_report(job, tmp_path / "b") is not None
     (d / ".incomplete").write_text("")
     assert finished_report(job, tmp_path / "b") is None
+
+
+def test_config_fifo_device_and_oversized_files_are_refused(tmp_path, log):
+    fifo = tmp_path / "c.yaml"
+    os.mkfifo(fifo)
+    one_error(*hslam("run", log, "-c", fifo, "-o", tmp_path / "o", "--quiet", timeout=30), "c.yaml",
+              "not a regular file")
+    one_error(*hslam("run", log, "-c", "/dev/zero", "-o", tmp_path / "o", "--quiet", timeout=30), "/dev/zero")
+    from hslam import options
+
+    big = tmp_path / "big.yaml"
+    big.write_text("# padding\n" * 200)
+    old, options.MAX_YAML_BYTES = options.MAX_YAML_BYTES, 1000
+    try:
+        with pytest.raises(ConfigError, match="larger than"):
+            options.read_yaml(big)
+    finally:
+        options.MAX_YAML_BYTES = old
