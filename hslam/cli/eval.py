@@ -72,7 +72,8 @@ def run(args) -> int:
             raise HslamError(f"{args.trajectory}: {e}") from None
         if a.n < 2:
             raise HslamError(f"{args.trajectory}: only {a.n} pose has a ground-truth pose within {args.tolerance} s "
-                             f"({args.ground_truth}: {len(gt)} pose{'s' if len(gt) != 1 else ''}); ATE needs at least 2 matched poses")
+                             f"({args.ground_truth}: {len(gt)} pose{'s' if len(gt) != 1 else ''}); "
+                             "ATE needs at least 2 matched poses")
         if rel.n == 0:
             print(f"hslam: warning: no pose pairs {args.delta:g} m of path apart: RPE is undefined (nan); "
                   "a smaller --delta may help", file=sys.stderr)
