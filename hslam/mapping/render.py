@@ -99,7 +99,7 @@ def draw_scale_bar(img, m_per_px: float):
     length = nice_length(0.2 * w * m_per_px)
     bar = max(int(round(length / m_per_px)), 1)
     thick = max(2, round(min(w, h) / 120))
-    size = int(np.clip(min(w, h) / 25, 10, 48))
+    size = int(np.clip(min(w, h) / 25, 10, 256))  # the label grows with the picture: legible when shrunk
     font = _font(size)
     draw = ImageDraw.Draw(img)
     text = _length_text(length)
