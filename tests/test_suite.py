@@ -56,3 +56,14 @@ def test_table_json_and_compare(tmp_path):
     cmp = suite.compare(back, back[:1])
     assert cmp.splitlines()[2].startswith("| freiburg/intel | 0.0229 | 0.0300 | 0.0300 |")
     assert "| sim/city-s0 |" in cmp and "sim/city-s0 before: failed: boom" in cmp
+
+
+def test_reuse_scores_a_finished_run_without_running_it(tmp_path, monkeypatch):
+    s = settings(tmp_path)
+    case = suite.Case("freiburg", "intel")
+    monkeypatch.setattr(suite, "execute", lambda *a: (_ for _ in ()).throw(AssertionError("ran again")))
+    path = suite.proc_file(case, s)
+    path.parent.mkdir(parents=True)
+    path.write_text('{"returncode": 2, "wall_s": 1.5, "error": "hslam: error: boom"}\n')
+    [row] = suite.run_suite([case], s, jobs=1, reuse=True, log=lambda line: None)
+    assert row.status == "failed: hslam: error: boom"

@@ -7,6 +7,7 @@ time, scans per second and peak memory of the whole ``hslam run`` process.
                               [--config FILE] [--only intel fr079 ...] [--json FILE]
     python tools/benchmark.py --suite [--jobs 2] [--config FILE] [--city-config FILE] [--json FILE]
                               [--only NAME ...] [--hslam-pythonpath DIR] [--out DIR] [--cache DIR]
+                              [--reuse-runs]
     python tools/benchmark.py --compare BEFORE.json AFTER.json
 
 ``--suite`` is the generalization suite of issue 11 (``tools/suite.py``): the
@@ -80,7 +81,7 @@ def run_suite(args) -> int:
     cases = suite.all_cases(args.only)
     if not cases:
         raise SystemExit(f"benchmark: --only {' '.join(args.only)} matches no suite row")
-    rows = suite.run_suite(cases, settings, args.jobs, log=lambda line: print(line, file=sys.stderr, flush=True))
+    rows = suite.run_suite(cases, settings, args.jobs, reuse=args.reuse_runs, log=lambda line: print(line, file=sys.stderr, flush=True))
     print(f"hslam generalization suite: hslam from {base or REPO}, config {settings.config or 'default'}, "
           f"city config {settings.city_config}\n")
     print(suite.table(rows))
@@ -106,6 +107,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, help="suite: generated logs, reused when present (default: OUT/cache)")
     ap.add_argument("--hslam-pythonpath", type=Path, metavar="DIR",
                     help="suite: run hslam from the checkout DIR (PYTHONPATH=DIR); logs still come from this one")
+    ap.add_argument("--reuse-runs", action="store_true",
+                    help="suite: score the runs an earlier --suite into the same OUT finished instead of running "
+                         "them again (after a crash, or to score with other metrics)")
     ap.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE.json", "AFTER.json"),
                     help="print two suite JSON files side by side")
     args = ap.parse_args(argv)

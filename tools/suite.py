@@ -181,7 +181,7 @@ def score(case: Case, proc: Proc, s: Settings) -> Row:
         return row
     try:
         _fill(row, case, proc, s)
-    except (OSError, ValueError, KeyError) as e:
+    except Exception as e:  # noqa: BLE001 - one row's scoring failure must not lose the others' runs
         row.status = f"scoring failed: {type(e).__name__}: {e}"
     return row
 
@@ -219,14 +219,29 @@ def _fill(row: Row, case: Case, proc: Proc, s: Settings) -> None:
         row.ok = row.ate <= row.target_m and precise
 
 
-def run_suite(cases: list[Case], s: Settings, jobs: int, log=print) -> list[Row]:
-    """Generate the missing logs, run every case over ``jobs`` workers, score; rows in ``cases`` order."""
+def proc_file(case: Case, s: Settings) -> Path:
+    """Where a finished run's :class:`Proc` is kept (beside its run directory)."""
+    return s.out / "runs" / f"{case.key}.proc.json"
+
+
+def run_suite(cases: list[Case], s: Settings, jobs: int, reuse: bool = False, log=print) -> list[Row]:
+    """Generate the missing logs, run every case over ``jobs`` workers, score; rows in ``cases`` order.
+
+    ``reuse``: a case whose run finished before (its :func:`proc_file` exists) is scored, not run again.
+    """
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         todo = [(c, cmd) for c in cases if (cmd := generate_command(c, s)) is not None]
         for (c, _), p in zip(todo, pool.map(lambda t: execute(t[1], REPO), todo)):
             log(f"suite: generated {c.key} in {p.wall_s:.1f} s" + (f" FAILED: {p.error}" if p.returncode else ""))
+
         def one(case: Case) -> Proc:
+            path = proc_file(case, s)
+            if reuse and path.exists():
+                return Proc(**json.loads(path.read_text()))
+            path.unlink(missing_ok=True)
             p = execute(run_command(case, s), s.hslam_path or REPO)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(asdict(p)) + "\n")
             log(f"suite: ran {case.key} in {p.wall_s:.1f} s" + (f" FAILED: {p.error}" if p.returncode else ""))
             return p
 
