@@ -161,13 +161,6 @@ class LocalSLAM:
         return window_from_covariance(cov, c.window_sigmas, c.min_window_xy, c.max_window_xy,
                                       c.min_window_deg, c.max_window_deg)
 
-    def _prior_sigma(self, cov: np.ndarray):
-        """The matcher's motion prior: the odometry step's own covariance (``matcher.motion_prior: odometry``)
-        or the config's fixed sigmas (``fixed``)."""
-        if self.matcher_cfg.prior_source != "odometry":
-            return None
-        return np.sqrt(max(cov[0, 0], cov[1, 1])), np.sqrt(cov[2, 2])
-
     def _insert(self, T_submap_laser, pts, step=None) -> None:
         insert_scan(self.submap.grid, T_submap_laser, pts.hits, pts.misses, self.dynamic)
         if step is not None:
@@ -183,14 +176,12 @@ class LocalSLAM:
         mpts = subsample(pts.hits, self.prep_cfg.matcher_subsample)
         pose, score, matched = prior, 0.0, False
         if self.n_scans >= self.cfg.skip_first_scans and mpts.shape[0] >= self.cfg.min_points:
-            res = match(self._likelihood(), mpts, prior, self.matcher_cfg, window=self._window(cov),
-                        prior_sigma=self._prior_sigma(cov))
+            res = match(self._likelihood(), mpts, prior, self.matcher_cfg, window=self._window(cov))
             mode = self._velocity_mode
             if self._motion is not None and (mode == "always" or (mode == "on_failure" and res.score < self.cfg.min_score)):
                 cv_prior = se2.compose(self.pose, self._motion)
                 cv_cov = velocity_covariance(self._motion, self.odometry.cfg)
-                cv = match(self._likelihood(), mpts, cv_prior, self.matcher_cfg, window=self._window(cv_cov),
-                           prior_sigma=self._prior_sigma(cv_cov))
+                cv = match(self._likelihood(), mpts, cv_prior, self.matcher_cfg, window=self._window(cv_cov))
                 if cv.score > res.score:
                     res = cv
                     self.n_velocity += res.score >= self.cfg.min_score

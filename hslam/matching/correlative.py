@@ -24,30 +24,28 @@ from ..se2 import wrap
 from ..types import MatchResult
 from . import _kernels
 from .likelihood import LikelihoodGrid
-from .search import MatcherConfig, SearchWindow, as_points, log_prior, prior_sigmas, scan_cells, search_window
+from .search import MatcherConfig, SearchWindow, as_points, log_prior, scan_cells, search_window
 
 
-def match(grid: LikelihoodGrid, points, prior, cfg: MatcherConfig, window=None, prior_sigma=None) -> MatchResult:
+def match(grid: LikelihoodGrid, points, prior, cfg: MatcherConfig, window=None) -> MatchResult:
     """Match scan ``points`` ``(n, 2)`` (scan frame) against ``grid`` around pose ``prior``
-    (grid frame); ``window`` = half-widths ``(x m, y m, theta rad)``, default from ``cfg``;
-    ``prior_sigma = (sigma_xy m, sigma_theta rad)`` of the motion prior, default from ``cfg``."""
+    (grid frame); ``window`` = half-widths ``(x m, y m, theta rad)``, default from ``cfg``."""
     pts = as_points(points)
     prior = np.asarray(prior, dtype=float).reshape(3)
     win = search_window(pts, grid.resolution, cfg, window)
-    score, total = score_surface(grid, pts, prior, win, cfg, cfg.motion_prior, prior_sigma)
+    score, total = score_surface(grid, pts, prior, win, cfg, cfg.motion_prior)
     best = np.unravel_index(int(np.argmax(total)), total.shape)
     lattice = lattice_pose(prior, win, best)
-    pose = (refine(grid, pts, lattice, win, cfg, prior if cfg.motion_prior else None, prior_sigma)
-            if cfg.refine else lattice)
+    pose = refine(grid, pts, lattice, win, cfg, prior if cfg.motion_prior else None) if cfg.refine else lattice
     return MatchResult(pose, float(score[best]), surface_covariance(total, win, best, cfg), pts.shape[0])
 
 
 def score_surface(grid: LikelihoodGrid, pts: np.ndarray, center, win: SearchWindow, cfg: MatcherConfig,
-                  with_prior: bool, prior_sigma=None) -> tuple[np.ndarray, np.ndarray]:
+                  with_prior: bool) -> tuple[np.ndarray, np.ndarray]:
     """Scores ``s`` and totals (``s`` plus the weighted log prior centred on ``center``) of every candidate."""
     cells = scan_cells(pts, center, win, grid.origin, grid.resolution)
     score = _kernels._score_volume(grid.values, cells, win.nx, win.ny)
-    total = score + cfg.temperature * log_prior(win, cfg, prior_sigma) if with_prior else score
+    total = score + cfg.temperature * log_prior(win, cfg) if with_prior else score
     return score, total
 
 
@@ -89,7 +87,7 @@ def floor_covariance(sigma: np.ndarray, floor_std: np.ndarray) -> np.ndarray:
 
 
 def refine(grid: LikelihoodGrid, pts: np.ndarray, start, win: SearchWindow, cfg: MatcherConfig,
-           prior=None, prior_sigma=None) -> np.ndarray:
+           prior=None) -> np.ndarray:
     """Pattern search off the lattice: try the 26 neighbours at half a cell and half a
     heading step, move to the best, halve the steps ``cfg.refine_levels`` times.
 
@@ -97,8 +95,7 @@ def refine(grid: LikelihoodGrid, pts: np.ndarray, start, win: SearchWindow, cfg:
     ``T`` times its log Gaussian prior, as for the lattice total.
     """
     step = 0.5 * np.array([win.resolution, win.resolution, win.angular_step])
-    sxy, st = prior_sigmas(cfg, prior_sigma)
-    inv_var = 1.0 / np.array([sxy, sxy, st]) ** 2
+    inv_var = 1.0 / np.array([cfg.prior_sigma_xy, cfg.prior_sigma_xy, np.radians(cfg.prior_sigma_theta_deg)]) ** 2
     weight = 0.0 if prior is None else cfg.temperature
     center = np.zeros(3) if prior is None else np.asarray(prior, dtype=float)
     pose = _kernels._refine(grid.values, grid.origin[0], grid.origin[1], grid.resolution, pts,

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
@@ -31,9 +30,6 @@ class MatcherConfig:
     smoothing_sigma: float = opt(0.05, "std of the likelihood blur around obstacles, metres")
     weight_by_occupancy: bool = opt(False, "scale the likelihood by the nearest obstacle's occupancy probability")
     motion_prior: bool = opt(True, "add temperature * log Gaussian motion prior to the real-time score")
-    prior_source: Literal["odometry", "fixed"] = opt(
-        "fixed", "the motion prior's sigmas: odometry = each step's covariance from the odometry noise model, "
-        "fixed = prior_sigma_xy and prior_sigma_theta_deg")
     prior_sigma_xy: float = opt(0.1, "std of the motion prior in x and y, metres")
     prior_sigma_theta_deg: float = opt(5.0, "std of the motion prior in heading, degrees")
     temperature: float = opt(0.05, "mean-likelihood score per nat: log posterior = score / T + log prior")
@@ -135,21 +131,13 @@ def scan_cells(points: np.ndarray, center, win: SearchWindow, origin, resolution
                                 float(origin[0]), float(origin[1]), float(resolution))
 
 
-def prior_sigmas(cfg: MatcherConfig, sigma=None) -> tuple[float, float]:
-    """``(sigma_xy m, sigma_theta rad)`` of the motion prior: ``sigma`` when given, else the config's."""
-    if sigma is not None:
-        return float(sigma[0]), float(sigma[1])
-    return cfg.prior_sigma_xy, math.radians(cfg.prior_sigma_theta_deg)
-
-
-def log_prior(win: SearchWindow, cfg: MatcherConfig, sigma=None) -> np.ndarray:
+def log_prior(win: SearchWindow, cfg: MatcherConfig) -> np.ndarray:
     """Log Gaussian motion prior (up to a constant) of every candidate, centred on the window centre:
-    ``-0.5 * ((dx^2 + dy^2) / sigma_xy^2 + dtheta^2 / sigma_theta^2)``, shape ``win.shape``;
-    ``sigma = (sigma_xy, sigma_theta rad)`` overrides the config's."""
+    ``-0.5 * ((dx^2 + dy^2) / sigma_xy^2 + dtheta^2 / sigma_theta^2)``, shape ``win.shape``."""
     dx = (np.arange(2 * win.nx + 1) - win.nx) * win.resolution
     dy = (np.arange(2 * win.ny + 1) - win.ny) * win.resolution
-    sxy, st = prior_sigmas(cfg, sigma)
-    return -0.5 * ((dx[None, None, :] ** 2 + dy[None, :, None] ** 2) / sxy ** 2
+    st = math.radians(cfg.prior_sigma_theta_deg)
+    return -0.5 * ((dx[None, None, :] ** 2 + dy[None, :, None] ** 2) / cfg.prior_sigma_xy ** 2
                    + (win.angle_offsets[:, None, None] / st) ** 2)
 
 
