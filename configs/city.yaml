@@ -9,8 +9,6 @@ submaps:
   margin: 40.0
   seed_path: 24.0       # 3 s of street driving
   max_path: 0.0          # the seed's rule alone: a new submap only near the boundary
-  drift_trans_per_m: 0.005
-  drift_rot_deg_per_m: 0.05
 preprocess:
   max_range: 75.0
   free_cap: 40.0

@@ -47,8 +47,9 @@ def planted(scans_per_submap=(4, 3, 3, 2), covariance=None, loops=()) -> tuple[R
     return result, gt
 
 
-def attempt(i, j, z, accepted=True, reason="accepted") -> LoopAttempt:
-    return LoopAttempt(0, i, j, np.asarray(z, dtype=float), np.eye(3) * 1e-3, 0.8, 0.2, 1.0, accepted, reason)
+def attempt(i, j, z, accepted=True, reason="accepted", sigma=(0.03, 0.03, np.radians(0.3))) -> LoopAttempt:
+    cov = np.diag(np.square(sigma))
+    return LoopAttempt(0, i, j, np.asarray(z, dtype=float), cov, 0.8, 0.2, 1.0, accepted, reason)
 
 
 def test_submap_truth_recovers_planted_poses():
@@ -150,16 +151,21 @@ def test_planted_wrong_loops_are_counted_false():
         attempt(1, 3, z13, False, "no match"),                     # no measurement: never true
         attempt(0, 3, z03 + [0.0, 0.0, 2 * np.pi - np.radians(0.5)]),  # true: heading across the wrap
         attempt(0, 3, z13),                                        # another pair's relative pose: false
+        # 1.5 deg off, but its covariance (submap drift) allows it: a right association
+        attempt(1, 3, z13 + [0.0, 0.0, np.radians(1.5)], sigma=(0.05, 0.05, np.radians(1.0))),
+        # 0.5 m off with a covariance that allows it: beyond twice the tolerance, still false
+        attempt(0, 2, z02 + [0.0, 0.5, 0.0], sigma=(0.5, 0.5, np.radians(1.0))),
     ])
     s = loop_precision_recall(result, truth)
-    np.testing.assert_array_equal(s.is_true, [True, False, False, True, False, True, False])
-    assert s.counts == {"attempts": 7, "accepted": 5, "true_measured": 3, "true_accepted": 2, "false_accepted": 3}
-    assert s.precision == pytest.approx(2 / 5) and s.recall == pytest.approx(2 / 3)
+    np.testing.assert_array_equal(s.is_true, [True, False, False, True, False, True, False, True, False])
+    assert s.counts == {"attempts": 9, "accepted": 7, "true_measured": 4, "true_accepted": 3, "false_accepted": 4}
+    assert s.precision == pytest.approx(3 / 7) and s.recall == pytest.approx(3 / 4)
     assert s.trans_errors[1] == pytest.approx(0.5) and s.rot_errors_deg[5] == pytest.approx(0.5)
     assert np.isnan(s.trans_errors[4]) and np.isnan(s.rot_errors_deg[4])
     tight = loop_precision_recall(result, truth, trans_tol=0.1, rot_tol_deg=0.4)
-    np.testing.assert_array_equal(tight.is_true, [True, False, False, False, False, False, False])
-    assert tight.to_json()["precision"] == pytest.approx(1 / 5) and tight.to_json()["recall"] == 1.0
+    # 0.5 deg off across the wrap is beyond 0.4 deg but within twice it and its 0.3 deg sigma: still true
+    np.testing.assert_array_equal(tight.is_true, [True, False, False, False, False, True, False, False, False])
+    assert tight.to_json()["precision"] == pytest.approx(2 / 7) and tight.to_json()["recall"] == 1.0
 
 
 def test_no_loops_gives_undefined_precision():

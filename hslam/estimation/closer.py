@@ -99,19 +99,18 @@ class LoopCloser:
     def step(self, rec, local, ekf: SubmapEKF) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
         """Try to close loops after scan ``rec``; returns the accepted ``(i, j, z, R)``."""
         cfg = self.cfg
-        moved = local.travelled - self._last_try
-        if not self._drift or (moved[0] < cfg.every_path and moved[1] < np.radians(cfg.every_angle_deg)):
-            return []
-        self._last_try = local.travelled.copy()
         path = float(local.travelled[0])
         j, T_j_laser = rec.submap, rec.T_submap_laser
         for i in [i for i, p in self._pending.items() if path - p.path > cfg.confirm_within * cfg.cloud_path]:
             del self._pending[i]  # too old to confirm: forget it
-        # wide-window matches whose next, independent cloud is here are verified first, narrowly
+        # wide-window matches are verified again, narrowly, as soon as an independent cloud is there
         queue = [(i, *self._hypothesis(p, j, T_j_laser, ekf), p) for i, p in self._pending.items()
                  if path - p.path >= cfg.cloud_path]
-        queue += [(i, T, search_window(cov, cfg, self._extent_radius(i)), None)
-                  for _, i, T, cov in self._candidates(j, T_j_laser, ekf) if i not in self._pending]
+        moved = local.travelled - self._last_try
+        if self._drift and (moved[0] >= cfg.every_path or moved[1] >= np.radians(cfg.every_angle_deg)):
+            self._last_try = local.travelled.copy()
+            queue += [(i, T, search_window(cov, cfg, self._extent_radius(i)), None)
+                      for _, i, T, cov in self._candidates(j, T_j_laser, ekf) if i not in self._pending]
         if not queue:
             return []
         cloud = subsample(relative_cloud(local.recent_hits(cfg.cloud_path), T_j_laser), cfg.cloud_subsample)

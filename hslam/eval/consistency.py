@@ -159,9 +159,12 @@ def loop_precision_recall(result, truth_poses: np.ndarray, trans_tol: float = 0.
                           rot_tol_deg: float = 1.0) -> LoopScore:
     """Judge every loop attempt's measurement ``z = T_i_j`` against ``between(truth_i, truth_j)``.
 
-    An attempt is *true* when its ``z`` is within ``trans_tol`` m (Euclidean in
-    x, y) and ``rot_tol_deg`` degrees of the true relative pose; an attempt
-    without a match (reason "no match", no ``z``) is never true.
+    An attempt is *true* (a right data association) when its ``z`` is within ``trans_tol``
+    m (Euclidean in x, y) and ``rot_tol_deg`` degrees of the true relative pose, or
+    within twice those and consistent with its own covariance (chi-square, 3 dof,
+    99.9 %: a right match whose error is the submaps' internal drift that its
+    covariance accounts for); an attempt without a match (reason "no match", no ``z``)
+    is never true.
     precision = true accepted / accepted; recall = true accepted / attempts whose
     measurement was true (accepted or not), i.e. how many of the correct
     matches the acceptance tests (score, saliency, gate) let through.
@@ -178,7 +181,14 @@ def loop_precision_recall(result, truth_poses: np.ndarray, trans_tol: float = 0.
     matched = np.array([a.reason != "no match" for a in loops])
     trans = np.where(matched, np.hypot(d[:, 0], d[:, 1]), np.nan)
     rot = np.where(matched, np.degrees(np.abs(se2.wrap(d[:, 2]))), np.nan)
-    is_true = matched & (trans <= trans_tol) & (rot <= rot_tol_deg)
+    R = np.array([a.covariance for a in loops], dtype=float).reshape(-1, 3, 3)
+    e = d.copy()
+    e[:, 2] = se2.wrap(e[:, 2])
+    with np.errstate(invalid="ignore"):
+        m2 = np.einsum("ni,ni->n", e, np.linalg.solve(R, e[:, :, None])[:, :, 0])
+    close = (trans <= trans_tol) & (rot <= rot_tol_deg)
+    consistent = (trans <= 2 * trans_tol) & (rot <= 2 * rot_tol_deg) & (m2 <= chi2.ppf(0.999, 3))
+    is_true = matched & (close | consistent)
     return LoopScore(is_true, np.array([bool(a.accepted) for a in loops]), trans, rot)
 
 

@@ -32,9 +32,13 @@ class SubmapConfig:
                                "a rigid submap carries; 0 = off")
     seed_path: float = opt(2.0, "the scans of the last this many metres of path are re-inserted into a new submap, "
                                 "so the matcher never faces an empty grid")
-    drift_trans_per_m: float = opt(0.01, "std of the relative pose between consecutive submaps, per metre travelled (m/m)")
-    drift_rot_deg_per_m: float = opt(0.2, "rotation std between consecutive submaps per metre travelled (deg/m)")
-    drift_rot_deg_per_rad: float = opt(0.5, "rotation std between consecutive submaps per radian turned (deg/rad)")
+    drift_trans_per_sqrt_m: float = opt(
+        0.01, "translation std between consecutive submaps per square root of the metres travelled in the first "
+               "(m/sqrt(m)): local SLAM's drift is a random walk, so a chain of submaps accumulates the same "
+               "variance over a path whatever the submaps' size")
+    drift_rot_deg_per_sqrt_m: float = opt(0.12, "rotation std between consecutive submaps per square root of the metres "
+                                                "travelled (deg/sqrt(m))")
+    drift_rot_deg_per_rad: float = opt(0.25, "rotation std between consecutive submaps per radian turned (deg/rad)")
     drift_floor: float = opt(0.01, "floor of the translation std between consecutive submaps (m)")
 
     def validate(self) -> None:
@@ -87,7 +91,8 @@ class Submap:
     def successor_covariance(self) -> np.ndarray:
         """Covariance of the next submap's pose in this one's frame (drift over the path)."""
         c = self.cfg
-        st = max(c.drift_trans_per_m * self.distance, c.drift_floor)
-        sr = np.radians(c.drift_rot_deg_per_m * self.distance + c.drift_rot_deg_per_rad * self.rotation)
+        root = np.sqrt(self.distance)
+        st = max(c.drift_trans_per_sqrt_m * root, c.drift_floor)
+        sr = np.radians(c.drift_rot_deg_per_sqrt_m * root + c.drift_rot_deg_per_rad * self.rotation)
         sr = max(sr, np.radians(0.05))
         return np.diag([st * st, st * st, sr * sr])
