@@ -71,8 +71,8 @@ submaps:  # submap extent and lifecycle
   max_scans: 400  # scan_count policy: scans per submap
   max_path: 15.0  # any policy: also start a new submap after this path length (m), bounding the drift a rigid submap carries; 0 = off
   seed_path: 2.0  # the scans of the last this many metres of path are re-inserted into a new submap, so the matcher never faces an empty grid
-  drift_trans_per_sqrt_m: 0.01  # translation std between consecutive submaps per square root of the metres travelled in the first (m/sqrt(m)): local SLAM's drift is a random walk, so a chain of submaps accumulates the same variance over a path whatever the submaps' size
-  drift_rot_deg_per_sqrt_m: 0.12  # rotation std between consecutive submaps per square root of the metres travelled (deg/sqrt(m))
+  drift_trans_per_sqrt_m: 0.012  # translation std between consecutive submaps per square root of the metres travelled in the first (m/sqrt(m)): local SLAM's drift is a random walk, so a chain of submaps accumulates the same variance over a path whatever the submaps' size
+  drift_rot_deg_per_sqrt_m: 0.15  # rotation std between consecutive submaps per square root of the metres travelled (deg/sqrt(m))
   drift_rot_deg_per_rad: 0.25  # rotation std between consecutive submaps per radian turned (deg/rad)
   drift_floor: 0.01  # floor of the translation std between consecutive submaps (m)
 dynamic:  # moving-object layer (seed 001, Figure 3.25)

@@ -89,7 +89,11 @@ def subsample(points: np.ndarray, cell: float) -> np.ndarray:
     if cell <= 0 or points.shape[0] == 0:
         return points
     keys = np.floor(points / cell).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
+    keys -= keys.min(axis=0)
+    # one int64 per voxel (row-major over the cloud's bounding box): a 1-D unique is a plain sort,
+    # several times faster than a lexicographic unique over rows
+    flat = keys[:, 0] * (int(keys[:, 1].max()) + 1) + keys[:, 1]
+    _, first = np.unique(flat, return_index=True)
     return points[np.sort(first)]
 
 

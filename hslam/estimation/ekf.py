@@ -17,6 +17,7 @@ submap, cheap next to the scan matching).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,6 +101,11 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
         S = sum(J @ PHt[k:k + 3, :] for k, J in blocks) + R
         y = residual(z, hx) - sum(J @ dx[k:k + 3] for k, J in blocks)
         return PHt @ np.linalg.solve(S, y)
+
+
+@functools.lru_cache(maxsize=16)
+def _chi2_bound(probability: float, dof: int = 3) -> float:
+    return float(chi2.ppf(probability, dof))
 
 
 def _residual(z, hx):
@@ -224,7 +230,7 @@ class SubmapEKF:
         y[2] = se2.wrap(y[2])
         S = S0 + np.asarray(R, float)
         d2 = float(y @ np.linalg.solve(S, y))
-        thr = float(chi2.ppf(probability, 3))
+        thr = _chi2_bound(probability)
         return GateResult(d2 <= thr, d2, thr, y)
 
     def update_relative(self, i: int, j: int, z, R, probability: float = 0.999,

@@ -79,6 +79,14 @@ def search_window(cov: np.ndarray, cfg: LoopConfig, max_xy: float) -> tuple[floa
 
 
 def relative_cloud(recent, T_submap_laser_now) -> np.ndarray:
-    """Stack recent ``(T_submap_laser, hits)`` into one cloud in the current laser frame."""
-    clouds = [se2.transform_points(se2.between(T_submap_laser_now, T), h) for T, h in recent if h.shape[0]]
-    return np.concatenate(clouds, axis=0) if clouds else np.zeros((0, 2))
+    """Stack recent ``(T_submap_laser, hits)`` into one cloud in the current laser frame
+    (one vectorised transform: each point carries its scan's pose)."""
+    recent = [(T, h) for T, h in recent if h.shape[0]]
+    if not recent:
+        return np.zeros((0, 2))
+    rel = se2.between(T_submap_laser_now, np.array([T for T, _ in recent]))
+    counts = np.array([h.shape[0] for _, h in recent])
+    pose = np.repeat(rel, counts, axis=0)
+    pts = np.concatenate([h for _, h in recent], axis=0)
+    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    return np.stack([pose[:, 0] + c * pts[:, 0] - s * pts[:, 1], pose[:, 1] + s * pts[:, 0] + c * pts[:, 1]], axis=1)

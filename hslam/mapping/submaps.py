@@ -33,10 +33,10 @@ class SubmapConfig:
     seed_path: float = opt(2.0, "the scans of the last this many metres of path are re-inserted into a new submap, "
                                 "so the matcher never faces an empty grid")
     drift_trans_per_sqrt_m: float = opt(
-        0.01, "translation std between consecutive submaps per square root of the metres travelled in the first "
+        0.012, "translation std between consecutive submaps per square root of the metres travelled in the first "
                "(m/sqrt(m)): local SLAM's drift is a random walk, so a chain of submaps accumulates the same "
                "variance over a path whatever the submaps' size")
-    drift_rot_deg_per_sqrt_m: float = opt(0.12, "rotation std between consecutive submaps per square root of the metres "
+    drift_rot_deg_per_sqrt_m: float = opt(0.15, "rotation std between consecutive submaps per square root of the metres "
                                                 "travelled (deg/sqrt(m))")
     drift_rot_deg_per_rad: float = opt(0.25, "rotation std between consecutive submaps per radian turned (deg/rad)")
     drift_floor: float = opt(0.01, "floor of the translation std between consecutive submaps (m)")
