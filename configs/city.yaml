@@ -17,6 +17,7 @@ matcher:
   smoothing_sigma: 0.2
 local:
   match_range: 60.0
+  refresh_distance: 2.0    # a 60 m likelihood window: rebuilt every few scans, not every one
   min_window_xy: 0.4
   max_window_xy: 1.5
   min_window_deg: 2.0

@@ -161,3 +161,18 @@ def test_snapshot_restore_undoes_an_update():
     ekf.restore(snap)
     np.testing.assert_array_equal(ekf.x, x)
     np.testing.assert_array_equal(ekf.P, P)
+
+
+def test_gate_many_equals_gate_one_by_one():
+    rng = np.random.default_rng(3)
+    ekf = SubmapEKF()
+    for k in range(10):
+        ekf.add_submap(k, rng.normal(size=3) * [3, 3, 0.5], np.diag(rng.uniform(0.01, 0.3, 3)) ** 2)
+    i, j = rng.integers(0, 5, 40), rng.integers(5, 11, 40)
+    z = np.array([se2.compose(ekf.predict_relative(a, b)[0], rng.normal(size=3) * [2.0, 2.0, 0.5])
+                  for a, b in zip(i, j)])
+    R = np.repeat(np.eye(3)[None] * 1e-2, 40, axis=0)
+    many = ekf.gate_many(i, j, z, R)
+    one = np.array([ekf.gate(a, b, zz, rr).accepted for a, b, zz, rr in zip(i, j, z, R)])
+    np.testing.assert_array_equal(many, one)
+    assert 0 < many.sum() < many.size  # both outcomes are exercised

@@ -151,6 +151,13 @@ class LoopCloser:
         cfg = self.cfg
         return se2.compose(z, T_j_laser), (cfg.min_window_xy, cfg.min_window_xy, np.radians(cfg.min_window_deg))
 
+    def _applied_arrays(self):
+        """The loops in the EKF as arrays ``(i, j, z, R)``."""
+        if not self._applied:
+            return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3))
+        i, j, z, R = zip(*self._applied)
+        return np.array(i), np.array(j), np.array(z), np.array(R)
+
     def _extent_radius(self, i: int) -> float:
         x0, y0, x1, y1 = self.store.meta[i].extent
         return 0.5 * float(np.hypot(x1 - x0, y1 - y0)) + self.cfg.reach
@@ -186,14 +193,15 @@ class LoopCloser:
         elif window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg):
             self._pending[i] = _Pending(z, R, j, path)
             return attempt(np.nan, False, "pending")
-        snap = ekf.snapshot()
-        before = [ekf.gate(a, b, zz, RR, cfg.gate_probability).accepted for a, b, zz, RR in self._applied]
-        g = ekf.update_relative(i, j, z, R, cfg.gate_probability)
+        g = ekf.gate(i, j, z, R, cfg.gate_probability)
         if not g.accepted:
             return attempt(g.mahalanobis2, False, "gate")
-        broken = [k for k, (a, b, zz, RR) in enumerate(self._applied)
-                  if before[k] and not ekf.gate(a, b, zz, RR, cfg.gate_probability).accepted]
-        if broken:  # the loops accepted before no longer fit: the new one is the suspect
+        snap = ekf.snapshot()
+        applied = self._applied_arrays()
+        before = ekf.gate_many(*applied, cfg.gate_probability)
+        ekf.update_relative(i, j, z, R, cfg.gate_probability)
+        broken = np.flatnonzero(before & ~ekf.gate_many(*applied, cfg.gate_probability))
+        if broken.size:  # the loops accepted before no longer fit: the new one is the suspect
             ekf.restore(snap)
             log.info("loop %d -> %d rolled back: it breaks %d earlier loops", i, j, len(broken))
             return attempt(g.mahalanobis2, False, "inconsistent")

@@ -223,6 +223,36 @@ class SubmapEKF:
         z = np.stack([c * dx + s * dy, -s * dx + c * dy, se2.wrap(mj[2] - mi[:, 2])], axis=1)
         return z, S
 
+    def gate_many(self, i, j, z, R, probability: float = 0.999) -> np.ndarray:
+        """:meth:`gate` for many measurements at once: ``i``, ``j`` ``(k,)``, ``z`` ``(k, 3)``,
+        ``R`` ``(k, 3, 3)``; whether each passes (re-checking every accepted loop after an update)."""
+        i, j = np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
+        if i.size == 0:
+            return np.zeros(0, dtype=bool)
+        x, P = self._kf.x[:, 0], self._kf.P
+        mi, mj = x.reshape(-1, 3)[i], x.reshape(-1, 3)[j]
+        c, s = np.cos(mi[:, 2]), np.sin(mi[:, 2])
+        dx, dy = mj[:, 0] - mi[:, 0], mj[:, 1] - mi[:, 1]
+        k = i.size
+        Ji = np.zeros((k, 3, 3))
+        Ji[:, 0, 0], Ji[:, 0, 1], Ji[:, 0, 2] = -c, -s, -s * dx + c * dy
+        Ji[:, 1, 0], Ji[:, 1, 1], Ji[:, 1, 2] = s, -c, -c * dx - s * dy
+        Ji[:, 2, 2] = -1.0
+        Jj = np.zeros((k, 3, 3))
+        Jj[:, 0, 0], Jj[:, 0, 1], Jj[:, 1, 0], Jj[:, 1, 1], Jj[:, 2, 2] = c, s, -s, c, 1.0
+        ri, rj = 3 * i[:, None] + np.arange(3), 3 * j[:, None] + np.arange(3)
+        Pii = P[ri[:, :, None], ri[:, None, :]]
+        Pjj = P[rj[:, :, None], rj[:, None, :]]
+        Pij = P[ri[:, :, None], rj[:, None, :]]
+        cross = Ji @ Pij @ Jj.transpose(0, 2, 1)
+        S = (Ji @ Pii @ Ji.transpose(0, 2, 1) + Jj @ Pjj @ Jj.transpose(0, 2, 1) + cross
+             + cross.transpose(0, 2, 1) + np.asarray(R, float))
+        z_hat = np.stack([c * dx + s * dy, -s * dx + c * dy, mj[:, 2] - mi[:, 2]], axis=1)
+        y = np.asarray(z, float) - z_hat
+        y[:, 2] = se2.wrap(y[:, 2])
+        d2 = np.einsum("ni,ni->n", y, np.linalg.solve(S, y[:, :, None])[:, :, 0])
+        return d2 <= _chi2_bound(probability)
+
     def gate(self, i: int, j: int, z, R, probability: float = 0.999) -> GateResult:
         """Chi-square test (3 dof) of measurement ``z`` of ``T_i_j`` with covariance ``R``."""
         z_hat, S0 = self.predict_relative(i, j)
