@@ -42,9 +42,12 @@ import numpy as np
 
 from odometry_trajectory import odometry_trajectory
 
+from hslam import se2
 from hslam.eval.metrics import ate, relations_error
+from hslam.io import open_log
 from hslam.io.relations import read_relations
 from hslam.io.trajectory import read_tum
+from hslam.types import Trajectory
 
 REPO = Path(__file__).resolve().parents[1]
 FREIBURG = {"intel": 0.0229, "fr079": 0.0452, "mit-csail": 0.0319, "fr-clinic": 0.1078}  # Cartographer, m
@@ -153,6 +156,7 @@ class Row:
     rel_10s: float | None = None          # relations at most 10 s apart
     rel_10s_odom: float | None = None
     missing: int | None = None
+    frame: str | None = None              # the frame the relations describe (base or laser), measured
     ate: float | None = None              # ATE RMSE aligned, closed loop, m
     ate_open_loop: float | None = None
     ate_odom: float | None = None
@@ -197,6 +201,7 @@ def _fill(row: Row, case: Case, proc: Proc, s: Settings) -> None:
     odom, _ = odometry_trajectory(log)
     if case.group == "freiburg":
         rel, traj = read_relations(ref), read_tum(run / "trajectory.tum")
+        row.frame, odom, traj = reference_frame(log, rel, traj)
         full, local = relations_error(traj, rel), relations_error(traj, rel, max_span=10.0)
         row.rel_all, row.rel_10s, row.missing = full.trans_abs_mean, local.trans_abs_mean, full.missing
         row.rel_all_odom = relations_error(odom, rel).trans_abs_mean
@@ -217,6 +222,19 @@ def _fill(row: Row, case: Case, proc: Proc, s: Settings) -> None:
         row.target_m = SIMS[case.name]
         precise = case.name != "city" or (row.precision is not None and row.precision >= CITY_MIN_PRECISION)
         row.ok = row.ate <= row.target_m and precise
+
+
+def reference_frame(log: Path, rel, traj: Trajectory) -> tuple[str, Trajectory, Trajectory]:
+    """Which frame a relations file describes, measured with the log's raw odometry (a property of
+    the reference, not of hslam): base poses or laser poses, whichever the odometry fits better on
+    the relations at most 10 s apart (fr-clinic's fit the base, fr079's the laser: its bag's 0.04 m
+    offset); the odometry and hslam's trajectory (written in the base frame) in that frame."""
+    base, _ = odometry_trajectory(log)
+    laser, _ = odometry_trajectory(log, laser=True)
+    if relations_error(laser, rel, max_span=10.0).trans_abs_mean >= relations_error(base, rel, max_span=10.0).trans_abs_mean:
+        return "base", base, traj
+    offset = next(iter(open_log(log).scans())).T_base_laser
+    return "laser", laser, Trajectory(traj.stamps, se2.compose(traj.poses, offset))
 
 
 def proc_file(case: Case, s: Settings) -> Path:
@@ -259,6 +277,7 @@ COLUMNS = {  # header -> cell
     "rel. all m": lambda r: _f(r.rel_all, 4), "odom all": lambda r: _f(r.rel_all_odom, 4),
     "rel. <=10 s m": lambda r: _f(r.rel_10s, 4), "odom <=10 s": lambda r: _f(r.rel_10s_odom, 4),
     "missing": lambda r: "-" if r.missing is None else str(r.missing),
+    "frame": lambda r: r.frame or "-",
     "ATE m": lambda r: _f(r.ate), "open loop": lambda r: _f(r.ate_open_loop), "odom ATE": lambda r: _f(r.ate_odom),
     "loops acc/tried": lambda r: "-" if r.loops_tried is None else f"{r.loops_accepted}/{r.loops_tried}",
     "precision": lambda r: _f(r.precision, 2), "recall": lambda r: _f(r.recall, 2),

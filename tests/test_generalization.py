@@ -1,0 +1,67 @@
+"""A cheap slice of the generalization suite (``python tools/benchmark.py --suite`` runs it whole):
+logs the defaults were never tuned on, with the default config.
+
+* Radish logs (real laser, corrected poses) with synthetic odometry drift from
+  ``hslam sim perturb``: seattle at seed 1 (the seed that went wrong before: 0.441 m),
+  edmonton at seed 1 (a scan per metre: before, no loop was even attempted).
+* A short city at a seed other than the one configs/city.yaml was written on.
+
+Each run is the CLI end to end (``hslam run --ground-truth``); the ATE is rigidly aligned.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hslam.cli import main
+
+pytestmark = pytest.mark.realdata
+
+
+def _run(log, truth, out, *extra) -> dict:
+    assert main(["run", str(log), "-o", str(out), "--quiet", "--ground-truth", str(truth), *extra]) == 0
+    return json.loads((out / "report.json").read_text())["ground_truth"]
+
+
+def _perturbed(datasets, tmp_path, name: str, seed: int):
+    d = tmp_path / f"{name}-s{seed}"
+    log = datasets / "radish" / f"{name}-corrected.log.gz"
+    assert main(["sim", "perturb", str(log), "-o", str(d), "--seed", str(seed)]) == 0
+    return d / "log.clf.gz", d / "ground_truth.tum"
+
+
+def test_seattle_perturbed_meets_the_target_and_loops_help(datasets, tmp_path):
+    log, truth = _perturbed(datasets, tmp_path, "seattle", 1)
+    g = _run(log, truth, tmp_path / "run")
+    closed, open_loop = g["ate_closed"]["rmse_aligned"], g["ate_open_loop"]["rmse_aligned"]
+    # the issue's target: ATE <= max(0.10 m, 0.0003 x path) (seattle's path is 190 m)
+    assert closed <= 0.10, (closed, open_loop)
+    assert closed <= open_loop, "loop closing made the path worse"
+    # precision as the issue asks of the city (>= 0.95); the one miss measured is a right place with a
+    # 2.1 deg error its own covariance (2 deg) explains, beyond loop_precision_recall's 2 deg bound
+    assert g["loops"]["precision"] >= 0.95 and g["loops"]["accepted"] >= 5, g["loops"]
+
+
+def test_edmonton_perturbed_closes_loops_at_a_scan_per_metre(datasets, tmp_path):
+    log, truth = _perturbed(datasets, tmp_path, "edmonton", 1)
+    g = _run(log, truth, tmp_path / "run")
+    closed, open_loop = g["ate_closed"]["rmse_aligned"], g["ate_open_loop"]["rmse_aligned"]
+    # loops are tried and accepted now that the closer counts metres, not scans (before: none tried)
+    assert g["loops"]["accepted"] >= 3 and g["loops"]["false_accepted"] == 0, g["loops"]
+    assert closed < 0.8 * open_loop, (closed, open_loop)
+    # measured 0.186 m (before: 0.423 m); the issue's target of 0.10 m is not met yet
+    assert closed <= 0.25, closed
+
+
+def test_short_city_at_another_seed_accepts_no_false_loop(tmp_path):
+    sim = tmp_path / "city"
+    assert main(["sim", "city", "-o", str(sim), "--seed", "3", "--scans", "4000", "--format", "carmen",
+                 "--no-progress"]) == 0
+    g = _run(sim / "log.clf.gz", sim / "ground_truth.tum", tmp_path / "run", "-c", "configs/city.yaml")
+    closed, open_loop = g["ate_closed"]["rmse_aligned"], g["ate_open_loop"]["rmse_aligned"]
+    assert g["loops"]["false_accepted"] == 0, g["loops"]  # a street block away looks the same: gate, confirm
+    # 4000 scans are the first 3.2 km, before the route repeats: few loops, the ATE is the open loop's
+    # (measured 4.71 m open, 4.89 m closed); the issue's 2.5 m is for the whole route (tools/benchmark.py --suite)
+    assert closed <= 1.05 * open_loop, (closed, open_loop)
