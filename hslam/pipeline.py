@@ -90,6 +90,30 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+class _CheckpointUnpickler(pickle.Unpickler):
+    """Unpickles a checkpoint, refusing every global but the classes a checkpoint holds: a crafted
+    ``state.pkl`` cannot name ``os.system``, ``builtins.eval`` or any other callable (the "restricting
+    globals" recipe of the pickle documentation). hslam classes are allowed from the modules whose
+    state a run carries, and only classes, never functions."""
+
+    _MODULES = ("hslam.estimation.", "hslam.local_slam", "hslam.mapping.", "hslam.matching.",
+                "hslam.odometry", "hslam.pipeline", "hslam.preprocess", "hslam.types", "hslam.se2")
+    _GLOBALS = {("collections", "OrderedDict"), ("collections", "deque"), ("numpy", "dtype"), ("numpy", "ndarray"),
+                ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
+                ("numpy._core.numeric", "_frombuffer"), ("numpy.core.multiarray", "_reconstruct"),
+                ("numpy.core.multiarray", "scalar"), ("numpy.core.numeric", "_frombuffer"),
+                ("pathlib", "PosixPath"), ("pathlib", "WindowsPath"), ("pathlib", "Path")}
+
+    def find_class(self, module: str, name: str):
+        if (module, name) in self._GLOBALS:
+            return super().find_class(module, name)
+        if module.startswith(self._MODULES) and "." not in name:
+            found = super().find_class(module, name)
+            if isinstance(found, type) and not issubclass(found, BaseException):
+                return found
+        raise pickle.UnpicklingError(f"it refers to {module}.{name}, which no hslam checkpoint holds")
+
+
 class Pipeline:
     """Hierarchical submap SLAM over one log.
 
@@ -130,11 +154,13 @@ class Pipeline:
         path = self.checkpoint_dir / CHECKPOINT
         try:
             with open(path, "rb") as f:
-                data = pickle.load(f)
+                data = _CheckpointUnpickler(f).load()
         except FileNotFoundError:
             raise HslamError(f"{path}: no checkpoint to resume from") from None
-        except (pickle.UnpicklingError, EOFError, AttributeError) as e:
+        except (pickle.UnpicklingError, EOFError, AttributeError, TypeError, ValueError, IndexError) as e:
             raise HslamError(f"{path}: unreadable checkpoint ({e})") from None
+        if not isinstance(data, dict) or data.get("version") != 1 or not isinstance(data.get("state"), _State):
+            raise HslamError(f"{path}: not an hslam checkpoint (version 1)")
         return data["state"]
 
     def run(self, reader, progress=None, resume: bool = False) -> RunResult:

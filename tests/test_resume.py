@@ -61,3 +61,27 @@ def test_resume_without_checkpoint_is_one_clear_error(tmp_path):
     assert p.returncode == 2
     assert "no checkpoint" in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_a_crafted_checkpoint_cannot_run_code(tmp_path):
+    """A ``state.pkl`` whose ``__reduce__`` calls ``os.system`` is refused, and nothing runs."""
+    import os
+    import pickle
+
+    from hslam.config import Config
+    from hslam.errors import HslamError
+    from hslam.pipeline import CHECKPOINT, Pipeline
+
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return os.system, (f"touch {marker}",)
+
+    (tmp_path / CHECKPOINT).write_bytes(pickle.dumps({"version": 1, "scans": 0, "state": Evil()}))
+    with pytest.raises(HslamError, match="os|posix|system"):
+        Pipeline(Config(), checkpoint_dir=tmp_path, checkpoint_every=10)._resume()
+    assert not marker.exists()
+    (tmp_path / CHECKPOINT).write_bytes(pickle.dumps({"version": 1, "state": [1, 2]}))
+    with pytest.raises(HslamError, match="not an hslam checkpoint"):
+        Pipeline(Config(), checkpoint_dir=tmp_path, checkpoint_every=10)._resume()
