@@ -22,7 +22,14 @@ LIMITS = {
     "intel": (0.035, 0.020, 1.0),
     "fr079": (0.060, 0.030, 1.0),
     "mit-csail": (0.050, 0.031, 1.0),  # local requirement 0.020 m is below the reference's own floor (~0.025 m, hslam.eval.reference); measured 0.0289 m
+    # not met: Cartographer's 0.1078 m (issue 11); measured 0.494 m (before 0.844 m) and 0.0895 m locally,
+    # worse than its raw odometry's 0.0743 m there; these bounds only catch a regression
+    "fr-clinic": (0.55, 0.095, 1.0),
 }
+# the frame each relations file describes, measured with the raw odometry on relations <= 10 s:
+# fr079's fit laser poses (0.0559 m against 0.0579 m as base poses; its bag says the laser is 0.04 m ahead),
+# fr-clinic's base poses (0.0743 against 0.0818 m); intel and mit-csail have no offset
+FRAME = {"fr079": "laser"}
 
 
 @pytest.mark.realdata
@@ -32,8 +39,10 @@ def test_relations_accuracy(datasets, name):
     folder = datasets / "freiburg"
     result = Pipeline(cfg).run(open_log(folder / f"{name}.bag", cfg.reader))
     relations = read_relations(folder / f"{name}.relations")
-    closed = relations_error(Trajectory(result.stamps, result.world_poses()), relations)
-    local = relations_error(Trajectory(result.stamps, result.world_poses(open_loop=True)), relations, max_span=10.0)
+    frame = FRAME.get(name, "base")
+    closed = relations_error(Trajectory(result.stamps, result.world_poses(frame=frame)), relations)
+    open_loop = Trajectory(result.stamps, result.world_poses(open_loop=True, frame=frame))
+    local = relations_error(open_loop, relations, max_span=10.0)
     all_limit, local_trans, local_rot = LIMITS[name]
     assert closed.missing == 0 and local.missing == 0
     assert len(result.stamps) == result.T_submap_laser.shape[0]
@@ -41,6 +50,6 @@ def test_relations_accuracy(datasets, name):
     assert local.trans_abs_mean <= local_trans, local.to_json()
     assert local.rot_abs_mean_deg <= local_rot, local.to_json()
     # loop closing must help, not hurt, the global figure
-    open_all = relations_error(Trajectory(result.stamps, result.world_poses(open_loop=True)), relations)
+    open_all = relations_error(open_loop, relations)
     assert closed.trans_abs_mean < open_all.trans_abs_mean
     assert np.all(np.isfinite(result.covariance))
