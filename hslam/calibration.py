@@ -105,6 +105,10 @@ def estimate_time_offset(reader, cfg, seconds: float, max_offset: float) -> tupl
     from .pipeline import Pipeline
 
     probe = open_log(reader.path, dataclasses.replace(reader.config, odom_time_offset=0.0))
+    first = next(iter(probe.scans()), None)
+    if first is None or first.odom is None:
+        return None  # no wheel odometry to calibrate (a laser-only log runs lidar-only)
+    probe = open_log(reader.path, dataclasses.replace(reader.config, odom_time_offset=0.0))
     head = _Head(probe, seconds)
     plain = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, estimate_time_offset=False))
     result = Pipeline(plain, loops=False).run(head)

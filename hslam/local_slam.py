@@ -124,6 +124,7 @@ class LocalSLAM:
         self.n_scans = 0
         self.travelled = np.zeros(2)  # path (m) and turning (rad) since the log began
         self.n_unmatched = 0
+        self.n_observing = 0  # scans with at least one usable reading (a hit or a no-return)
         self.n_still = 0
         self.n_velocity = 0  # scans whose accepted match came from the constant-velocity candidate
         self._velocity_mode = self._resolve_velocity_mode()
@@ -173,6 +174,7 @@ class LocalSLAM:
             return self._keep(scan)
         prior = se2.compose(self.pose, delta)
         pts = scan_points(scan, self.prep_cfg)
+        self.n_observing += bool(pts.hits.shape[0] or pts.misses.shape[0])
         mpts = subsample(pts.hits, self.prep_cfg.matcher_subsample)
         pose, score, matched = prior, 0.0, False
         if self.n_scans >= self.cfg.skip_first_scans and mpts.shape[0] >= self.cfg.min_points:

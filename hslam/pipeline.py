@@ -130,9 +130,11 @@ class Pipeline:
         self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
         self.checkpoint_every = checkpoint_every if checkpoint_dir is not None else 0
 
-    def _start(self, first: Scan) -> _State:
+    def _start(self, first: Scan, path) -> _State:
         cfg = self.cfg
         odometry = make_odometry(cfg.odometry, has_odometry=first.odom is not None)
+        if cfg.odometry.source == "auto" and first.odom is None:
+            log.warning("%s has no wheel odometry: lidar-only (odometry.source auto -> %s)", path, odometry.name)
         if self.checkpoint_every and not getattr(odometry, "checkpointable", True):
             raise HslamError(f"checkpoints are not supported with odometry.source {odometry.name}")
         local = LocalSLAM(cfg.local, cfg.submaps, cfg.grid, cfg.matcher, cfg.preprocess, odometry, cfg.dynamic,
@@ -175,7 +177,7 @@ class Pipeline:
             first = next(scans, None)
             if first is None:
                 raise HslamError(f"{reader.path}: the log has no scans")
-            state = self._start(first)
+            state = self._start(first, reader.path)
             state.odom_time_offset = offset
             state.T_base_laser = np.asarray(first.T_base_laser, dtype=float).copy()
             scans = itertools.chain([first], scans)
@@ -193,6 +195,9 @@ class Pipeline:
                 progress(1)
         state.peak_rss_mb[len(state.stamps)] = _peak_rss_mb()
         state.slam_s = slam_before + time.perf_counter() - t0
+        if state.local.n_observing == 0:
+            raise HslamError(f"{reader.path}: none of its {len(state.stamps)} scans has a usable reading "
+                             "(every range is zero, invalid or a no-return): there is nothing to map")
         return self._result(state, reader)
 
     def _calibrated(self, reader):

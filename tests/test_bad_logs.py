@@ -265,3 +265,33 @@ def test_random_bytes_read_as_carmen(tmp_path, sim):
         _assert_one_error_line(r, path, r"no FLASER/ROBOTLASER1/RAWLASER1 laser messages \(record types found: ")
         assert len(r.stderr) < 2000  # garbage is counted, not listed line by line
     assert not (tmp_path / "out" / "map.yaml").exists()
+
+
+def test_a_log_without_any_reading_is_one_clear_error(sim, tmp_path):
+    """Every range zero: no hit and no no-return anywhere. Was ``ValueError: cannot crop a grid that observed nothing``."""
+    lines = list(sim["lines"])
+    for i in _flaser(lines):
+        f = lines[i].split()
+        n = int(f[1])
+        f[2:2 + n] = ["0.0"] * n
+        lines[i] = " ".join(f) + "\n"
+    log = tmp_path / "zeros.log"
+    log.write_text("".join(lines))
+    r = _hslam("run", log, "-c", sim["config"], "-o", tmp_path / "out", "--quiet")
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1].startswith("hslam: error: ") and "zeros.log" in r.stderr
+    assert "usable reading" in r.stderr
+    assert not (tmp_path / "out" / "report.json").exists()
+
+
+def test_a_laser_only_bag_runs_lidar_only_with_a_warning(tmp_path):
+    """No odometry topic at all: the default config falls back to lidar-only and says so.
+    Was "the log has no scans" (the time-offset pre-pass stopped at the first scan without odometry)."""
+    from test_rosbag import _write_bag
+
+    bag, _ = _write_bag(tmp_path / "laser_only.bag", odom="no-odometry", n_scans=40)
+    r = _hslam("run", bag, "-o", tmp_path / "out", "--quiet", "--no-loops")
+    assert r.returncode == 0, r.stderr
+    assert "no wheel odometry: lidar-only" in r.stderr
+    report = __import__("json").loads((tmp_path / "out" / "report.json").read_text())
+    assert report["scans"] == 40

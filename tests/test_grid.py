@@ -67,8 +67,10 @@ def test_crop_returns_observed_box_with_moved_origin():
     assert c.observed.sum() == 2 and not c.growable
     m = g.crop(margin=100)
     assert m.shape == g.shape and np.array_equal(m.origin, g.origin)
-    with pytest.raises(ValueError):
-        OccupancyGrid(GridConfig(), (0, 0), (3, 3)).crop()
+    # nothing observed (a stretch of scans without returns): the centre cell, unobserved
+    e = OccupancyGrid(GridConfig(), (0, 0), (3, 5)).crop(margin=0)
+    assert e.shape == (1, 1) and not e.observed.any()
+    np.testing.assert_allclose(e.origin, [2 * 0.05, 1 * 0.05])
 
 
 def test_around_centres_the_grid():

@@ -152,10 +152,11 @@ class OccupancyGrid:
         return True
 
     def crop(self, margin: int = 0) -> "OccupancyGrid":
-        """A new fixed-extent grid holding the bounding box of the observed cells plus ``margin`` cells."""
+        """A new fixed-extent grid holding the bounding box of the observed cells plus ``margin`` cells;
+        a grid that observed nothing (a stretch of scans without returns) keeps its centre cell."""
         iy, ix = np.nonzero(self.observed)
         if iy.size == 0:
-            raise ValueError("cannot crop a grid that observed nothing")
+            iy, ix = np.array([self.shape[0] // 2]), np.array([self.shape[1] // 2])
         ny, nx = self.shape
         y0, y1 = max(0, iy.min() - margin), min(ny, iy.max() + 1 + margin)
         x0, x1 = max(0, ix.min() - margin), min(nx, ix.max() + 1 + margin)
