@@ -23,8 +23,8 @@ from .io.atomic import INCOMPLETE_NAME, LOCK_NAME, FolderLock, atomic_write_text
 from .options import from_dict, to_dict
 from .errors import HslamError
 from .io import open_log
-from .outputs import CHECKPOINT_DIR, check_output_dir, clear_outputs, run_info, write_all, write_report, \
-    write_run_info
+from .outputs import CHECKPOINT_DIR, check_output_dir, clear_outputs, config_hash, log_fingerprint, run_info, \
+    write_all, write_report, write_run_info
 from .pipeline import Pipeline
 
 
@@ -69,30 +69,56 @@ def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth:
     check_unlocked(out)
     check_output_dir(out, overwrite, keep=inputs)
     job = {"log": str(log.resolve()), "config": to_dict(cfg), "loops": loops, "checkpoint_every": checkpoint_every,
+           "log_fingerprint": log_fingerprint(log) if checkpoint_every > 0 and log.exists() else None,
+           "config_sha256": config_hash(cfg),
            "ground_truth": str(ground_truth) if ground_truth else None,
            "relations": str(relations) if relations else None,
            "overwrite": overwrite, "keep": [str(Path(p).resolve()) for p in inputs], "command": command}
     return _run(job, cfg, out, progress, resume=False)
 
 
+_JOB_KEYS = {"log": str, "config": dict, "loops": bool, "checkpoint_every": int, "config_sha256": str}
+
+
 def checkpointed_job(out: Path) -> dict:
-    """The job (log, config, options) of the checkpointed run in ``out``."""
+    """The job (log, config, options) of the checkpointed run in ``out``, its fields checked."""
     path = Path(out) / CHECKPOINT_DIR / "job.json"
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        job = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise HslamError(f"{out}: no checkpoint here (run with --checkpoint-every N first)") from None
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise HslamError(f"{path}: unreadable ({e})") from None
+    if not isinstance(job, dict):
+        raise HslamError(f"{path}: not a job (a JSON object)")
+    for key, kind in _JOB_KEYS.items():
+        if not isinstance(job.get(key), kind):
+            raise HslamError(f"{path}: '{key}' is missing or not a {kind.__name__}")
+    return job
 
 
 def resume_job(out: Path, progress=None, command: list[str] | None = None) -> dict:
-    """Continue the checkpointed run in ``out`` from its last checkpoint."""
+    """Continue the checkpointed run in ``out`` from its last checkpoint, after checking that the
+    log and the config are the ones it started with (size and sha256 of the log's head, sha256 of
+    the resolved config): a changed log or an edited job resumes into nothing but an error."""
     out = Path(out)
     job = checkpointed_job(out)
+    path = out / CHECKPOINT_DIR / "job.json"
+    try:
+        cfg = from_dict(Config, job["config"])
+    except HslamError as e:
+        raise HslamError(f"{path}: its config is invalid ({e})") from None
+    if config_hash(cfg) != job["config_sha256"]:
+        raise HslamError(f"{path}: the config was changed since the run started; resume refused")
+    log = Path(job["log"])
+    if not log.exists():
+        raise HslamError(f"{path}: the run's log {log} is gone")
+    if job.get("log_fingerprint") is not None and log_fingerprint(log) != job["log_fingerprint"]:
+        raise HslamError(f"{path}: {log} is not the log this run started on (its size or first MiB changed); "
+                         "resume refused")
     if command is not None:
         job["resume_command"] = command
-    return _run(job, from_dict(Config, job["config"]), out, progress, resume=True)
+    return _run(job, cfg, out, progress, resume=True)
 
 
 def _run(job: dict, cfg: Config, out: Path, progress, resume: bool) -> dict:

@@ -163,7 +163,10 @@ class Pipeline:
             raise HslamError(f"{path}: unreadable checkpoint ({e})") from None
         if not isinstance(data, dict) or data.get("version") != 1 or not isinstance(data.get("state"), _State):
             raise HslamError(f"{path}: not an hslam checkpoint (version 1)")
-        return data["state"]
+        state = data["state"]
+        # the spilled submaps live beside the checkpoint: found from wherever the run is resumed
+        state.store.directory = self.checkpoint_dir / "submaps"
+        return state
 
     def run(self, reader, progress=None, resume: bool = False) -> RunResult:
         t0 = time.perf_counter()

@@ -85,3 +85,57 @@ def test_a_crafted_checkpoint_cannot_run_code(tmp_path):
     (tmp_path / CHECKPOINT).write_bytes(pickle.dumps({"version": 1, "state": [1, 2]}))
     with pytest.raises(HslamError, match="not an hslam checkpoint"):
         Pipeline(Config(), checkpoint_dir=tmp_path, checkpoint_every=10)._resume()
+
+
+def _killed_run(sim_log, cwd, name="killed"):
+    """A run into the relative folder ``name`` under ``cwd``, killed after its first checkpoint."""
+    proc = _run(sim_log, "-o", name, "--checkpoint-every", "50", cwd=cwd)
+    state = cwd / name / "checkpoint" / "state.pkl"
+    deadline = time.time() + 120
+    while not state.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert state.exists(), "no checkpoint was written"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    return cwd / name
+
+
+def _resume(folder, cwd=None):
+    return subprocess.run([sys.executable, "-m", "hslam", "run", "--resume", str(folder), "--quiet"],
+                          capture_output=True, text=True, timeout=300, cwd=cwd)
+
+
+def test_resume_from_another_directory_and_refusals(sim_log, tmp_path):
+    import json
+    import shutil
+
+    (tmp_path / "a").mkdir()
+    folder = _killed_run(sim_log, tmp_path / "a")
+    # the run was started with a relative -o inside a/; resumed from elsewhere it finds its spilled submaps
+    copy = tmp_path / "copy"
+    shutil.copytree(folder, copy)
+    job = copy / "checkpoint" / "job.json"
+    original = job.read_text()
+
+    data = json.loads(original)
+    data["config"]["grid"]["p_hit"] = 0.8  # an edited config
+    job.write_text(json.dumps(data))
+    r = _resume(copy)
+    assert r.returncode == 2 and "config was changed" in r.stderr and "Traceback" not in r.stderr
+
+    job.write_text('{"log": 3}')  # a malformed job
+    r = _resume(copy)
+    assert r.returncode == 2 and "'log' is missing or not a str" in r.stderr and "Traceback" not in r.stderr
+
+    other = tmp_path / "other.clf.gz"  # the log changed under the run
+    other.write_bytes(sim_log.read_bytes()[:-1000])
+    data = json.loads(original)
+    data["log"] = str(other)
+    job.write_text(json.dumps(data))
+    r = _resume(copy)
+    assert r.returncode == 2 and "is not the log this run started on" in r.stderr
+
+    job.write_text(original)
+    r = _resume(copy, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (copy / "trajectory.tum").exists()
