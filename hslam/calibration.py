@@ -17,6 +17,7 @@ better than no offset; otherwise the estimate is "unknown" and 0 is used.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import logging
 
 import numpy as np
@@ -68,8 +69,8 @@ def robust_offset(stamps, slam_yaw, odom_yaw, max_offset: float, windows: int = 
 class _Head:
     """The scans of a reader's first ``seconds``, remembering each scan's odometry heading."""
 
-    def __init__(self, reader, seconds: float):
-        self.reader, self.seconds = reader, seconds
+    def __init__(self, reader, seconds: float, scans):
+        self.reader, self.seconds, self._scans = reader, seconds, scans
         self.path, self.format = reader.path, reader.format
         self.odom_yaw: list[float] = []
         self.missing_odometry = False
@@ -84,7 +85,7 @@ class _Head:
 
     def scans(self):
         start = None
-        for scan in self.reader.scans():
+        for scan in self._scans:
             start = scan.stamp if start is None else start
             if scan.stamp - start > self.seconds:
                 return
@@ -105,11 +106,11 @@ def estimate_time_offset(reader, cfg, seconds: float, max_offset: float) -> tupl
     from .pipeline import Pipeline
 
     probe = open_log(reader.path, dataclasses.replace(reader.config, odom_time_offset=0.0))
-    first = next(iter(probe.scans()), None)
+    scans = iter(probe.scans())
+    first = next(scans, None)
     if first is None or first.odom is None:
         return None  # no wheel odometry to calibrate (a laser-only log runs lidar-only)
-    probe = open_log(reader.path, dataclasses.replace(reader.config, odom_time_offset=0.0))
-    head = _Head(probe, seconds)
+    head = _Head(probe, seconds, itertools.chain([first], scans))
     plain = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, estimate_time_offset=False))
     result = Pipeline(plain, loops=False).run(head)
     if head.missing_odometry or not probe.interpolates_odometry or len(result.stamps) < 150:

@@ -86,18 +86,20 @@ class RecentScans:
     def __init__(self, keep: float):
         self.keep = keep
         self._items: collections.deque = collections.deque(maxlen=self.CAP)  # (T_submap_laser, pts, path at)
-        self._path = 0.0
 
-    def append(self, T_submap_laser, pts, step) -> None:
-        self._path += float(np.hypot(step[0], step[1]))
-        self._items.append((T_submap_laser, pts, self._path))
-        while len(self._items) > 1 and self._path - self._items[1][2] >= self.keep:
+    def append(self, T_submap_laser, pts, path: float) -> None:
+        """Add a scan taken after ``path`` metres of the log (``LocalSLAM.travelled``)."""
+        self._items.append((T_submap_laser, pts, path))
+        while len(self._items) > 1 and path - self._items[1][2] >= self.keep:
             self._items.popleft()
 
     def within(self, path: float) -> list:
-        """``(T_submap_laser, pts)`` of the scans less than ``path`` metres back (the last one always)."""
-        out = [(T, pts) for T, pts, at in self._items if self._path - at < path]
-        return out or [(T, pts) for T, pts, _ in list(self._items)[-1:]]
+        """``(T_submap_laser, pts)`` of the scans less than ``path`` metres behind the newest (for ``path > 0`` the
+        newest is always in)."""
+        if not self._items:
+            return []
+        now = self._items[-1][2]
+        return [(T, pts) for T, pts, at in self._items if now - at < path]
 
     def move_to(self, T_old_new) -> None:
         """Express the poses in a new submap frame ``T_old_new``."""
@@ -198,7 +200,7 @@ class LocalSLAM:
         self.pose = pose
         self.travelled += (np.hypot(step[0], step[1]), abs(step[2]))
         self._insert(pose, pts, step)
-        self._recent.append(pose, pts, step)
+        self._recent.append(pose, pts, float(self.travelled[0]))
         self.n_scans += 1
         record = ScanRecord(scan.index, scan.stamp, self.submap.index, pose.copy(), score, matched)
         start = self._start_submap() if self.submap.is_finished(pose) else None

@@ -60,3 +60,21 @@ def test_memory_budget_does_not_change_the_result(datasets):
     b = Pipeline(tight).run(open_log(log, tight.reader))
     assert b.counts["submaps_spilled"] > 0 and a.counts["submaps_spilled"] == 0
     np.testing.assert_array_equal(a.world_poses(), b.world_poses())
+
+
+def test_observed_within_widens_the_screen_by_the_slack():
+    """Loop screening under an uncertain prediction: a point counts when an observed cell lies within
+    about ``slack`` of it; below one block the answer is the exact cell test, and it never says no
+    where a point is within ``slack`` (chessboard) of an observed cell."""
+    import numpy as np
+
+    from hslam.mapping.store import SubmapMeta
+
+    obs = np.zeros((100, 120), bool)
+    obs[40:50, 60:70] = True  # observed: x in [3.0, 3.5), y in [2.0, 2.5) at 0.05 m
+    meta = SubmapMeta(np.zeros(2), obs.shape, 0.05, np.packbits(obs, axis=1))
+    pts = np.array([[3.2, 2.2], [4.2, 2.2], [5.2, 2.2], [10.0, 10.0], [-1.0, 2.2]])  # 0, 0.7, 1.7, ~8.6, 4.0 m away
+    np.testing.assert_array_equal(meta.observed_within(pts, 0.1), meta.observed_at(pts))
+    np.testing.assert_array_equal(meta.observed_within(pts, 1.0), [True, True, False, False, False])
+    np.testing.assert_array_equal(meta.observed_within(pts, 2.5), [True, True, True, False, False])
+    np.testing.assert_array_equal(meta.observed_within(pts, 5.0), [True, True, True, False, True])

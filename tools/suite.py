@@ -201,7 +201,7 @@ def _fill(row: Row, case: Case, proc: Proc, s: Settings) -> None:
     odom, _ = odometry_trajectory(log)
     if case.group == "freiburg":
         rel, traj = read_relations(ref), read_tum(run / "trajectory.tum")
-        row.frame, odom, traj = reference_frame(log, rel, traj)
+        row.frame, odom, traj = reference_frame(log, rel, traj, odom)
         full, local = relations_error(traj, rel), relations_error(traj, rel, max_span=10.0)
         row.rel_all, row.rel_10s, row.missing = full.trans_abs_mean, local.trans_abs_mean, full.missing
         row.rel_all_odom = relations_error(odom, rel).trans_abs_mean
@@ -224,16 +224,15 @@ def _fill(row: Row, case: Case, proc: Proc, s: Settings) -> None:
         row.ok = row.ate <= row.target_m and precise
 
 
-def reference_frame(log: Path, rel, traj: Trajectory) -> tuple[str, Trajectory, Trajectory]:
-    """Which frame a relations file describes, measured with the log's raw odometry (a property of
-    the reference, not of hslam): base poses or laser poses, whichever the odometry fits better on
+def reference_frame(log: Path, rel, traj: Trajectory, base: Trajectory) -> tuple[str, Trajectory, Trajectory]:
+    """Which frame a relations file describes, measured with the log's raw odometry ``base`` (a property
+    of the reference, not of hslam): base poses or laser poses, whichever the odometry fits better on
     the relations at most 10 s apart (fr-clinic's fit the base, fr079's the laser: its bag's 0.04 m
     offset); the odometry and hslam's trajectory (written in the base frame) in that frame."""
-    base, _ = odometry_trajectory(log)
-    laser, _ = odometry_trajectory(log, laser=True)
+    offset = next(iter(open_log(log).scans())).T_base_laser
+    laser = Trajectory(base.stamps, se2.compose(base.poses, offset))
     if relations_error(laser, rel, max_span=10.0).trans_abs_mean >= relations_error(base, rel, max_span=10.0).trans_abs_mean:
         return "base", base, traj
-    offset = next(iter(open_log(log).scans())).T_base_laser
     return "laser", laser, Trajectory(traj.stamps, se2.compose(traj.poses, offset))
 
 

@@ -11,7 +11,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
 from .. import se2
 from ..mapping.store import SubmapMeta, SubmapStore
@@ -19,7 +18,7 @@ from ..matching.branch_bound import BranchBoundMatcher
 from ..matching.likelihood import LikelihoodGrid
 from ..matching.search import MatcherConfig
 from ..preprocess import PreprocessConfig, subsample
-from .ekf import SubmapEKF
+from .ekf import SubmapEKF, chi2_bound
 from .loops import LoopAttempt, LoopConfig, relative_cloud, search_window
 
 log = logging.getLogger(__name__)
@@ -222,4 +221,4 @@ def _agree(z1, R1, z2, R2, probability: float) -> bool:
     """Whether two measurements of one relative pose agree (chi-square, 3 dof)."""
     d = np.asarray(z1, float) - np.asarray(z2, float)
     d[2] = se2.wrap(d[2])
-    return float(d @ np.linalg.solve(R1 + R2, d)) <= float(chi2.ppf(probability, 3))
+    return float(d @ np.linalg.solve(R1 + R2, d)) <= chi2_bound(probability)

@@ -74,8 +74,7 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
         ``x_prior + K (y - H dx)`` and ``P`` the posterior of that linearisation."""
         n = self.x.shape[0] if n is None else n
         P = self.P[:n, :n]
-        PHt = sum(P[:, k:k + 3] @ J.T for k, J in blocks)
-        S = sum(J @ PHt[k:k + 3, :] for k, J in blocks) + R
+        PHt, S = self._gain_terms(blocks, R, n)
         self.S = S
         self.SI = np.linalg.inv(S)
         self.K = PHt @ self.SI
@@ -96,15 +95,20 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
     def gain_step(self, z, hx, blocks, R, residual, dx, n: int) -> np.ndarray:
         """One Gauss-Newton step of the iterated update: ``K_i (y_i - H_i dx)`` at the iterate
         (``P`` is not changed). O(n) for the few touched blocks."""
-        P = self.P[:n, :n]
-        PHt = sum(P[:, k:k + 3] @ J.T for k, J in blocks)
-        S = sum(J @ PHt[k:k + 3, :] for k, J in blocks) + R
+        PHt, S = self._gain_terms(blocks, R, n)
         y = residual(z, hx) - sum(J @ dx[k:k + 3] for k, J in blocks)
         return PHt @ np.linalg.solve(S, y)
 
+    def _gain_terms(self, blocks, R, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``P H^T`` and ``S = H P H^T + R`` from the touched block columns only (O(n))."""
+        P = self.P[:n, :n]
+        PHt = sum(P[:, k:k + 3] @ J.T for k, J in blocks)
+        return PHt, sum(J @ PHt[k:k + 3, :] for k, J in blocks) + R
+
 
 @functools.lru_cache(maxsize=16)
-def _chi2_bound(probability: float, dof: int = 3) -> float:
+def chi2_bound(probability: float, dof: int = 3) -> float:
+    """The chi-square gate for ``probability`` (cached: every loop check asks for the same few)."""
     return float(chi2.ppf(probability, dof))
 
 
@@ -203,32 +207,11 @@ class SubmapEKF:
         """:meth:`predict_relative` for every submap in ``idx`` against ``j`` at once:
         ``(k, 3)`` predicted poses and ``(k, 3, 3)`` covariances (loop candidate screening)."""
         idx = np.asarray(idx, dtype=np.int64)
-        x, P = self._kf.x[:, 0], self._kf.P
-        mi, mj = x.reshape(-1, 3)[idx], self.pose(j)
-        c, s = np.cos(mi[:, 2]), np.sin(mi[:, 2])
-        dx, dy = mj[0] - mi[:, 0], mj[1] - mi[:, 1]
-        k = idx.size
-        Ji = np.zeros((k, 3, 3))
-        Ji[:, 0, 0], Ji[:, 0, 1], Ji[:, 0, 2] = -c, -s, -s * dx + c * dy
-        Ji[:, 1, 0], Ji[:, 1, 1], Ji[:, 1, 2] = s, -c, -c * dx - s * dy
-        Ji[:, 2, 2] = -1.0
-        Jj = np.zeros((k, 3, 3))
-        Jj[:, 0, 0], Jj[:, 0, 1], Jj[:, 1, 0], Jj[:, 1, 1], Jj[:, 2, 2] = c, s, -s, c, 1.0
-        rows = 3 * idx[:, None] + np.arange(3)
-        Pii = P[rows[:, :, None], rows[:, None, :]]
-        Pij = P[rows[:, :, None], (3 * j + np.arange(3))[None, None, :]]
-        Pjj = self.covariance(j)
-        cross = Ji @ Pij @ Jj.transpose(0, 2, 1)
-        S = Ji @ Pii @ Ji.transpose(0, 2, 1) + Jj @ Pjj @ Jj.transpose(0, 2, 1) + cross + cross.transpose(0, 2, 1)
-        z = np.stack([c * dx + s * dy, -s * dx + c * dy, se2.wrap(mj[2] - mi[:, 2])], axis=1)
-        return z, S
+        return self._predict_pairs(idx, np.full(idx.shape, j, dtype=np.int64))
 
-    def gate_many(self, i, j, z, R, probability: float = 0.999) -> np.ndarray:
-        """:meth:`gate` for many measurements at once: ``i``, ``j`` ``(k,)``, ``z`` ``(k, 3)``,
-        ``R`` ``(k, 3, 3)``; whether each passes (re-checking every accepted loop after an update)."""
-        i, j = np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
-        if i.size == 0:
-            return np.zeros(0, dtype=bool)
+    def _predict_pairs(self, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted ``T_i_j`` ``(k, 3)`` and ``H P H^T`` ``(k, 3, 3)`` for the pairs ``(i[n], j[n])``,
+        from the four 3x3 blocks of ``P`` each pair touches (vectorised :meth:`predict_relative`)."""
         x, P = self._kf.x[:, 0], self._kf.P
         mi, mj = x.reshape(-1, 3)[i], x.reshape(-1, 3)[j]
         c, s = np.cos(mi[:, 2]), np.sin(mi[:, 2])
@@ -245,13 +228,21 @@ class SubmapEKF:
         Pjj = P[rj[:, :, None], rj[:, None, :]]
         Pij = P[ri[:, :, None], rj[:, None, :]]
         cross = Ji @ Pij @ Jj.transpose(0, 2, 1)
-        S = (Ji @ Pii @ Ji.transpose(0, 2, 1) + Jj @ Pjj @ Jj.transpose(0, 2, 1) + cross
-             + cross.transpose(0, 2, 1) + np.asarray(R, float))
-        z_hat = np.stack([c * dx + s * dy, -s * dx + c * dy, mj[:, 2] - mi[:, 2]], axis=1)
+        S = Ji @ Pii @ Ji.transpose(0, 2, 1) + Jj @ Pjj @ Jj.transpose(0, 2, 1) + cross + cross.transpose(0, 2, 1)
+        z = np.stack([c * dx + s * dy, -s * dx + c * dy, se2.wrap(mj[:, 2] - mi[:, 2])], axis=1)
+        return z, S
+
+    def gate_many(self, i, j, z, R, probability: float = 0.999) -> np.ndarray:
+        """:meth:`gate` for many measurements at once: ``i``, ``j`` ``(k,)``, ``z`` ``(k, 3)``,
+        ``R`` ``(k, 3, 3)``; whether each passes (re-checking every accepted loop after an update)."""
+        i, j = np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
+        if i.size == 0:
+            return np.zeros(0, dtype=bool)
+        z_hat, S = self._predict_pairs(i, j)
         y = np.asarray(z, float) - z_hat
         y[:, 2] = se2.wrap(y[:, 2])
-        d2 = np.einsum("ni,ni->n", y, np.linalg.solve(S, y[:, :, None])[:, :, 0])
-        return d2 <= _chi2_bound(probability)
+        d2 = np.einsum("ni,ni->n", y, np.linalg.solve(S + np.asarray(R, float), y[:, :, None])[:, :, 0])
+        return d2 <= chi2_bound(probability)
 
     def gate(self, i: int, j: int, z, R, probability: float = 0.999) -> GateResult:
         """Chi-square test (3 dof) of measurement ``z`` of ``T_i_j`` with covariance ``R``."""
@@ -260,7 +251,7 @@ class SubmapEKF:
         y[2] = se2.wrap(y[2])
         S = S0 + np.asarray(R, float)
         d2 = float(y @ np.linalg.solve(S, y))
-        thr = _chi2_bound(probability)
+        thr = chi2_bound(probability)
         return GateResult(d2 <= thr, d2, thr, y)
 
     def update_relative(self, i: int, j: int, z, R, probability: float = 0.999,

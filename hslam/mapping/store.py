@@ -15,6 +15,7 @@ there once when added, so a checkpoint only has to name the directory.
 from __future__ import annotations
 
 import collections
+import functools
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,7 +62,7 @@ class SubmapMeta:
         saying no where the exact answer would be yes (loop screening under an uncertain prediction)."""
         if slack < self.BLOCK * self.resolution:
             return self.observed_at(xy)
-        dist = self._block_distance()
+        dist = self._block_distance
         b = np.floor((np.asarray(xy, float).reshape(-1, 2) - self.origin) / (self.BLOCK * self.resolution))
         b = b.astype(np.int64)
         ny, nx = dist.shape
@@ -72,22 +73,21 @@ class SubmapMeta:
 
     BLOCK = 8  # cells per block side of the coarse distance-to-observed map
 
+    @functools.cached_property
     def _block_distance(self) -> np.ndarray:
-        """Chessboard distance (blocks) from each block to the nearest block holding an observed cell."""
-        cached = self.__dict__.get("_dist")
-        if cached is None:
-            from scipy.ndimage import distance_transform_cdt
+        """Chessboard distance (blocks) from each block to the nearest block holding an observed cell
+        (computed once per submap, on its first uncertain screening)."""
+        from scipy.ndimage import distance_transform_cdt
 
-            ny, nx = self.shape
-            obs = np.unpackbits(self.packed, axis=1, count=nx).astype(bool)
-            k = self.BLOCK
-            pad = np.zeros((-(-ny // k) * k, -(-nx // k) * k), dtype=bool)
-            pad[:ny, :nx] = obs
-            blocks = pad.reshape(pad.shape[0] // k, k, pad.shape[1] // k, k).any(axis=(1, 3))
-            cached = (distance_transform_cdt(~blocks, metric="chessboard") if blocks.any()
-                      else np.full(blocks.shape, 1 << 20)).astype(np.int32)
-            object.__setattr__(self, "_dist", cached)
-        return cached
+        ny, nx = self.shape
+        obs = np.unpackbits(self.packed, axis=1, count=nx).astype(bool)
+        k = self.BLOCK
+        pad = np.zeros((-(-ny // k) * k, -(-nx // k) * k), dtype=bool)
+        pad[:ny, :nx] = obs
+        blocks = pad.reshape(pad.shape[0] // k, k, pad.shape[1] // k, k).any(axis=(1, 3))
+        if not blocks.any():
+            return np.full(blocks.shape, 1 << 20, dtype=np.int32)
+        return distance_transform_cdt(~blocks, metric="chessboard").astype(np.int32)
 
     def observed_near(self, xy, reach: float) -> bool:
         """Whether any cell within ``reach`` (a square) of point ``xy`` was observed."""
