@@ -152,15 +152,42 @@ def test_small_corrections_converge_to_the_plain_update():
     np.testing.assert_allclose(ekf1.x, ekf2.x, atol=1e-5)
 
 
-def test_snapshot_restore_undoes_an_update():
+def test_an_update_that_breaks_an_earlier_measurement_leaves_the_state_unchanged():
     ekf, z, R = _loop_with_heading_error(5.0)
-    snap = ekf.snapshot()
+    # an earlier, tight measurement that agrees with the prior: the 5 deg correction pulls it out of its gate
+    earlier = (np.array([1]), np.array([2]), ekf.predict_relative(1, 2)[0][None], (np.eye(3) * 1e-6)[None])
     x, P = ekf.x, ekf.P
-    ekf.update_relative(1, 2, z, R, probability=1 - 1e-12)
-    assert not np.allclose(ekf.x, x)
-    ekf.restore(snap)
+    g = ekf.update_relative(1, 2, z, R, probability=1 - 1e-12, keep=earlier)
+    assert not g.accepted and g.broken == 1
     np.testing.assert_array_equal(ekf.x, x)
     np.testing.assert_array_equal(ekf.P, P)
+    # the check on the posterior's blocks is the gate at the posterior the update writes
+    g = ekf.update_relative(1, 2, z, R, probability=1 - 1e-12)
+    assert g.accepted and not np.allclose(ekf.x, x)
+    assert not ekf.gate_many(*earlier, probability=1 - 1e-12)[0]
+
+
+def test_the_posterior_preview_equals_the_written_posterior():
+    rng = np.random.default_rng(5)
+    ekf = SubmapEKF()
+    for k in range(8):
+        ekf.add_submap(k, rng.normal(size=3) * [3, 3, 0.5], np.diag(rng.uniform(0.01, 0.3, 3)) ** 2)
+    i, j = rng.integers(0, 4, 30), rng.integers(4, 9, 30)
+    z = np.array([se2.compose(ekf.predict_relative(a, b)[0], rng.normal(size=3) * [0.5, 0.5, 0.1])
+                  for a, b in zip(i, j)])
+    R = np.repeat(np.eye(3)[None] * 1e-2, 30, axis=0)
+    loop = se2.compose(ekf.predict_relative(2, 7)[0], [0.3, -0.2, 0.05])
+    blocks, hx = ekf._linearise(ekf._kf.x, 2, 7)
+    U, S = ekf._kf._gain_terms(blocks, np.eye(3) * 1e-3, ekf._n)
+    y = (loop - hx[:, 0])
+    y[2] = se2.wrap(y[2])
+    xp = ekf._kf.x[:, 0].copy()
+    xp[:ekf._n] += U @ np.linalg.solve(S, y)
+    zp, Sp = ekf._predict_pairs(i, j, x=xp, minus=(U, np.linalg.inv(S)))
+    ekf.update_relative(2, 7, loop, np.eye(3) * 1e-3, iterations=1, probability=1 - 1e-12)
+    zw, Sw = ekf._predict_pairs(i, j)
+    np.testing.assert_allclose(zp, zw, atol=1e-9)
+    np.testing.assert_allclose(Sp, Sw, atol=1e-9)
 
 
 def test_gate_many_equals_gate_one_by_one():

@@ -192,19 +192,11 @@ class LoopCloser:
         elif window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg):
             self._pending[i] = _Pending(z, R, j, path)
             return attempt(np.nan, False, "pending")
-        g = ekf.gate(i, j, z, R, cfg.gate_probability)
-        if not g.accepted:
-            return attempt(g.mahalanobis2, False, "gate")
-        snap = ekf.snapshot()
-        applied = self._applied_arrays()
-        before = ekf.gate_many(*applied, cfg.gate_probability)
-        ekf.update_relative(i, j, z, R, cfg.gate_probability)
-        broken = np.flatnonzero(before & ~ekf.gate_many(*applied, cfg.gate_probability))
-        if broken.size:  # the loops accepted before no longer fit: the new one is the suspect
-            ekf.restore(snap)
-            log.info("loop %d -> %d rolled back: it breaks %d earlier loops", i, j, len(broken))
+        g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays())
+        if g.broken:  # the loops accepted before would no longer fit: the new one is the suspect
+            log.info("loop %d -> %d refused: it breaks %d earlier loops", i, j, g.broken)
             return attempt(g.mahalanobis2, False, "inconsistent")
-        return attempt(g.mahalanobis2, True, "accepted")
+        return attempt(g.mahalanobis2, g.accepted, "accepted" if g.accepted else "gate")
 
 
 @dataclass(frozen=True, eq=False)

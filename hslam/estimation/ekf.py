@@ -17,6 +17,7 @@ submap, cheap next to the scan matching).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -31,10 +32,11 @@ from .. import se2
 class GateResult:
     """Outcome of a gated relative-pose update."""
 
-    accepted: bool
+    accepted: bool        # the update was applied
     mahalanobis2: float   # squared Mahalanobis distance of the innovation
     threshold: float      # chi-square bound it was compared against
     innovation: np.ndarray
+    broken: int = 0       # earlier measurements it would have pushed out of their gates (then not applied)
 
 
 class _RelativePoseEKF(ExtendedKalmanFilter):
@@ -209,10 +211,13 @@ class SubmapEKF:
         idx = np.asarray(idx, dtype=np.int64)
         return self._predict_pairs(idx, np.full(idx.shape, j, dtype=np.int64))
 
-    def _predict_pairs(self, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _predict_pairs(self, i: np.ndarray, j: np.ndarray, x=None, minus=None) -> tuple[np.ndarray, np.ndarray]:
         """Predicted ``T_i_j`` ``(k, 3)`` and ``H P H^T`` ``(k, 3, 3)`` for the pairs ``(i[n], j[n])``,
-        from the four 3x3 blocks of ``P`` each pair touches (vectorised :meth:`predict_relative`)."""
-        x, P = self._kf.x[:, 0], self._kf.P
+        from the four 3x3 blocks of ``P`` each pair touches (vectorised :meth:`predict_relative`).
+        ``x`` (flat) and ``minus = (U, SI)`` evaluate them at a posterior not written yet: the state
+        ``x`` with covariance ``P - U SI U^T`` (a Kalman update's, ``U = P H^T``, ``SI = S^-1``)."""
+        P = self._kf.P
+        x = self._kf.x[:, 0] if x is None else x
         mi, mj = x.reshape(-1, 3)[i], x.reshape(-1, 3)[j]
         c, s = np.cos(mi[:, 2]), np.sin(mi[:, 2])
         dx, dy = mj[:, 0] - mi[:, 0], mj[:, 1] - mi[:, 1]
@@ -227,18 +232,24 @@ class SubmapEKF:
         Pii = P[ri[:, :, None], ri[:, None, :]]
         Pjj = P[rj[:, :, None], rj[:, None, :]]
         Pij = P[ri[:, :, None], rj[:, None, :]]
+        if minus is not None:
+            U, SI = minus
+            Ui, Uj = U[ri], U[rj]
+            Pii, Pjj = Pii - Ui @ SI @ Ui.transpose(0, 2, 1), Pjj - Uj @ SI @ Uj.transpose(0, 2, 1)
+            Pij = Pij - Ui @ SI @ Uj.transpose(0, 2, 1)
         cross = Ji @ Pij @ Jj.transpose(0, 2, 1)
         S = Ji @ Pii @ Ji.transpose(0, 2, 1) + Jj @ Pjj @ Jj.transpose(0, 2, 1) + cross + cross.transpose(0, 2, 1)
         z = np.stack([c * dx + s * dy, -s * dx + c * dy, se2.wrap(mj[:, 2] - mi[:, 2])], axis=1)
         return z, S
 
-    def gate_many(self, i, j, z, R, probability: float = 0.999) -> np.ndarray:
+    def gate_many(self, i, j, z, R, probability: float = 0.999, x=None, minus=None) -> np.ndarray:
         """:meth:`gate` for many measurements at once: ``i``, ``j`` ``(k,)``, ``z`` ``(k, 3)``,
-        ``R`` ``(k, 3, 3)``; whether each passes (re-checking every accepted loop after an update)."""
+        ``R`` ``(k, 3, 3)``; whether each passes (re-checking every accepted loop after an update);
+        ``x``, ``minus``: at a posterior not written yet (:meth:`_predict_pairs`)."""
         i, j = np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
         if i.size == 0:
             return np.zeros(0, dtype=bool)
-        z_hat, S = self._predict_pairs(i, j)
+        z_hat, S = self._predict_pairs(i, j, x, minus)
         y = np.asarray(z, float) - z_hat
         y[:, 2] = se2.wrap(y[:, 2])
         d2 = np.einsum("ni,ni->n", y, np.linalg.solve(S + np.asarray(R, float), y[:, :, None])[:, :, 0])
@@ -255,7 +266,7 @@ class SubmapEKF:
         return GateResult(d2 <= thr, d2, thr, y)
 
     def update_relative(self, i: int, j: int, z, R, probability: float = 0.999,
-                        iterations: int = 10, tolerance: float = 1e-6) -> GateResult:
+                        iterations: int = 10, tolerance: float = 1e-6, keep=None) -> GateResult:
         """Gate, then (if accepted) apply the iterated EKF update (Bell & Cathey 1993) for ``z = T_i_j``.
 
         One linearised update with a heading error of several degrees bends the submap chain
@@ -263,6 +274,11 @@ class SubmapEKF:
         ``x_{k+1} = x0 + K_k (z (-) h(x_k) - H_k (x0 - x_k))`` until the step is below
         ``tolerance`` (m and rad), then takes ``P`` from the last linearisation. A small
         correction converges in one step: the plain EKF update.
+
+        ``keep = (i, j, z, R)`` arrays of measurements applied before: the update is applied only if
+        none of those that pass their gate now would fail it at the posterior (``broken`` counts them
+        otherwise), checked on the posterior's 3x3 blocks before anything is written, so a refused
+        update costs no copy of ``P``.
         """
         g = self.gate(i, j, z, R, probability)
         if not g.accepted:
@@ -279,9 +295,26 @@ class SubmapEKF:
                 break
             xi = new
         blocks, hx = self._linearise(xi, i, j)
+        if keep is not None and len(keep[0]):
+            broken = self._broken(keep, probability, zc, hx, blocks, R, x0 - xi)
+            if broken:
+                return dataclasses.replace(g, accepted=False, broken=broken)
         kf.update_blocks(zc, hx, blocks, R, _residual, n=n, dx=x0 - xi)
         self._wrap_headings()
         return g
+
+    def _broken(self, keep, probability, zc, hx, blocks, R, dx) -> int:
+        """How many of ``keep`` pass their gates now and would fail them after this update."""
+        n, kf = self._n, self._kf
+        U, S = kf._gain_terms(blocks, R, n)
+        SI = np.linalg.inv(S)
+        y = _residual(zc, hx) - sum(J @ dx[k:k + 3] for k, J in blocks)
+        x = kf.x[:, 0].copy()
+        x[:n] += (U @ SI @ y)[:, 0]
+        x[2:n:3] = se2.wrap(x[2:n:3])
+        before = self.gate_many(*keep, probability)
+        after = self.gate_many(*keep, probability, x=x, minus=(U, SI))
+        return int(np.count_nonzero(before & ~after))
 
     @staticmethod
     def _linearise(x, i: int, j: int):
@@ -291,16 +324,3 @@ class SubmapEKF:
 
     def _wrap_headings(self) -> None:
         self._kf.x[2:self._n:3, 0] = se2.wrap(self._kf.x[2:self._n:3, 0])
-
-    # --- undo ------------------------------------------------------------------
-    def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
-        """The state and covariance in use, to :meth:`restore` after a rejected update."""
-        return self._kf.x[:self._n].copy(), self._kf.P[:self._n, :self._n].copy()
-
-    def restore(self, snap: tuple[np.ndarray, np.ndarray]) -> None:
-        x, P = snap
-        n = x.shape[0]
-        if n != self._n:
-            raise ValueError(f"snapshot of {n // 3} submaps, the filter has {self.n_submaps}")
-        self._kf.x[:n] = x
-        self._kf.P[:n, :n] = P
