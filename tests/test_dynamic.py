@@ -112,11 +112,6 @@ def scored(tmp_path_factory):
     return tool.score_run(sim, on), on, off
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 15: since the generalization changes (likelihood refreshed every 0.1 m instead of every 3 scans, "
-    "seeds of 2 m instead of 20 scans) this run's local registration drifts more (ATE 0.058 m, was 0.035 m) "
-    "and the layer marks 190 static cells: precision 0.80, recall 0.94; refresh 0.45 m gives 0.995 / 0.94 but "
-    "costs fr079 (0.046 -> 0.27 m), so the layer must become robust to registration noise, not the refresh slower"))
 def test_moving_cells_precision_and_recall(scored):
     r, on, off = scored
     print(json.dumps(r))

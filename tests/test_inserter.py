@@ -24,16 +24,18 @@ def _random_scans(seed, n):
         yield pose, rng.permutation(hits), rng.normal(0, 5, (rng.integers(0, 10), 2))
 
 
+@pytest.mark.parametrize("margin", [0.0, 0.1, 0.25])
 @pytest.mark.parametrize("growable", [False, True])
-def test_kernel_matches_reference_on_random_scans(growable):
-    a = OccupancyGrid(CFG, (-5.0, -5.0), (100, 120), growable)
-    b = OccupancyGrid(CFG, (-5.0, -5.0), (100, 120), growable)
+def test_kernel_matches_reference_on_random_scans(growable, margin):
+    cfg = GridConfig(resolution=0.1, grow_chunk=2.0, hit_margin=margin)
+    a = OccupancyGrid(cfg, (-5.0, -5.0), (100, 120), growable)
+    b = OccupancyGrid(cfg, (-5.0, -5.0), (100, 120), growable)
     for pose, hits, misses in _random_scans(7, 150):
         insert_scan(a, pose, hits, misses)
         insert_scan_reference(b, pose, hits, misses)
     assert a.shape == b.shape and (a.shape != (100, 120)) == growable
     assert np.array_equal(a.logodds, b.logodds) and np.array_equal(a.last_scan, b.last_scan)
-    assert (a.logodds == CFG.l_max).any() and (a.logodds == CFG.l_min).any()  # the clamps were exercised
+    assert (a.logodds == cfg.l_max).any() and (a.logodds == cfg.l_min).any()  # the clamps were exercised
 
 
 def test_bresenham_closed_form_is_8_connected_and_ends_right():
@@ -52,7 +54,7 @@ def test_bresenham_closed_form_is_8_connected_and_ends_right():
 
 
 def test_single_beam_updates():
-    cfg = GridConfig(resolution=1.0)
+    cfg = GridConfig(resolution=1.0, hit_margin=0.0)
     g = OccupancyGrid(cfg, (0.0, 0.0), (3, 10))
     insert_scan(g, np.array([0.5, 1.5, 0.0]), np.array([[5.0, 0.0]]), np.zeros((0, 2)))
     row = g.logodds[1]
@@ -64,8 +66,27 @@ def test_single_beam_updates():
     np.testing.assert_allclose(g2.logodds[1, :6], cfg.l_miss, rtol=1e-6)  # a miss frees its cap cell too
 
 
+def test_hit_margin_spares_the_cells_before_a_return():
+    cfg = GridConfig(resolution=1.0, hit_margin=2.0)
+    for insert in (insert_scan, insert_scan_reference):
+        g = OccupancyGrid(cfg, (0.0, 0.0), (3, 10))
+        insert(g, np.array([0.5, 1.5, 0.0]), np.array([[6.0, 0.0]]), np.zeros((0, 2)))
+        row = g.logodds[1]
+        np.testing.assert_allclose(row[:4], cfg.l_miss, rtol=1e-6)  # cells 0-3 free
+        assert (row[4:6] == 0).all() and row[6] == pytest.approx(cfg.l_hit)  # 4, 5 within 2 m of the return
+        g = OccupancyGrid(cfg, (0.0, 0.0), (3, 10))
+        insert(g, np.array([0.5, 1.5, 0.0]), np.zeros((0, 2)), np.array([[6.0, 0.0]]))
+        np.testing.assert_allclose(g.logodds[1, :7], cfg.l_miss, rtol=1e-6)  # a miss has no surface: all free
+        # a diagonal ray: 2 m of its length is ceil(2 / sqrt(2)) = 2 major-axis steps
+        g = OccupancyGrid(cfg, (0.0, 0.0), (10, 10))
+        insert(g, np.array([0.5, 0.5, 0.0]), np.array([[6.0, 6.0]]), np.zeros((0, 2)))
+        d = np.diag(g.logodds)
+        np.testing.assert_allclose(d[:4], cfg.l_miss, rtol=1e-6)
+        assert (d[4:6] == 0).all() and d[6] == pytest.approx(cfg.l_hit)
+
+
 def test_each_cell_once_per_scan_and_hit_wins():
-    cfg = GridConfig(resolution=1.0)
+    cfg = GridConfig(resolution=1.0, hit_margin=0.0)
     g = OccupancyGrid(cfg, (0.0, 0.0), (3, 10))
     pose = np.array([0.5, 1.5, 0.0])
     # two returns in cell 3, one in cell 6 whose beam crosses cell 3

@@ -41,6 +41,7 @@ class GridConfig:
     p0: float = opt(0.5, "prior occupancy probability of an unseen cell")
     l_min: float = opt(-2.0, "lower clamp of a cell's log-odds")
     l_max: float = opt(3.5, "upper clamp of a cell's log-odds")
+    hit_margin: float = opt(0.1, "a return frees no cell within this distance before its end (m): the near half of the obstacle's thickness in the inverse sensor model, so range noise does not erode surfaces from the viewer's side")
     grow_chunk: float = opt(10.0, "a growing grid (mapping with known poses) extends by at least this much (m)")
 
     def validate(self) -> None:
@@ -50,6 +51,8 @@ class GridConfig:
             raise ConfigError(f"grid: need 0 < p_miss < p0 < p_hit < 1, got {self.p_miss}, {self.p0}, {self.p_hit}")
         if not self.l_min < self.l0 < self.l_max:
             raise ConfigError(f"grid: need l_min < l0 < l_max, got {self.l_min}, {self.l0:.3f}, {self.l_max}")
+        if not self.hit_margin >= 0:
+            raise ConfigError(f"grid.hit_margin must be >= 0, got {self.hit_margin}")
         if self.grow_chunk <= 0:
             raise ConfigError(f"grid.grow_chunk must be > 0, got {self.grow_chunk}")
 

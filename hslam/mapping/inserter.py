@@ -14,8 +14,18 @@ Update rule within one scan (each cell changes at most once per scan):
 1. the end cell of every real return gets ``l_hit - l0`` (once, however many
    returns end in it);
 2. every other cell a beam crosses gets ``l_miss - l0`` (once, however many
-   beams cross it): all cells of a hit beam before its end cell, and all
-   cells of a miss beam up to and including its cap cell.
+   beams cross it): the cells of a hit beam up to ``hit_margin`` before its
+   end cell, and all cells of a miss beam up to and including its cap cell.
+
+``hit_margin`` is the near half of the obstacle thickness of the inverse
+sensor model (Thrun, Burgard and Fox 2005, table 9.2: cells within alpha / 2
+of the measured range are not free). Without it a surface seen through range
+noise erodes from the viewer's side only: a return that lands behind the
+surface frees the cells in front of it, while nothing frees the cells behind
+it, so the occupied band sits behind the surface and a matcher that fits
+scans into it places a robot looking ahead too far forward (measured: sim
+corridor submaps 0.22 % too long, 0.09 % with a 0.1 m margin). On a ray the
+margin is counted along the major axis: ``ceil(margin / resolution * du / |(du, dv)|)`` cells.
 
 So a hit wins over free inside one scan: a cell some return ends in is never
 freed by the same scan's other beams. Every result is clamped to
@@ -25,6 +35,8 @@ clipped); a growable grid first grows to hold the whole scan.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -33,8 +45,9 @@ from .grid import OccupancyGrid
 
 
 @njit(cache=True)
-def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_miss, l_min, l_max, dyn):
-    """Cast rays from cell ``(sx, sy)`` to ``ends`` (k, 2) cells; the first ``n_hits`` are returns.
+def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_miss, l_min, l_max, dyn, margin):
+    """Cast rays from cell ``(sx, sy)`` to ``ends`` (k, 2) cells; the first ``n_hits`` are returns,
+    whose last ``margin`` cells (a float, along the ray) before the end are not freed.
 
     The deltas and clamps are float64 so that a float32 cell is updated in
     float64 and rounded once, with JIT or without (NumPy would add in float32).
@@ -62,12 +75,20 @@ def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_mi
             du, dv, step_u, step_v = adx, ady, stx, sty
         else:
             du, dv, step_u, step_v = ady, adx, sty, stx
-        steps = du if k >= n_hits else du - 1  # a miss frees its cap cell, a hit not its end cell
+        steps = du if k >= n_hits else du - 1 - _margin_steps(du, dv, margin)  # a miss frees its cap cell
         if start_inside and 0 <= ex < nx and 0 <= ey < ny:
             _free_ray(lo, mv, seen, stamp, sy * nx + sx, du, dv, step_u, step_v, steps, d_miss, l_min, l_max, dyn)
         else:
             _free_ray_clipped(lo, mv, seen, stamp, sx, sy, nx, ny, adx >= ady, stx, 1 if dy > 0 else -1,
                               du, dv, steps, d_miss, l_min, l_max, dyn)
+
+
+@njit(cache=True, inline="always")
+def _margin_steps(du, dv, margin):
+    """Major-axis steps of a ray ``(du, dv)`` cells long that cover ``margin`` cells of its length."""
+    if margin <= 0.0 or du == 0:
+        return 0
+    return int(math.ceil(margin * du / math.sqrt(du * du + dv * dv) - 1e-9))
 
 
 @njit(cache=True, inline="always")
@@ -155,7 +176,7 @@ def insert_scan(grid: OccupancyGrid, T_grid_laser, hits, misses, dynamic=None) -
     moving, dyn = _moving_layer(grid, dynamic)
     _kernel(grid.logodds, moving, grid.last_scan, np.int32(grid.scans_inserted), int(start[0]), int(start[1]),
             ends, n_hits, *(np.float64(v) for v in (cfg.l_hit - cfg.l0, cfg.l_miss - cfg.l0, cfg.l_min, cfg.l_max)),
-            dyn)
+            dyn, np.float64(cfg.hit_margin / grid.resolution))
 
 
 def _moving_layer(grid: OccupancyGrid, dynamic):
@@ -167,8 +188,9 @@ def _moving_layer(grid: OccupancyGrid, dynamic):
     return grid.moving.reshape(-1), (float(dynamic.free_below), float(dynamic.occupied_above), float(dynamic.moving_max))
 
 
-def bresenham_cells(start, ends) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-form Bresenham cells of rays ``start -> ends[k]``: ``(cells (N, 2), ray index (N,))``.
+def bresenham_cells(start, ends, steps: bool = False):
+    """Closed-form Bresenham cells of rays ``start -> ends[k]``: ``(cells (N, 2), ray index (N,))``,
+    and with ``steps`` the major-axis step of each cell and each ray's ``(du, dv)`` as well.
 
     Every ray includes both its start and its end cell.
     """
@@ -185,6 +207,8 @@ def bresenham_cells(start, ends) -> tuple[np.ndarray, np.ndarray]:
     xm = x_major[ray]
     cx = start[0] + sgn[ray, 0] * np.where(xm, k, off)
     cy = start[1] + sgn[ray, 1] * np.where(xm, off, k)
+    if steps:
+        return np.stack([cx, cy], axis=1), ray, k, np.stack([du, dv], axis=1)
     return np.stack([cx, cy], axis=1), ray
 
 
@@ -194,9 +218,12 @@ def insert_scan_reference(grid: OccupancyGrid, T_grid_laser, hits, misses, dynam
     grid.scans_inserted += 1
     cfg = grid.cfg
     moving, (free_below, occupied_above, m_max) = _moving_layer(grid, dynamic)
-    cells, ray = bresenham_cells(start, ends)
-    is_end = np.all(cells == ends[ray], axis=1)
-    free = cells[~((ray < n_hits) & is_end)]
+    cells, ray, k, dudv = bresenham_cells(start, ends, steps=True)
+    margin = cfg.hit_margin / grid.resolution
+    length = np.maximum(np.hypot(dudv[:, 0], dudv[:, 1]), 1.0)
+    skip = np.where((margin > 0) & (dudv[:, 0] > 0), np.ceil(margin * dudv[:, 0] / length - 1e-9), 0).astype(np.int64)
+    near_end = k[:] >= (dudv[ray, 0] - skip[ray])  # the end cell and the margin before it
+    free = cells[~((ray < n_hits) & near_end)]
     hit = ends[:n_hits]
     hit_idx = _flat_inside(grid, hit)
     free_idx = np.setdiff1d(_flat_inside(grid, free), hit_idx)
