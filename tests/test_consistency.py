@@ -64,6 +64,20 @@ def test_submap_truth_last_submap_without_scans():
     np.testing.assert_allclose(submap_truth(result, gt), M, atol=1e-12)
 
 
+def test_submap_truth_is_where_the_content_belongs_not_the_start_pose():
+    # the scan that starts submap 2 is truly 0.5 m off where the run put it (drift of submap 1):
+    # submap 2's content is still placed right, so its truth is M[2] (to 1/n of the offset), not
+    # the ground truth at its start scan
+    result, gt = planted(scans_per_submap=(4, 40, 40, 2))
+    start = submap_start_scans(result)[2]
+    poses = gt.poses.copy()
+    poses[start, :2] += [0.5, 0.0]
+    truth = submap_truth(result, Trajectory(gt.stamps, poses))
+    np.testing.assert_allclose(truth[[0, 3]], M[[0, 3]], atol=1e-12)
+    assert np.hypot(*(truth[2, :2] - M[2, :2])) < 0.5 / 40
+    assert np.hypot(*(truth[1, :2] - M[1, :2])) < 0.5 / 40  # the start scan is one of submap 1's too
+
+
 def test_submap_truth_needs_ground_truth_at_the_stamps():
     result, gt = planted()
     with pytest.raises(ValueError, match="ground-truth pose within"):
