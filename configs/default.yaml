@@ -27,6 +27,7 @@ grid:  # log-odds occupancy grids (seed 001, eqs. 3.12-3.13)
   p0: 0.5  # prior occupancy probability of an unseen cell
   l_min: -2.0  # lower clamp of a cell's log-odds
   l_max: 3.5  # upper clamp of a cell's log-odds
+  hit_margin: 0.1  # a return frees no cell within this distance before its end (m): the near half of the obstacle's thickness in the inverse sensor model, so range noise does not erode surfaces from the viewer's side
   grow_chunk: 10.0  # a growing grid (mapping with known poses) extends by at least this much (m)
 matcher:  # correlative scan matcher
   linear_window: 0.15  # half-width of the x and y search window around the prior, metres
