@@ -25,7 +25,7 @@ from .matching.likelihood import LikelihoodGrid
 from .matching.search import MatcherConfig, window_from_covariance
 from .odometry import ConstantVelocity, velocity_covariance
 from .options import opt
-from .preprocess import PreprocessConfig, scan_points, subsample
+from .preprocess import PreprocessConfig, ScanPoints, scan_points, subsample
 from .types import Scan
 
 log = logging.getLogger(__name__)
@@ -104,6 +104,27 @@ class RecentScans:
     def move_to(self, T_old_new) -> None:
         """Express the poses in a new submap frame ``T_old_new``."""
         self._items = collections.deque(((se2.between(T_old_new, T), pts, at) for T, pts, at in self._items),
+                                        maxlen=self.CAP)
+
+    def to_state(self) -> dict:
+        """The scans as flat arrays (hit and miss points concatenated, with their counts)."""
+        items = list(self._items)
+        cat = lambda a: np.concatenate(a) if a else np.zeros((0, 2))  # noqa: E731
+        return {"T": np.array([T for T, _, _ in items], dtype=np.float64).reshape(-1, 3),
+                "path": np.array([at for _, _, at in items], dtype=np.float64),
+                "n_hits": np.array([p.hits.shape[0] for _, p, _ in items], dtype=np.int64),
+                "n_misses": np.array([p.misses.shape[0] for _, p, _ in items], dtype=np.int64),
+                "hits": cat([p.hits for _, p, _ in items]), "misses": cat([p.misses for _, p, _ in items])}
+
+    def restore(self, f) -> None:
+        T, path = f.array("T", np.float64, (None, 3)), f.array("path", np.float64, (None,))
+        n_hits, n_misses = f.array("n_hits", np.int64, (len(T),)), f.array("n_misses", np.int64, (len(T),))
+        hits, misses = f.array("hits", np.float64, (None, 2)), f.array("misses", np.float64, (None, 2))
+        f.check(len(path) == len(T) <= self.CAP, "path", f"not one entry per scan (at most {self.CAP})")
+        f.check((n_hits >= 0).all() and n_hits.sum() == len(hits), "n_hits", "does not count the hits")
+        f.check((n_misses >= 0).all() and n_misses.sum() == len(misses), "n_misses", "does not count the misses")
+        hs, ms = np.split(hits, np.cumsum(n_hits)[:-1]), np.split(misses, np.cumsum(n_misses)[:-1])
+        self._items = collections.deque(((T[k], ScanPoints(hs[k], ms[k]), float(path[k])) for k in range(len(T))),
                                         maxlen=self.CAP)
 
 
@@ -236,3 +257,33 @@ class LocalSLAM:
         self.pose = np.zeros(3)
         self._lik = None
         return SubmapStart(parent.index, self.submap.index, T_parent_new, cov, parent)
+
+    # --- checkpoints (hslam.checkpoint) ---------------------------------------------------
+    def to_state(self) -> dict:
+        lik = self._lik
+        return {"submap": self.submap.to_state(), "pose": self.pose, "motion": self._motion,
+                "recent": self._recent.to_state(), "odometry": self.odometry.to_state(),
+                "lik": None if lik is None else {"values": lik.values, "origin": lik.origin,
+                                                 "resolution": lik.resolution},
+                "since_refresh": self._since_refresh, "lik_center": self._lik_center,
+                "travelled": self.travelled,
+                **{k: getattr(self, k) for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity")}}
+
+    def restore(self, f) -> None:
+        """Take back the state of :meth:`to_state` (``f``: a ``hslam.checkpoint.Fields``)."""
+        self.submap = Submap.from_state(self.submap_cfg, self.grid_cfg, f.section("submap"))
+        self.pose = f.array("pose", np.float64, (3,))
+        self._motion = f.optional_array("motion", np.float64, (3,))
+        self._recent.restore(f.section("recent"))
+        self.odometry.restore(f.section("odometry"))
+        self._lik = None
+        if f.has("lik"):
+            g = f.section("lik")
+            self._lik = LikelihoodGrid(g.array("values", np.float32, (None, None)), g.array("origin", np.float64, (2,)),
+                                       g.number("resolution"))
+        self._since_refresh = f.array("since_refresh", np.float64, (2,))
+        self._lik_center = f.array("lik_center", np.float64, (2,))
+        self.travelled = f.array("travelled", np.float64, (2,))
+        for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity"):
+            setattr(self, k, f.integer(k))
+

@@ -85,6 +85,12 @@ class WheelOdometry:
         delta = se2.between(prev, cur)
         return delta, motion_covariance(delta, self.cfg)
 
+    def to_state(self) -> dict:
+        return {"last": self._last}
+
+    def restore(self, f) -> None:
+        self._last = f.optional_array("last", np.float64, (3,))
+
 
 class ConstantVelocity:
     """The last corrected motion, repeated for the next scan (scaled by the time gap when the stamps are regular)."""
@@ -118,12 +124,20 @@ class ConstantVelocity:
             self._intervals.append(dt)
         return delta, velocity_covariance(delta, self.cfg)
 
+    def to_state(self) -> dict:
+        return {"stamp": self._stamp, "intervals": np.asarray(self._intervals, dtype=np.float64)}
+
+    def restore(self, f) -> None:
+        self._stamp = f.number("stamp", optional=True)
+        self._intervals.clear()
+        self._intervals.extend(float(v) for v in f.array("intervals", np.float64, (None,)))
+
 
 class KissIcpOdometry:
     """Lidar-only odometry from kiss-icp on the scan's 2D points lifted to z = 0."""
 
     name = "kiss_icp"
-    checkpointable = False  # kiss-icp's voxel map lives in C++ and does not pickle
+    checkpointable = False  # kiss-icp's voxel map lives in C++: no to_state()
     velocity_candidate = "always"  # local.velocity_candidate: auto (kiss-icp loses track on 2D scans)
 
     def __init__(self, cfg: OdometryConfig):

@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import logging
-import pickle
 import resource
 import time
 from dataclasses import dataclass, field
@@ -17,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import se2
+from . import checkpoint, se2
 from .config import Config
 from .errors import HslamError
 from .estimation.closer import LoopCloser
@@ -25,7 +24,7 @@ from .estimation.ekf import SubmapEKF
 from .estimation.loops import LoopAttempt
 from .local_slam import LocalSLAM
 from .mapping.store import SubmapStore
-from .odometry import make_odometry
+from .odometry import SOURCES, make_odometry
 from .types import Scan
 
 log = logging.getLogger(__name__)
@@ -82,36 +81,58 @@ class _State:
     peak_rss_mb: dict = field(default_factory=dict)  # scans -> peak RSS so far (MB), every PROFILE_EVERY scans
 
 
+    def to_state(self) -> dict:
+        """The run's state as a tree of arrays and scalars (:mod:`hslam.checkpoint`)."""
+        i, j, z, R = zip(*self.edges) if self.edges else ((), (), (), ())
+        return {"local": self.local.to_state(), "odometry_source": self.local.odometry.name,
+                "ekf": self.ekf.to_state(), "store": self.store.to_state(),
+                "closer": None if self.closer is None else self.closer.to_state(),
+                "chain": np.array(self.chain, dtype=np.float64).reshape(-1, 3),
+                "edges": {"i": np.array(i, dtype=np.int64), "j": np.array(j, dtype=np.int64),
+                          "z": np.array(z, dtype=np.float64).reshape(-1, 3),
+                          "R": np.array(R, dtype=np.float64).reshape(-1, 3, 3)},
+                "stamps": np.array(self.stamps, dtype=np.float64), "ids": np.array(self.ids, dtype=np.int64),
+                "poses": np.array(self.poses, dtype=np.float64).reshape(-1, 3),
+                "slam_s": self.slam_s, "odom_time_offset": self.odom_time_offset, "T_base_laser": self.T_base_laser,
+                "peak_rss_mb": {"scans": np.array(list(self.peak_rss_mb), dtype=np.int64),
+                                "mb": np.array(list(self.peak_rss_mb.values()), dtype=np.float64)}}
+
+    def restore(self, f, scans: int) -> None:
+        """Take back :meth:`to_state`'s tree, every value checked (``f``: a ``hslam.checkpoint.Fields``)."""
+        self.local.restore(f.section("local"))
+        self.ekf.restore(f.section("ekf"))
+        self.store.restore(f.section("store"))
+        k = self.ekf.n_submaps
+        f.check(len(self.store) == k - 1, "store", f"{len(self.store)} finished submaps for {k} in the EKF")
+        f.check(self.local.submap.index == k - 1, "local", f"the active submap is not submap {k - 1}")
+        f.check((self.closer is None) == (not f.has("closer")), "closer", "loop closing on in one, off in the other")
+        if self.closer is not None:
+            self.closer.restore(f.section("closer"), k)
+        self.chain = list(f.array("chain", np.float64, (k, 3)))
+        e = f.section("edges")
+        i, j = e.array("i", np.int64, (None,)), e.array("j", np.int64, (None,))
+        z, R = e.array("z", np.float64, (len(i), 3)), e.array("R", np.float64, (len(i), 3, 3))
+        e.check(len(j) == len(i) and ((i >= 0) & (i < k) & (j >= 0) & (j < k)).all(), "i",
+                f"not one submap pair 0..{k - 1} per edge")
+        self.edges = [(int(i[n]), int(j[n]), z[n], R[n]) for n in range(len(i))]
+        self.stamps = [float(t) for t in f.array("stamps", np.float64, (scans,))]
+        ids = f.array("ids", np.int64, (scans,))
+        f.check(((ids >= 0) & (ids < k)).all(), "ids", f"a submap index outside 0..{k - 1}")
+        self.ids = [int(v) for v in ids]
+        self.poses = list(f.array("poses", np.float64, (scans, 3)))
+        self.slam_s = f.number("slam_s")
+        self.odom_time_offset = f.number("odom_time_offset", optional=True)
+        self.T_base_laser = f.array("T_base_laser", np.float64, (3,))
+        p = f.section("peak_rss_mb")
+        at = p.array("scans", np.int64, (None,))
+        self.peak_rss_mb = dict(zip(map(int, at), map(float, p.array("mb", np.float64, (len(at),)))))
+
+
 PROFILE_EVERY = 10_000
-CHECKPOINT = "state.pkl"
 
 
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-class _CheckpointUnpickler(pickle.Unpickler):
-    """Unpickles a checkpoint, refusing every global but the classes a checkpoint holds: a crafted
-    ``state.pkl`` cannot name ``os.system``, ``builtins.eval`` or any other callable (the "restricting
-    globals" recipe of the pickle documentation). hslam classes are allowed from the modules whose
-    state a run carries, and only classes, never functions."""
-
-    _MODULES = ("hslam.estimation.", "hslam.local_slam", "hslam.mapping.", "hslam.matching.",
-                "hslam.odometry", "hslam.pipeline", "hslam.preprocess", "hslam.types", "hslam.se2")
-    _GLOBALS = {("collections", "OrderedDict"), ("collections", "deque"), ("numpy", "dtype"), ("numpy", "ndarray"),
-                ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
-                ("numpy._core.numeric", "_frombuffer"), ("numpy.core.multiarray", "_reconstruct"),
-                ("numpy.core.multiarray", "scalar"), ("numpy.core.numeric", "_frombuffer"),
-                ("pathlib", "PosixPath"), ("pathlib", "WindowsPath"), ("pathlib", "Path")}
-
-    def find_class(self, module: str, name: str):
-        if (module, name) in self._GLOBALS:
-            return super().find_class(module, name)
-        if module.startswith(self._MODULES) and "." not in name:
-            found = super().find_class(module, name)
-            if isinstance(found, type) and not issubclass(found, BaseException):
-                return found
-        raise pickle.UnpicklingError(f"it refers to {module}.{name}, which no hslam checkpoint holds")
 
 
 class Pipeline:
@@ -137,6 +158,10 @@ class Pipeline:
             log.warning("%s has no wheel odometry: lidar-only (odometry.source auto -> %s)", path, odometry.name)
         if self.checkpoint_every and not getattr(odometry, "checkpointable", True):
             raise HslamError(f"checkpoints are not supported with odometry.source {odometry.name}")
+        return self._build(odometry)
+
+    def _build(self, odometry) -> _State:
+        cfg = self.cfg
         local = LocalSLAM(cfg.local, cfg.submaps, cfg.grid, cfg.matcher, cfg.preprocess, odometry, cfg.dynamic,
                           loop_cloud_path=cfg.loops.cloud_path if self.loops_enabled else 0.0)
         ekf = SubmapEKF(origin_sigma=(cfg.loops.origin_sigma,) * 3)
@@ -146,26 +171,15 @@ class Pipeline:
         return _State(local, ekf, store, closer)
 
     def _checkpoint(self, state: _State) -> None:
-        from .io.atomic import atomic_open
-
-        with atomic_open(self.checkpoint_dir / CHECKPOINT, "wb") as f:
-            pickle.dump({"version": 1, "scans": len(state.stamps), "state": state}, f,
-                        protocol=pickle.HIGHEST_PROTOCOL)
+        checkpoint.write(self.checkpoint_dir, state.to_state(), len(state.stamps))
 
     def _resume(self) -> _State:
-        path = self.checkpoint_dir / CHECKPOINT
-        try:
-            with open(path, "rb") as f:
-                data = _CheckpointUnpickler(f).load()
-        except FileNotFoundError:
-            raise HslamError(f"{path}: no checkpoint to resume from") from None
-        except (pickle.UnpicklingError, EOFError, AttributeError, TypeError, ValueError, IndexError) as e:
-            raise HslamError(f"{path}: unreadable checkpoint ({e})") from None
-        if not isinstance(data, dict) or data.get("version") != 1 or not isinstance(data.get("state"), _State):
-            raise HslamError(f"{path}: not an hslam checkpoint (version 1)")
-        state = data["state"]
+        """The state of the last checkpoint: data only (``hslam.checkpoint``), every value checked."""
+        scans, f = checkpoint.read(self.checkpoint_dir)
+        name = f.text("odometry_source", [k for k, v in SOURCES.items() if getattr(v, "checkpointable", True)])
+        state = self._build(SOURCES[name](self.cfg.odometry))
         # the spilled submaps live beside the checkpoint: found from wherever the run is resumed
-        state.store.directory = self.checkpoint_dir / "submaps"
+        state.restore(f, scans)
         return state
 
     def run(self, reader, progress=None, resume: bool = False) -> RunResult:

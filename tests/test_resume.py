@@ -1,8 +1,8 @@
 """Checkpoint and resume: a run killed with SIGKILL at a random point and
 continued with ``--resume`` ends with the same outputs as a run left alone."""
 
+import json
 import os
-import pickle
 import random
 import signal
 import subprocess
@@ -35,7 +35,7 @@ def test_kill_9_then_resume_gives_the_same_outputs(sim_log, tmp_path):
     assert not (whole / "checkpoint").exists(), "a finished run removes its checkpoint"
 
     proc = _run(sim_log, "-o", killed, "--checkpoint-every", "50")
-    state = killed / "checkpoint" / "state.pkl"
+    state = killed / "checkpoint" / "state.json"
     deadline = time.time() + 120
     while not state.exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.05)
@@ -43,8 +43,7 @@ def test_kill_9_then_resume_gives_the_same_outputs(sim_log, tmp_path):
     time.sleep(random.Random(7).uniform(0.0, 1.0))  # a random point after the first checkpoint
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    with open(state, "rb") as f:
-        done = pickle.load(f)["scans"]
+    done = json.loads(state.read_text())["scans"]
     assert 0 < done < 700, f"the kill came too late to test anything (checkpoint at {done})"
     assert not (killed / "trajectory.tum").exists()
 
@@ -63,14 +62,14 @@ def test_resume_without_checkpoint_is_one_clear_error(tmp_path):
     assert len(p.stderr.strip().splitlines()) == 1
 
 
-def test_a_crafted_checkpoint_cannot_run_code(tmp_path):
-    """A ``state.pkl`` whose ``__reduce__`` calls ``os.system`` is refused, and nothing runs."""
-    import os
+def test_an_old_pickle_checkpoint_is_never_opened(tmp_path):
+    """A ``state.pkl`` (what hslam wrote before checkpoints were data only) is refused unread: its
+    ``__reduce__`` would create a file."""
     import pickle
 
     from hslam.config import Config
     from hslam.errors import HslamError
-    from hslam.pipeline import CHECKPOINT, Pipeline
+    from hslam.pipeline import Pipeline
 
     marker = tmp_path / "pwned"
 
@@ -78,19 +77,16 @@ def test_a_crafted_checkpoint_cannot_run_code(tmp_path):
         def __reduce__(self):
             return os.system, (f"touch {marker}",)
 
-    (tmp_path / CHECKPOINT).write_bytes(pickle.dumps({"version": 1, "scans": 0, "state": Evil()}))
-    with pytest.raises(HslamError, match="os|posix|system"):
+    (tmp_path / "state.pkl").write_bytes(pickle.dumps({"version": 1, "scans": 0, "state": Evil()}))
+    with pytest.raises(HslamError, match="written by an older hslam.*rerun without --resume"):
         Pipeline(Config(), checkpoint_dir=tmp_path, checkpoint_every=10)._resume()
     assert not marker.exists()
-    (tmp_path / CHECKPOINT).write_bytes(pickle.dumps({"version": 1, "state": [1, 2]}))
-    with pytest.raises(HslamError, match="not an hslam checkpoint"):
-        Pipeline(Config(), checkpoint_dir=tmp_path, checkpoint_every=10)._resume()
 
 
 def _killed_run(sim_log, cwd, name="killed"):
     """A run into the relative folder ``name`` under ``cwd``, killed after its first checkpoint."""
     proc = _run(sim_log, "-o", name, "--checkpoint-every", "50", cwd=cwd)
-    state = cwd / name / "checkpoint" / "state.pkl"
+    state = cwd / name / "checkpoint" / "state.json"
     deadline = time.time() + 120
     while not state.exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.05)
@@ -139,3 +135,93 @@ def test_resume_from_another_directory_and_refusals(sim_log, tmp_path):
     r = _resume(copy, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert (copy / "trajectory.tum").exists()
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stopped_at(cfg, log, folder, at: int, monkeypatch):
+    """Run with a checkpoint every 25 scans, stopped (as by a kill) ``at`` scans in."""
+    from hslam.io import open_log
+    from hslam.pipeline import Pipeline
+
+    real = Pipeline._step
+
+    def step(state, scan):
+        if state.store.persistent and len(state.stamps) == at:  # not the time-offset pre-pass's run
+            raise _Stop
+        real(state, scan)
+
+    with monkeypatch.context() as m:
+        m.setattr(Pipeline, "_step", staticmethod(step))
+        with pytest.raises(_Stop):
+            Pipeline(cfg, checkpoint_dir=folder, checkpoint_every=25).run(open_log(log, cfg.reader))
+
+
+def _same_result(a, b):
+    import numpy as np
+
+    for name in ("stamps", "scan_submap", "T_submap_laser", "submap_poses", "submap_poses_open_loop", "covariance"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert len(a.grids) == len(b.grids)
+    for ga, gb in zip(a.grids, b.grids):
+        assert np.array_equal(ga.origin, gb.origin) and np.array_equal(ga.logodds, gb.logodds)
+        assert np.array_equal(ga.observed, gb.observed)
+        assert (ga.moving is None) == (gb.moving is None)
+        assert ga.moving is None or np.array_equal(ga.moving, gb.moving)
+    assert [(e[0], e[1], e[2].tolist(), e[3].tolist()) for e in a.edges] == \
+        [(e[0], e[1], e[2].tolist(), e[3].tolist()) for e in b.edges]
+    key = lambda t: (t.scan, t.i, t.j, t.z.tolist(), t.covariance.tolist(), t.score, t.saliency,  # noqa: E731
+                     repr(t.mahalanobis2), t.accepted, t.reason)
+    assert [key(t) for t in a.loops] == [key(t) for t in b.loops]
+
+
+@pytest.mark.parametrize("variant", ["default", "constant_velocity+dynamic"])
+def test_resume_at_any_checkpoint_is_the_uninterrupted_run(sim_log, tmp_path, monkeypatch, variant):
+    """Stopped after 60, 260 and 530 scans (checkpoints at 50, 250, 525) and resumed in process: the
+    result equals the run left alone in every array, grid, edge and loop attempt; the moving layer,
+    the constant-velocity source and pending loop matches go through the checkpoint too."""
+    import dataclasses
+
+    from hslam.config import Config
+    from hslam.io import open_log
+    from hslam.pipeline import Pipeline
+
+    cfg = Config()
+    if variant != "default":
+        cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source="constant_velocity"),
+                                  dynamic=dataclasses.replace(cfg.dynamic, enabled=True))
+    whole = Pipeline(cfg).run(open_log(sim_log, cfg.reader))
+    assert whole.counts["loops_accepted"] > 0 and any(t.reason == "pending" for t in whole.loops) \
+        or variant != "default", "the log closes no loops: the test would not cover the loop closer's state"
+    for at in (60, 260, 530):
+        folder = tmp_path / f"{variant}-{at}"
+        _stopped_at(cfg, sim_log, folder, at, monkeypatch)
+        resumed = Pipeline(cfg, checkpoint_dir=folder, checkpoint_every=25).run(open_log(sim_log, cfg.reader),
+                                                                                resume=True)
+        _same_result(resumed, whole)
+
+
+def test_checkpoint_round_trip_keeps_every_value(sim_log, tmp_path, monkeypatch):
+    """to_state -> npz + JSON -> restore -> to_state gives the same tree, array for array."""
+    import numpy as np
+
+    from hslam import checkpoint
+    from hslam.config import Config
+    from hslam.pipeline import Pipeline
+
+    cfg = Config()
+    _stopped_at(cfg, sim_log, tmp_path, 400, monkeypatch)
+    scans, fields = checkpoint.read(tmp_path)
+    assert scans == 400
+    state = Pipeline(cfg, checkpoint_dir=tmp_path, checkpoint_every=25)._resume()
+    again = tmp_path / "again"
+    again.mkdir()
+    checkpoint.write(again, state.to_state(), scans)
+    assert json.loads((again / "state.json").read_text())["state"] == \
+        json.loads((tmp_path / "state.json").read_text())["state"]
+    with np.load(tmp_path / checkpoint.npz_name(400)) as a, np.load(again / checkpoint.npz_name(400)) as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k], equal_nan=True), k

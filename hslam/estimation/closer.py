@@ -44,11 +44,6 @@ class LoopCloser:
         self._applied: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # loops in the EKF: (i, j, z, R)
         self._drift: dict[int, np.ndarray] = {}
 
-    def __getstate__(self):
-        state = self.__dict__.copy()
-        state["_matchers"] = collections.OrderedDict()  # a cache: rebuilt from the store on demand
-        return state
-
     def add_submap(self, index: int, drift: np.ndarray) -> None:
         """Submap ``index`` (already in the store) finished: it becomes a loop candidate. ``drift`` is
         the covariance of its internal drift (a rigid submap cannot correct it; loops against it inherit it)."""
@@ -197,6 +192,82 @@ class LoopCloser:
             log.info("loop %d -> %d refused: it breaks %d earlier loops", i, j, g.broken)
             return attempt(g.mahalanobis2, False, "inconsistent")
         return attempt(g.mahalanobis2, g.accepted, "accepted" if g.accepted else "gate")
+
+
+    # --- checkpoints (hslam.checkpoint); the matchers are a cache, rebuilt from the store on demand ---
+    def to_state(self) -> dict:
+        a = self.attempts
+        return {"last_try": self._last_try,
+                "last_accepted": _pair_table(self._last_accepted), "last_tried": _pair_table(self._last_tried),
+                "pending": {"i": np.array(list(self._pending), dtype=np.int64),
+                            "z": np.array([p.z for p in self._pending.values()], dtype=np.float64).reshape(-1, 3),
+                            "R": np.array([p.R for p in self._pending.values()], dtype=np.float64).reshape(-1, 3, 3),
+                            "j": np.array([p.j for p in self._pending.values()], dtype=np.int64),
+                            "path": np.array([p.path for p in self._pending.values()], dtype=np.float64)},
+                "applied": dict(zip("ijzR", self._applied_arrays())),
+                "drift": {"i": np.array(list(self._drift), dtype=np.int64),
+                          "R": np.array(list(self._drift.values()), dtype=np.float64).reshape(-1, 3, 3)},
+                "attempts": {"scan": np.array([t.scan for t in a], dtype=np.int64),
+                             "i": np.array([t.i for t in a], dtype=np.int64),
+                             "j": np.array([t.j for t in a], dtype=np.int64),
+                             "z": np.array([t.z for t in a], dtype=np.float64).reshape(-1, 3),
+                             "covariance": np.array([t.covariance for t in a], dtype=np.float64).reshape(-1, 3, 3),
+                             "score": np.array([t.score for t in a], dtype=np.float64),
+                             "saliency": np.array([t.saliency for t in a], dtype=np.float64),
+                             "mahalanobis2": np.array([t.mahalanobis2 for t in a], dtype=np.float64),
+                             "accepted": np.array([t.accepted for t in a], dtype=bool),
+                             "window": np.array([t.window for t in a], dtype=np.float64).reshape(-1, 3),
+                             "reason": [t.reason for t in a]}}
+
+    def restore(self, f, n_submaps: int) -> None:
+        """Take back :meth:`to_state`'s tree; ``n_submaps``: how many submaps the EKF holds."""
+        self._last_try = f.array("last_try", np.float64, (2,))
+        self._last_accepted = _read_pairs(f.section("last_accepted"), n_submaps)
+        self._last_tried = _read_pairs(f.section("last_tried"), n_submaps)
+        p = f.section("pending")
+        i = _indices(p, "i", None, n_submaps)
+        z, R = p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
+        j, path = _indices(p, "j", len(i), n_submaps), p.array("path", np.float64, (len(i),))
+        self._pending = {int(i[k]): _Pending(z[k], R[k], int(j[k]), float(path[k])) for k in range(len(i))}
+        p = f.section("applied")
+        i = _indices(p, "i", None, n_submaps)
+        j, z, R = _indices(p, "j", len(i), n_submaps), p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
+        self._applied = [(int(i[k]), int(j[k]), z[k], R[k]) for k in range(len(i))]
+        p = f.section("drift")
+        i = _indices(p, "i", None, n_submaps)
+        R = p.array("R", np.float64, (len(i), 3, 3))
+        self._drift = {int(i[k]): R[k] for k in range(len(i))}
+        p = f.section("attempts")
+        scan = p.array("scan", np.int64, (None,))
+        n = len(scan)
+        i, j = _indices(p, "i", n, n_submaps), _indices(p, "j", n, n_submaps)
+        z, cov = p.array("z", np.float64, (n, 3)), p.array("covariance", np.float64, (n, 3, 3))
+        score, saliency = p.array("score", np.float64, (n,)), p.array("saliency", np.float64, (n,))
+        m2 = p.array("mahalanobis2", np.float64, (n,), finite=False)  # NaN: the gate was not reached
+        ok, window = p.array("accepted", bool, (n,)), p.array("window", np.float64, (n, 3))
+        reason = p.texts("reason", n)
+        self.attempts = [LoopAttempt(int(scan[k]), int(i[k]), int(j[k]), z[k], cov[k], float(score[k]),
+                                     float(saliency[k]), float(m2[k]), bool(ok[k]), reason[k], tuple(map(float, window[k])))
+                         for k in range(n)]
+        self._matchers.clear()
+
+
+def _pair_table(table: dict) -> dict:
+    return {"pairs": np.array(list(table), dtype=np.int64).reshape(-1, 2),
+            "path": np.array(list(table.values()), dtype=np.float64)}
+
+
+def _indices(f, key, n, n_submaps: int) -> np.ndarray:
+    a = f.array(key, np.int64, (n,))
+    f.check(((a >= 0) & (a < n_submaps)).all(), key, f"a submap index outside 0..{n_submaps - 1}")
+    return a
+
+
+def _read_pairs(f, n_submaps: int) -> dict:
+    pairs = f.array("pairs", np.int64, (None, 2))
+    f.check(((pairs >= 0) & (pairs < n_submaps)).all(), "pairs", f"a submap index outside 0..{n_submaps - 1}")
+    path = f.array("path", np.float64, (len(pairs),))
+    return {(int(a), int(b)): float(p) for (a, b), p in zip(pairs, path)}
 
 
 @dataclass(frozen=True, eq=False)

@@ -324,3 +324,19 @@ class SubmapEKF:
 
     def _wrap_headings(self) -> None:
         self._kf.x[2:self._n:3, 0] = se2.wrap(self._kf.x[2:self._n:3, 0])
+
+    # --- checkpoints (hslam.checkpoint) ---------------------------------------------------
+    def to_state(self) -> dict:
+        """The state and covariance, spare capacity included (so a resumed filter grows as this one would)."""
+        return {"n": self._n, "x": self._kf.x, "P": self._kf.P}
+
+    def restore(self, f) -> None:
+        x = f.array("x", np.float64, (None, 1))
+        n = f.integer("n", low=3)
+        f.check(n % 3 == 0 and n <= x.shape[0] and x.shape[0] % 3 == 0, "n", f"{n} does not fit a state of {x.shape[0]}")
+        P = f.array("P", np.float64, (x.shape[0], x.shape[0]))
+        f.check(np.allclose(P, P.T) and (np.diag(P) > 0).all(), "P", "not a symmetric covariance")
+        self._kf = self._filter(x.shape[0])
+        self._kf.x[:], self._kf.P[:] = x, P
+        self._n = n
+

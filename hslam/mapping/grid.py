@@ -169,3 +169,21 @@ class OccupancyGrid:
         out.moving = None if self.moving is None else self.moving[y0:y1, x0:x1].copy()
         out.scans_inserted = self.scans_inserted
         return out
+
+    # --- checkpoints (hslam.checkpoint) ---------------------------------------------------
+    def to_state(self) -> dict:
+        return {"origin": self.origin, "logodds": self.logodds, "last_scan": self.last_scan, "moving": self.moving,
+                "growable": self.growable, "scans_inserted": self.scans_inserted}
+
+    @classmethod
+    def from_state(cls, cfg: GridConfig, f) -> "OccupancyGrid":
+        """The grid a :meth:`to_state` tree describes (``f``: a ``hslam.checkpoint.Fields``)."""
+        logodds = f.array("logodds", np.float32, (None, None))
+        f.check(logodds.size > 0, "logodds", "an empty grid")
+        grid = cls(cfg, f.array("origin", np.float64, (2,)), logodds.shape, f.flag("growable"))
+        grid.logodds = logodds
+        grid.last_scan = f.array("last_scan", np.int32, logodds.shape)
+        grid.moving = f.optional_array("moving", np.float32, logodds.shape)
+        grid.scans_inserted = f.integer("scans_inserted")
+        return grid
+

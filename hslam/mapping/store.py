@@ -17,11 +17,13 @@ from __future__ import annotations
 import collections
 import functools
 import tempfile
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..errors import HslamError
 from ..options import opt
 from .grid import GridConfig, OccupancyGrid
 
@@ -187,24 +189,59 @@ class SubmapStore:
         if hit is not None:
             self._mem.move_to_end(k)
             return hit
-        with np.load(self._path(k)) as z:
-            arrays = {name: z[name] for name in z.files}
+        arrays = self._read(k)
         self.loads += 1
         self._keep(k, arrays)
         return arrays
 
-    # --- checkpoints ---------------------------------------------------------------
-    def __getstate__(self):
+    def _read(self, k: int) -> dict[str, np.ndarray]:
+        """Submap ``k``'s arrays from its file, checked against its meta (a file in a checkpoint
+        folder may have been damaged or replaced meanwhile): one ``HslamError`` naming it."""
+        path, m = self._path(k), self.meta[k]
+        try:
+            z = np.load(path, allow_pickle=False)
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                raise ValueError("not an npz archive")
+            with z:
+                arrays = {name: z[name] for name in z.files}
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
+            raise HslamError(f"{path}: unreadable submap ({str(e)[:120]})") from None
+        want = {"logodds": np.float16, "observed": np.bool_, "moving": np.float16}
+        if (not {"logodds", "observed"} <= set(arrays) <= set(want)
+                or any(a.dtype != want[name] or a.shape != m.shape for name, a in arrays.items())):
+            raise HslamError(f"{path}: not submap {k} as this run stored it (arrays, dtypes or shape {m.shape})")
+        return arrays
+
+    # --- checkpoints (hslam.checkpoint) -------------------------------------------------------
+    def to_state(self) -> dict:
+        """What the store keeps per submap (their grids are on disk already: only a store with a
+        persistent directory can be checkpointed)."""
         if not self.persistent:
             raise TypeError("only a store with a persistent directory can be checkpointed")
-        state = self.__dict__.copy()
-        state["_mem"] = collections.OrderedDict()
-        state["_bytes"] = 0
-        return state
+        m = self.meta
+        return {"origin": np.array([x.origin for x in m], dtype=np.float64).reshape(-1, 2),
+                "shape": np.array([x.shape for x in m], dtype=np.int64).reshape(-1, 2),
+                "resolution": np.array([x.resolution for x in m], dtype=np.float64),
+                "packed": np.concatenate([x.packed.ravel() for x in m]) if m else np.zeros(0, np.uint8),
+                "spills": self.spills, "loads": self.loads}
 
-    def __setstate__(self, state):
-        self.__dict__.update(state)
+    def restore(self, f) -> None:
+        """Take back :meth:`to_state`'s tree; the submaps it names must be in ``directory``."""
+        origin = f.array("origin", np.float64, (None, 2))
+        shape = f.array("shape", np.int64, (len(origin), 2))
+        resolution = f.array("resolution", np.float64, (len(origin),))
+        f.check((shape > 0).all() and (resolution > 0).all(), "shape", "not a positive grid size")
+        rows = shape[:, 0] * ((shape[:, 1] + 7) // 8)
+        packed = f.array("packed", np.uint8, (int(rows.sum()),))
+        missing = [k for k in range(len(origin)) if not self._path(k).is_file()]
+        f.check(not missing, "origin", f"submap {missing[0] if missing else 0} is not in {self.directory}")
+        chunks = np.split(packed, np.cumsum(rows)[:-1]) if len(origin) else []
+        self.meta = [SubmapMeta(origin[k], (int(shape[k, 0]), int(shape[k, 1])), float(resolution[k]),
+                                chunks[k].reshape(int(shape[k, 0]), -1)) for k in range(len(origin))]
+        self._mem.clear()
+        self._bytes = 0
         self._on_disk = set(range(len(self.meta)))
+        self.spills, self.loads = f.integer("spills"), f.integer("loads")
 
 
 @dataclass(frozen=True)

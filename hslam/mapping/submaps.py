@@ -96,3 +96,20 @@ class Submap:
         sr = np.radians(c.drift_rot_deg_per_sqrt_m * root + c.drift_rot_deg_per_rad * self.rotation)
         sr = max(sr, np.radians(0.05))
         return np.diag([st * st, st * st, sr * sr])
+
+    # --- checkpoints (hslam.checkpoint) ---------------------------------------------------
+    def to_state(self) -> dict:
+        return {"index": self.index, "grid": self.grid.to_state(), "n_scans": self.n_scans,
+                "distance": self.distance, "rotation": self.rotation, "first_scan": self.first_scan,
+                "last_scan": self.last_scan}
+
+    @classmethod
+    def from_state(cls, cfg: SubmapConfig, grid_cfg: GridConfig, f) -> "Submap":
+        sub = cls.__new__(cls)
+        sub.index, sub.cfg = f.integer("index"), cfg
+        sub.grid = OccupancyGrid.from_state(grid_cfg, f.section("grid"))
+        sub.n_scans = f.integer("n_scans")
+        sub.distance, sub.rotation = f.number("distance"), f.number("rotation")
+        sub.first_scan, sub.last_scan = f.integer("first_scan", low=-1), f.integer("last_scan", low=-1)
+        return sub
+
