@@ -81,11 +81,36 @@ def write(directory: Path, state: dict, scans: int) -> None:
             old.unlink(missing_ok=True)
 
 
+_SUBMAP = re.compile(r"\d{5,}\.npz")
+_TMP = re.compile(r"\.(state\.json|state-\d{7,}\.npz|job\.json|\d{5,}\.npz)\..+\.tmp")  # atomic_open's
+
+
 def written_files(directory: Path) -> list[Path]:
-    """The checkpoint files hslam writes in ``directory`` (whatever else is there is not hslam's)."""
+    """The files hslam writes into a checkpoint folder ``directory``: the state, ``job.json``, the
+    spilled submaps and the temporary files of interrupted atomic writes (whatever else is there is not hslam's)."""
     directory = Path(directory)
-    out = [p for p in (directory / STATE_JSON, directory / OLD_PICKLE) if p.exists()]
-    return out + [p for p in directory.glob("state-*.npz") if _NPZ.fullmatch(p.name)]
+    mine = lambda p, *names: p.is_file() and (p.name in names or _NPZ.fullmatch(p.name)  # noqa: E731
+                                              or _TMP.fullmatch(p.name))
+    out = [p for p in sorted(directory.glob("*")) if mine(p, STATE_JSON, OLD_PICKLE, "job.json")]
+    submaps = directory / "submaps"
+    if submaps.is_dir() and not submaps.is_symlink():
+        out += [p for p in sorted(submaps.glob("*")) if p.is_file() and (_SUBMAP.fullmatch(p.name) or _TMP.fullmatch(p.name))]
+    return out
+
+
+def remove(directory: Path) -> list[Path]:
+    """Remove what hslam wrote into the checkpoint folder ``directory``, and the folder (and its
+    ``submaps/``) once empty: a user's file in it stays, and so does the folder holding it."""
+    directory = Path(directory)
+    if not directory.is_dir() or directory.is_symlink():
+        return []
+    files = written_files(directory)
+    for p in files:
+        p.unlink(missing_ok=True)
+    for d in (directory / "submaps", directory):
+        if d.is_dir() and not d.is_symlink() and not any(d.iterdir()):
+            d.rmdir()
+    return files
 
 
 # --- reading ------------------------------------------------------------------------------
@@ -132,7 +157,10 @@ def _load_arrays(path: Path) -> dict[str, np.ndarray]:
     except FileNotFoundError:
         raise CheckpointError(f"{path}: missing (the checkpoint's arrays)") from None
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zipfile.LargeZipFile) as e:
-        raise CheckpointError(f"{path}: unreadable checkpoint arrays ({str(e)[:120]})") from None
+        if "pickle" in str(e) or "Object arrays" in str(e):
+            raise CheckpointError(f"{path}: holds pickled data (a pickle or an object array), which no hslam "
+                                  "checkpoint does; refused unread") from None
+        raise CheckpointError(f"{path}: unreadable checkpoint arrays ({str(e)[:80]})") from None
 
 
 def _join(tree, arrays: dict, path: Path, depth: int = 0):

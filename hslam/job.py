@@ -14,10 +14,10 @@ import contextlib
 import json
 import os
 import resource
-import shutil
 import time
 from pathlib import Path
 
+from .checkpoint import remove as remove_checkpoint
 from .config import Config
 from .io.atomic import INCOMPLETE_NAME, LOCK_NAME, FolderLock, atomic_write_text, check_unlocked
 from .options import from_dict, to_dict
@@ -173,32 +173,34 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, state: dict
                         checkpoint_every=every)
     result = pipeline.run(reader, progress=progress, resume=resume)
     t_slam = time.perf_counter() - t0
-    try:
-        write_run_info(out, info)
-        files = write_all(out, result, cfg, truth=truth)
-    except OSError as e:  # a full disk, a folder made read-only meanwhile: one line, and .incomplete stays
-        raise HslamError(_write_failed(out, e)) from None
-    wall = time.perf_counter() - t0
-    report = {
-        "log": str(log), "format": reader.format, "loops_enabled": loops, "resumed": resume,
-        **result.counts, **result.timings, **result.memory, **result.calibration,
-        "wall_s": wall, "outputs_s": wall - t_slam,
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, **files,
-    }
-    if truth is not None:
-        from .eval.consistency import ground_truth_report
+    with contextlib.closing(result.grids):  # the run's own spill folder goes at the end
         try:
-            report["ground_truth"] = ground_truth_report(result, truth)
-        except ValueError as e:
-            raise HslamError(f"{ground_truth}: {e}") from None
-    if rel is not None:
-        report["relations"] = _accuracy(result, rel)
-    try:
-        write_report(out, report)
-    except OSError as e:
-        raise HslamError(_write_failed(out, e)) from None
-    if every:
-        shutil.rmtree(out / CHECKPOINT_DIR, ignore_errors=True)
+            write_run_info(out, info)
+            files = write_all(out, result, cfg, truth=truth)
+        except OSError as e:  # a full disk, a folder made read-only meanwhile: one line, and .incomplete stays
+            raise HslamError(_write_failed(out, e)) from None
+        wall = time.perf_counter() - t0
+        report = {
+            "log": str(log), "format": reader.format, "loops_enabled": loops, "resumed": resume,
+            **result.counts, **result.timings, **result.memory, **result.calibration,
+            "wall_s": wall, "outputs_s": wall - t_slam,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, **files,
+        }
+        if truth is not None:
+            from .eval.consistency import ground_truth_report
+            try:
+                report["ground_truth"] = ground_truth_report(result, truth)
+            except ValueError as e:
+                raise HslamError(f"{ground_truth}: {e}") from None
+        if rel is not None:
+            report["relations"] = _accuracy(result, rel)
+        try:
+            write_report(out, report)
+        except OSError as e:
+            raise HslamError(_write_failed(out, e)) from None
+    if every:  # hslam's files only: a user's file in checkpoint/ stays, and the folder with it
+        with contextlib.suppress(OSError):
+            remove_checkpoint(out / CHECKPOINT_DIR)
     return report
 
 

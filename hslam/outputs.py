@@ -76,7 +76,7 @@ def check_output_dir(out: Path, overwrite: bool = False, keep=()) -> None:
 
 def clear_outputs(out: Path, keep=()) -> list[str]:
     """Remove an earlier run's outputs from ``out`` (the files of ``OUTPUT_FILES``,
-    ``submaps/*.npz``, an interrupted run's ``checkpoint/`` and temporary files of
+    ``submaps/*.npz``, the files an interrupted run wrote into ``checkpoint/``, temporary files of
     interrupted atomic writes); other files stay, as do the paths in ``keep``.
     Returns the names removed."""
     out = Path(out)
@@ -104,8 +104,14 @@ def clear_outputs(out: Path, keep=()) -> list[str]:
             rm(path)
         if not any(submaps.iterdir()):
             submaps.rmdir()
-    if (out / CHECKPOINT_DIR / "job.json").is_file():
-        rm(out / CHECKPOINT_DIR)
+    if (out / CHECKPOINT_DIR / "job.json").is_file():  # an interrupted run's: its files, not a user's
+        from .checkpoint import written_files
+
+        for path in written_files(out / CHECKPOINT_DIR):
+            rm(path)
+        for d in (out / CHECKPOINT_DIR / "submaps", out / CHECKPOINT_DIR):
+            if d.is_dir() and not any(d.iterdir()):
+                d.rmdir()
     return removed
 
 

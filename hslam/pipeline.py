@@ -165,8 +165,10 @@ class Pipeline:
         local = LocalSLAM(cfg.local, cfg.submaps, cfg.grid, cfg.matcher, cfg.preprocess, odometry, cfg.dynamic,
                           loop_cloud_path=cfg.loops.cloud_path if self.loops_enabled else 0.0)
         ekf = SubmapEKF(origin_sigma=(cfg.loops.origin_sigma,) * 3)
-        spill = (self.checkpoint_dir / "submaps") if self.checkpoint_every else cfg.store.spill_dir
-        store = SubmapStore(cfg.grid, cfg.store.budget_mb, spill)
+        if self.checkpoint_every:
+            store = SubmapStore(cfg.grid, cfg.store.budget_mb, directory=self.checkpoint_dir / "submaps")
+        else:
+            store = SubmapStore(cfg.grid, cfg.store.budget_mb, spill_dir=cfg.store.spill_dir)
         closer = LoopCloser(cfg.loops, cfg.matcher, cfg.preprocess, store) if self.loops_enabled else None
         return _State(local, ekf, store, closer)
 

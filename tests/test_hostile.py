@@ -520,3 +520,176 @@ def test_config_fifo_device_and_oversized_files_are_refused(tmp_path, log):
             options.read_yaml(big)
     finally:
         options.MAX_YAML_BYTES = old
+
+
+# -- item 1: checkpoints are data only -----------------------------------------------------------
+
+class _Stop(BaseException):
+    pass
+
+
+def _checkpointed(sim_log, out: Path, monkeypatch, at: int = 25, every: int = 10) -> Path:
+    """``hslam run --checkpoint-every 10`` into ``out``, stopped ``at`` scans in as by a kill."""
+    from hslam import job
+    from hslam.pipeline import Pipeline
+
+    real = Pipeline._step
+
+    def step(state, scan):
+        if state.store.persistent and len(state.stamps) == at:
+            raise _Stop
+        real(state, scan)
+
+    import dataclasses
+
+    cfg = job.Config()
+    cfg = dataclasses.replace(cfg, submaps=dataclasses.replace(cfg.submaps, max_path=0.5))  # a few finished ones
+    with monkeypatch.context() as m:
+        m.setattr(Pipeline, "_step", staticmethod(step))
+        with pytest.raises(_Stop):
+            job.run_job(sim_log, cfg, out, checkpoint_every=every)
+    assert (out / "checkpoint" / "state.json").is_file() and (out / "checkpoint" / "submaps" / "00000.npz").is_file()
+    return out / "checkpoint"
+
+
+def _evil(marker: Path):
+    class Evil:
+        def __reduce__(self):
+            return os.system, (f"touch {marker}",)
+    return Evil()
+
+
+def test_planted_checkpoints_execute_nothing(sim_log, tmp_path, monkeypatch):
+    """A pickle under the old name, a pickle under the npz's name, an npz holding an object array:
+    each is one error naming the file, and the payload (it would create a file) never runs."""
+    import json
+    import pickle
+    import shutil
+
+    import numpy as np
+
+    ckpt = _checkpointed(sim_log, tmp_path / "good", monkeypatch)
+    head = json.loads((ckpt / "state.json").read_text())
+    npz = ckpt / head["arrays"]
+    marker = tmp_path / "pwned"
+
+    def planted(name: str) -> Path:
+        out = tmp_path / name
+        shutil.copytree(tmp_path / "good", out)
+        return out
+
+    old = planted("old")
+    (old / "checkpoint" / "state.json").unlink()
+    (old / "checkpoint" / "state.pkl").write_bytes(pickle.dumps({"version": 1, "state": _evil(marker)}))
+    one_error(*hslam("run", "--resume", old, "--quiet", timeout=60), "state.pkl", "older hslam",
+              "rerun without --resume")
+
+    renamed = planted("renamed")
+    (renamed / "checkpoint" / npz.name).write_bytes(pickle.dumps(_evil(marker)))
+    one_error(*hslam("run", "--resume", renamed, "--quiet", timeout=60), npz.name, "pickled data", "refused unread")
+
+    objects = planted("objects")
+    with np.load(npz) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["ekf.P"] = np.array([_evil(marker)], dtype=object)
+    with open(objects / "checkpoint" / npz.name, "wb") as f:
+        np.savez(f, **arrays)
+    one_error(*hslam("run", "--resume", objects, "--quiet", timeout=60), npz.name, "pickled data")
+    assert not marker.exists(), "a planted checkpoint ran code"
+    for out in (old, renamed, objects):
+        assert not (out / "trajectory.tum").exists()
+
+
+def test_malformed_checkpoints_are_one_error_naming_file_and_key(sim_log, tmp_path, monkeypatch):
+    import json
+    import shutil
+
+    import numpy as np
+
+    ckpt = _checkpointed(sim_log, tmp_path / "good", monkeypatch)
+    text = (ckpt / "state.json").read_text()
+    head = json.loads(text)
+    npz = ckpt / head["arrays"]
+    with np.load(npz) as z:
+        arrays = {k: z[k] for k in z.files}
+
+    def case(name: str, state_json: str | None = None, **changed) -> Path:
+        out = tmp_path / name
+        shutil.copytree(tmp_path / "good", out)
+        if state_json is not None:
+            (out / "checkpoint" / "state.json").write_text(state_json)
+        if changed:
+            with open(out / "checkpoint" / npz.name, "wb") as f:
+                np.savez(f, **{**arrays, **changed})
+        return out
+
+    truncated = case("truncated")
+    (truncated / "checkpoint" / npz.name).write_bytes(npz.read_bytes()[: npz.stat().st_size // 2])
+    cases = [
+        (truncated, (npz.name, "unreadable checkpoint arrays")),
+        (case("json", state_json=text[: len(text) // 2]), ("state.json", "unreadable checkpoint")),
+        (case("version", state_json=text.replace('"version": 2', '"version": 7')), ("format version 7",)),
+        (case("foreign", state_json='{"format": "x"}'), ("state.json", "not an hslam checkpoint")),
+        (case("escape", state_json=text.replace(npz.name, "../../etc/passwd")), ("'arrays' does not name",)),
+        (case("nan", **{"ekf.P": np.full_like(arrays["ekf.P"], np.nan)}), ("ekf.P", "NaN")),
+        (case("shape", **{"local.pose": np.zeros(4)}), ("local.pose", "shape (4,), expected (3)")),
+        (case("dtype", **{"stamps": arrays["stamps"].astype(np.float32)}), ("stamps", "dtype float32")),
+        (case("index", **{"ids": arrays["ids"] + 1000}), ("ids", "submap index")),
+        (case("missing", state_json=text.replace('"slam_s"', '"slam_z"')), ("slam_s", "missing")),
+    ]
+    for out, needles in cases:
+        one_error(*hslam("run", "--resume", out, "--quiet", timeout=60), *needles)
+        assert not (out / "trajectory.tum").exists(), out
+    gone = case("gone")
+    (gone / "checkpoint" / "submaps" / "00000.npz").unlink()
+    one_error(*hslam("run", "--resume", gone, "--quiet", timeout=60), "submap 0 is not in")
+    damaged = case("damaged")
+    (damaged / "checkpoint" / "submaps" / "00000.npz").write_bytes(b"PK\x03\x04garbage")
+    # read again when a loop candidate or the outputs need it (the mosaic always does)
+    one_error(*hslam("run", "--resume", damaged, "--quiet", timeout=120), "00000.npz", "unreadable submap")
+    rc, err = hslam("run", "--resume", tmp_path / "good", "--quiet", timeout=120)
+    assert rc == 0 and "Traceback" not in err, err
+    assert not (tmp_path / "good" / "checkpoint").exists()
+
+
+# -- item 6: only what hslam wrote is removed; spill folders are per run --------------------------
+
+def test_checkpoint_folder_keeps_a_users_file(sim_log, tmp_path, monkeypatch):
+    out = tmp_path / "o"
+    (out / "checkpoint").mkdir(parents=True)
+    (out / "checkpoint" / "notes.txt").write_text("mine")
+    rc, err = hslam("run", sim_log, "-o", out, "--overwrite", "--checkpoint-every", "10", "--quiet", timeout=120)
+    assert rc == 0, err
+    assert [p.name for p in (out / "checkpoint").iterdir()] == ["notes.txt"]
+    # an interrupted run's checkpoint beside a user's file: --overwrite removes the run's files only
+    out2 = tmp_path / "o2"
+    ckpt = _checkpointed(sim_log, out2, monkeypatch)
+    (ckpt / "notes.txt").write_text("mine")
+    (ckpt / "submaps" / "keep.npz").write_text("mine too")
+    rc, err = hslam("run", sim_log, "-o", out2, "--overwrite", "--quiet", timeout=120)
+    assert rc == 0, err
+    assert sorted(str(p.relative_to(ckpt)) for p in ckpt.rglob("*")) == ["notes.txt", "submaps", "submaps/keep.npz"]
+
+
+def test_shared_spill_dir_is_per_run_and_cleaned(sim_log, tmp_path):
+    spill = tmp_path / "spill"
+    (tmp_path / "c.yaml").write_text(f"store: {{budget_mb: 0.0, spill_dir: {spill}}}\nsubmaps: {{max_path: 0.5}}\n")
+    (tmp_path / "alone.yaml").write_text("store: {budget_mb: 0.0}\nsubmaps: {max_path: 0.5}\n")
+    procs = [subprocess.Popen([sys.executable, "-m", "hslam", "run", str(sim_log), "-c", str(tmp_path / "c.yaml"),
+                               "-o", str(tmp_path / name), "--quiet"], stderr=subprocess.PIPE, text=True)
+             for name in ("a", "b")]
+    for p in procs:
+        assert p.wait(timeout=180) == 0, p.stderr.read()
+    rc, err = hslam("run", sim_log, "-c", tmp_path / "alone.yaml", "-o", tmp_path / "alone", "--quiet", timeout=120)
+    assert rc == 0, err
+    for name in ("a", "b"):
+        assert (tmp_path / name / "trajectory.tum").read_bytes() == (tmp_path / "alone" / "trajectory.tum").read_bytes()
+        assert (tmp_path / name / "map.pgm").read_bytes() == (tmp_path / "alone" / "map.pgm").read_bytes()
+        assert json_report(tmp_path / name)["submaps_spilled"] > 0
+    assert list(spill.iterdir()) == [], "a run left its spill folder behind"
+
+
+def json_report(out: Path) -> dict:
+    import json
+
+    return json.loads((out / "report.json").read_text())

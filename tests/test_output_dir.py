@@ -96,8 +96,14 @@ def test_clear_outputs_removes_only_hslam_files(tmp_path):
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "map.png").write_text("mine")
     removed = clear_outputs(tmp_path, keep=[tmp_path / "config.yaml"])  # an input that sits there
-    assert "checkpoint" in removed and "submaps/0000.npz" in removed
+    assert "checkpoint/job.json" in removed and "submaps/0000.npz" in removed
     assert sorted(p.name for p in tmp_path.iterdir()) == ["config.yaml", "data", "run.py"]
+    (tmp_path / "checkpoint").mkdir()  # an interrupted run's checkpoint beside a user's file: only the run's go
+    for name in ("job.json", "state.json", "state-0000040.npz", ".state.json.ab12.tmp", "notes.txt"):
+        (tmp_path / "checkpoint" / name).write_text("x")
+    assert sorted(clear_outputs(tmp_path, keep=[tmp_path / "config.yaml"])) == ["checkpoint/.state.json.ab12.tmp", "checkpoint/job.json",
+                                               "checkpoint/state-0000040.npz", "checkpoint/state.json"]
+    assert [p.name for p in (tmp_path / "checkpoint").iterdir()] == ["notes.txt"]
     assert (tmp_path / "data" / "map.png").read_text() == "mine"
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import os
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -105,11 +106,20 @@ class SubmapMeta:
 class SubmapStore:
     """A sequence of finished submap grids (index = submap number) within a memory budget."""
 
-    def __init__(self, grid_cfg: GridConfig, budget_mb: float = 512.0, directory: str | Path | None = None):
+    def __init__(self, grid_cfg: GridConfig, budget_mb: float = 512.0, directory: str | Path | None = None,
+                 spill_dir: str | Path | None = None):
+        """``directory``: persistent (a checkpoint's), every submap written there once; else the
+        spilled submaps go to a folder of this store's own, ``hslam-<pid>-<random>`` in ``spill_dir``
+        (default: the system's temporary folder), removed by :meth:`close` (or when the store goes):
+        two runs sharing a ``spill_dir`` never see each other's files."""
         self.grid_cfg = grid_cfg
         self.budget = int(budget_mb * 2**20)
         self.persistent = directory is not None
-        self._tmp = None if self.persistent else tempfile.TemporaryDirectory(prefix="hslam-submaps-")
+        self._tmp = None
+        if not self.persistent:
+            if spill_dir is not None:
+                Path(spill_dir).mkdir(parents=True, exist_ok=True)
+            self._tmp = tempfile.TemporaryDirectory(prefix=f"hslam-{os.getpid()}-", dir=spill_dir)
         self.directory = Path(directory if self.persistent else self._tmp.name)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.meta: list[SubmapMeta] = []
@@ -118,6 +128,13 @@ class SubmapStore:
         self._on_disk: set[int] = set()
         self.spills = 0
         self.loads = 0
+
+    def close(self) -> None:
+        """Remove the spill folder of a non-persistent store (its submaps in memory stay readable)."""
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._on_disk.clear()
+            self._tmp = None
 
     @property
     def index_nbytes(self) -> int:
@@ -247,4 +264,5 @@ class SubmapStore:
 @dataclass(frozen=True)
 class StoreConfig:
     budget_mb: float = opt(512.0, "finished submaps kept in memory up to this size (MB); the rest are spilled to disk")
-    spill_dir: str | None = opt(None, "where spilled submaps go; null = a temporary folder (the checkpoint folder when checkpointing)")
+    spill_dir: str | None = opt(None, "where spilled submaps go, in a folder of each run's own removed at its end; null = "
+                                      "the system's temporary folder (the checkpoint folder when checkpointing)")
