@@ -24,7 +24,7 @@ from .mapping.store import StoreConfig
 from .mapping.submaps import SubmapConfig
 from .matching.search import MatcherConfig
 from .odometry import OdometryConfig
-from .options import from_dict, opt, read_yaml, to_dict
+from .options import from_dict, opt, read_yaml, short, to_dict
 from .preprocess import PreprocessConfig
 
 
@@ -51,6 +51,89 @@ class Config:
     loops: LoopConfig = opt(LoopConfig(), "loop detection and the global EKF")
     store: StoreConfig = opt(StoreConfig(), "finished submaps: memory budget and spilling")
     output: OutputConfig = opt(OutputConfig(), "what hslam run writes")
+
+    def validate(self) -> None:
+        check_bounds(self)
+        check_memory(self)
+
+
+# Bounds of the sections whose classes take them as given (local, loops, odometry, store, output):
+# key -> (low, high, low included, high included); ``BIG`` bounds what no robot needs, so a huge value
+# is an error here instead of an overflow or an allocation later.
+BIG = 1e9
+_POS, _NONNEG, _UNIT, _INT1 = (0, BIG, False, True), (0, BIG, True, True), (0, 1, True, True), (1, BIG, True, True)
+_DEG = (0, 180, True, True)
+BOUNDS: dict[str, tuple] = {
+    "local.window_sigmas": _POS, "local.min_window_xy": _NONNEG, "local.max_window_xy": (0, 50, False, True),
+    "local.min_window_deg": _DEG, "local.max_window_deg": (0, 180, False, True), "local.match_range": _POS,
+    "local.refresh_distance": _NONNEG, "local.refresh_angle_deg": _NONNEG, "local.min_points": _INT1,
+    "local.min_score": _UNIT, "local.skip_first_scans": _NONNEG, "local.still_trans": _NONNEG,
+    "local.still_rot_deg": _DEG,
+    "loops.every_path": _NONNEG, "loops.every_angle_deg": _NONNEG, "loops.min_submap_gap": _INT1,
+    "loops.cloud_path": _POS, "loops.max_candidates": _INT1, "loops.min_overlap": _UNIT, "loops.reach": _NONNEG,
+    "loops.window_sigmas": _POS, "loops.min_window_xy": _POS, "loops.min_window_deg": (0, 180, False, True),
+    "loops.confirm_xy": _NONNEG, "loops.confirm_deg": _NONNEG, "loops.confirm_within": _NONNEG,
+    "loops.min_score": _UNIT, "loops.min_saliency": _UNIT, "loops.gate_probability": (0, 1, False, False),
+    "loops.sigma_xy": _POS, "loops.sigma_deg": _POS, "loops.drift_weight": _NONNEG,
+    "loops.pair_cooldown_path": _NONNEG, "loops.origin_sigma": _POS, "loops.angular_step_deg": (1e-3, 90, True, True),
+    "loops.cloud_subsample": _NONNEG, "loops.max_cached": _INT1,
+    "odometry.trans_noise_per_m": _NONNEG, "odometry.rot_noise_per_rad": _NONNEG, "odometry.rot_noise_per_m": _NONNEG,
+    "odometry.min_trans_sigma": _POS, "odometry.min_rot_sigma_deg": _POS, "odometry.calibration_s": _POS,
+    "odometry.max_time_offset": _NONNEG, "odometry.kiss_voxel_size": _POS, "odometry.kiss_max_range": _POS,
+    "preprocess.free_cap": (0, 1000, False, True),  # a beam traced this far, cell by cell
+    # the matcher's search volume and numerics: windows a robot can move in one scan, sigmas above a micrometre
+    "matcher.linear_window": (0, 50, False, True), "matcher.angular_window_deg": _DEG,
+    "matcher.angular_step_deg": (0, 90, True, True),  # and 0 or >= 1e-3 (below) "matcher.min_angular_step_deg": (1e-3, 90, True, True),
+    "matcher.smoothing_sigma": (1e-6, 100, True, True), "matcher.prior_sigma_xy": (1e-6, BIG, True, True),
+    "matcher.prior_sigma_theta_deg": (1e-6, BIG, True, True), "matcher.temperature": (1e-6, BIG, True, True),
+    "matcher.covariance_floor": (1e-6, BIG, True, True), "matcher.refine_levels": (0, 30, True, True),
+    "matcher.saliency_distance": _POS, "matcher.saliency_angle_deg": (0, 180, False, True),
+    "matcher.saliency_margin": (0, 1, False, True), "matcher.min_score": _UNIT,
+    "store.budget_mb": _NONNEG, "output.mosaic_resolution": (1e-6, BIG, True, True),
+    "grid.resolution": (1e-6, BIG, True, True), "grid.grow_chunk": _POS, "submaps.width": _POS, "submaps.height": _POS,
+    "submaps.margin": _NONNEG, "submaps.max_distance": _POS, "submaps.max_scans": _INT1, "submaps.max_path": _NONNEG,
+    "submaps.seed_path": _NONNEG, "submaps.drift_trans_per_sqrt_m": _NONNEG, "submaps.drift_rot_deg_per_sqrt_m": _NONNEG,
+    "submaps.drift_rot_deg_per_rad": _NONNEG, "submaps.drift_floor": _POS,
+}
+
+
+def _interval(low, high, low_in, high_in) -> str:
+    return f"{'[' if low_in else '('}{low:g}, {high:g}{']' if high_in else ')'}"
+
+
+def check_bounds(cfg: "Config") -> None:
+    """``ConfigError`` naming the first key of :data:`BOUNDS` outside its interval, and its value."""
+    for key, (low, high, low_in, high_in) in BOUNDS.items():
+        section, name = key.split(".")
+        value = getattr(getattr(cfg, section), name)
+        if value is None:
+            continue
+        inside = (low <= value if low_in else low < value) and (value <= high if high_in else value < high)
+        if not inside:
+            raise ConfigError(f"{key} must be in {_interval(low, high, low_in, high_in)}, got {short(value)}")
+    for sec, lo, hi in (("local", "min_window_xy", "max_window_xy"), ("local", "min_window_deg", "max_window_deg")):
+        a, b = getattr(getattr(cfg, sec), lo), getattr(getattr(cfg, sec), hi)
+        if a > b:
+            raise ConfigError(f"{sec}.{lo} {a:g} is larger than {sec}.{hi} {b:g}")
+    if 0 < cfg.matcher.angular_step_deg < 1e-3:
+        raise ConfigError(f"matcher.angular_step_deg must be 0 (automatic) or at least 0.001, "
+                          f"got {short(cfg.matcher.angular_step_deg)}")
+    if cfg.store.spill_dir is not None and not cfg.store.spill_dir.strip():
+        raise ConfigError("store.spill_dir must name a folder or be null, got an empty string")
+
+
+def check_memory(cfg: "Config") -> None:
+    """Refuse, before any work, a submap grid (or the smallest mosaic, one submap's extent) that needs
+    more memory than the machine has."""
+    from .mapping.grid import BYTES_PER_CELL, check_grid_memory
+
+    sub, per_cell = cfg.submaps, BYTES_PER_CELL + (4 if cfg.dynamic.enabled else 0)
+    check_grid_memory(sub.width, sub.height, cfg.grid.resolution, "submaps.width x height at grid.resolution",
+                      "raise grid.resolution or shrink submaps.width and submaps.height", per_cell)
+    if cfg.output.mosaic_resolution is not None:
+        check_grid_memory(sub.width, sub.height, cfg.output.mosaic_resolution,
+                          "output.mosaic_resolution (a mosaic covers one submap at least)",
+                          "raise output.mosaic_resolution", per_cell)
 
 
 def load_config(path: str | Path | None = None) -> Config:

@@ -693,3 +693,94 @@ def json_report(out: Path) -> dict:
     import json
 
     return json.loads((out / "report.json").read_text())
+
+
+# -- item 4: every key of every section, hostile values: a clear error or a run that works ---------
+
+@pytest.fixture(scope="module")
+def tiny_log(tmp_path_factory) -> Path:
+    from hslam.cli import main
+
+    d = tmp_path_factory.mktemp("tiny")
+    assert main(["sim", "office", "-o", str(d), "--seed", "1", "--scans", "12", "--format", "carmen",
+                 "--no-progress"]) == 0
+    return d / "log.clf.gz"
+
+
+HOSTILE = [float("nan"), float("inf"), float("-inf"), -1, -1e-3, 0, 0.0, 1e-300, 1e308, 10**30, -10**30,
+           True, False, None, "", "x", [], [1.0, 2.0], {"a": 1}]
+
+
+def test_every_key_of_every_section_with_a_run(tiny_log, tmp_path):
+    """Draws (NaN, infinities, negatives, zero, tiny, huge, strings, lists, bools, null) for every key of
+    every section: the config is refused with one line naming the key, or it loads and a 12-scan run
+    and its outputs (the figures for output.* keys) complete without any exception."""
+    import dataclasses
+    import itertools
+
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from hslam.config import Config
+    from hslam.io import open_log
+    from hslam.options import from_dict
+    from hslam.outputs import write_all
+    from hslam.pipeline import Pipeline
+
+    counter = itertools.count()
+    values = st.one_of(st.sampled_from(HOSTILE), st.floats(-1e6, 1e6), st.integers(-100, 10**6))
+
+    @settings(max_examples=400, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+    @given(key=st.sampled_from(_keys()), value=values)
+    def check(key, value):
+        section, name = key.rsplit(".", 1)
+        try:
+            cfg = from_dict(Config, _nested(key, value))
+        except ConfigError as e:
+            msg = str(e)
+            assert "\n" not in msg and len(msg) < 400, msg
+            assert key in msg or (section in msg and name in msg), (key, value, msg)
+            return
+        if not key.startswith("output."):
+            cfg = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, figures=False))
+        if cfg.odometry.source == "kiss_icp":
+            return  # a separate optional dependency, run by its own tests
+        out = tmp_path / str(next(counter))
+        try:
+            result = Pipeline(cfg).run(open_log(tiny_log, cfg.reader))
+            write_all(out, result, cfg)
+        except HslamError as e:  # a config the log cannot satisfy: still one line that names the key
+            assert key in str(e) or name in str(e), (key, value, str(e))
+        else:
+            assert (out / "trajectory.tum").is_file()
+
+    check()
+
+
+def test_section_values_through_the_cli(tmp_path, log):
+    for name, text, needles in (
+            ("range.yaml", "local: {match_range: -1}\n", ("local.match_range", "(0, 1e+09]", "-1")),
+            ("score.yaml", "loops: {min_score: 1.5}\n", ("loops.min_score", "[0, 1]", "1.5")),
+            ("mosaic.yaml", "output: {mosaic_resolution: -0.1}\n", ("output.mosaic_resolution", "-0.1")),
+            ("window.yaml", "local: {min_window_deg: 20, max_window_deg: 10}\n", ("local.min_window_deg",)),
+            ("spill.yaml", "store: {spill_dir: ''}\n", ("store.spill_dir",))):
+        (tmp_path / name).write_text(text)
+        one_error(*hslam("run", log, "-c", tmp_path / name, "-o", tmp_path / "o", "--quiet", timeout=30),
+                  name, *needles)
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_grid_larger_than_the_machine_is_refused_before_allocating(tmp_path, log):
+    """The estimate comes first: no 58 TiB allocation (and no MemoryError) is ever tried."""
+    big = tmp_path / "big.yaml"
+    big.write_text("grid: {resolution: 1.0e-5}\nsubmaps: {width: 2000, height: 2000, margin: 100}\n")
+    line = one_error(*hslam("run", log, "-c", big, "-o", tmp_path / "o", "--quiet", timeout=30), "big.yaml",
+                     "a 2000 x 2000 m grid at 1e-05 m needs", "PiB", "this machine has")
+    assert "grid.resolution" in line
+    one_error(*hslam("map", log, "-o", tmp_path / "m", "--resolution", "0.00001", timeout=30),
+              "--resolution 1e-05", "a 20 x 20 m grid at 1e-05 m needs 29.1 TiB")
+    assert not (tmp_path / "o").exists() and not (tmp_path / "m").exists()
+    mosaic = tmp_path / "mosaic.yaml"
+    mosaic.write_text("output: {mosaic_resolution: 1.0e-5}\n")
+    one_error(*hslam("run", log, "-c", mosaic, "-o", tmp_path / "o", "--quiet", timeout=30),
+              "output.mosaic_resolution", "needs")

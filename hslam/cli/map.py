@@ -27,8 +27,8 @@ def run(args: argparse.Namespace) -> int:
 
     from ..io import ReaderConfig, open_log
     from ..io.mapfile import write_map_server
-    from ..mapping.grid import GridConfig
-    from ..mapping.known_poses import build_map
+    from ..mapping.grid import GridConfig, check_grid_memory
+    from ..mapping.known_poses import INITIAL_SIZE_M, build_map
     from ..mapping.render import render_png
     from ..options import from_dict
     from ..outputs import check_output_dir
@@ -36,6 +36,9 @@ def run(args: argparse.Namespace) -> int:
     from .progress import LogProgress, wanted
 
     grid_cfg = from_dict(GridConfig, {} if args.resolution is None else {"resolution": args.resolution}, "grid")
+    # the first grid around the first pose, before the log is even opened
+    check_grid_memory(INITIAL_SIZE_M, INITIAL_SIZE_M, grid_cfg.resolution, f"--resolution {grid_cfg.resolution:g}",
+                      "raise --resolution")
     prep_cfg = from_dict(PreprocessConfig, {} if args.free_cap is None else {"free_cap": args.free_cap}, "preprocess")
     out = Path(args.output)
     check_output_dir(out, args.overwrite, keep=[args.log])

@@ -26,6 +26,40 @@ from ..errors import ConfigError
 from ..options import opt
 
 
+BYTES_PER_CELL = 8  # float32 log-odds + int32 last scan (a moving-object layer adds 4)
+
+
+def machine_memory() -> int:
+    """Physical memory of this machine (bytes)."""
+    import os
+
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 1 << 60  # unknown: no refusal
+
+
+def human_bytes(n: float) -> str:
+    if not math.isfinite(n):
+        return "more bytes than a float holds"
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"):
+        if n < 1024 or unit == "EiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
+        n /= 1024
+    return ""
+
+
+def check_grid_memory(width: float, height: float, resolution: float, what: str, hint: str,
+                      bytes_per_cell: int = BYTES_PER_CELL) -> None:
+    """Refuse, before allocating, a ``width`` x ``height`` m grid at ``resolution`` that needs more
+    memory than the machine has: ``ConfigError`` with the number (``what`` names the grid)."""
+    need, have = math.ceil(width / resolution) * math.ceil(height / resolution) * bytes_per_cell \
+        if width / resolution < 1e15 and height / resolution < 1e15 else math.inf, machine_memory()
+    if need > have:
+        raise ConfigError(f"{what}: a {width:g} x {height:g} m grid at {resolution:g} m needs {human_bytes(need)}; "
+                          f"this machine has {human_bytes(have)} ({hint})")
+
+
 def logodds(p):
     """``log(p / (1 - p))``."""
     return np.log(p / (1.0 - p))
@@ -84,6 +118,8 @@ class OccupancyGrid:
         ny, nx = (int(shape[0]), int(shape[1]))
         if ny <= 0 or nx <= 0:
             raise ValueError(f"grid shape must be positive, got {shape}")
+        check_grid_memory(nx * self.resolution, ny * self.resolution, self.resolution, "grid",
+                          "raise grid.resolution")
         self.logodds = np.full((ny, nx), cfg.l0, dtype=np.float32)
         self.last_scan = np.zeros((ny, nx), dtype=np.int32)
         self.moving: np.ndarray | None = None  # moving-object evidence (hslam.mapping.dynamic), when kept
@@ -147,6 +183,8 @@ class OccupancyGrid:
         if not any(pad):
             return False
         pad = [p + chunk if p else 0 for p in pad]
+        check_grid_memory((nx + pad[2] + pad[3]) * self.resolution, (ny + pad[0] + pad[1]) * self.resolution,
+                          self.resolution, "grid", "raise grid.resolution (hslam map --resolution)")
         widths = ((pad[0], pad[1]), (pad[2], pad[3]))
         self.logodds = np.pad(self.logodds, widths, constant_values=np.float32(self.cfg.l0))
         self.last_scan = np.pad(self.last_scan, widths, constant_values=0)

@@ -46,7 +46,7 @@ class SubmapConfig:
             raise ConfigError("submaps.width and submaps.height must be positive")
         if self.policy == "boundary" and 2 * self.margin >= min(self.width, self.height):
             raise ConfigError(f"submaps.margin {self.margin} leaves no room inside a "
-                              f"{self.width} x {self.height} m submap")
+                              f"{self.width} x {self.height} m submap (submaps.width x submaps.height)")
         if not (self.seed_path >= 0 and self.max_scans >= 1 and self.max_distance > 0):
             raise ConfigError("submaps.seed_path >= 0, max_scans >= 1, max_distance > 0 required")
 
