@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import resource
 import time
 from pathlib import Path
 
 from .checkpoint import remove as remove_checkpoint
 from .config import Config
-from .io.atomic import INCOMPLETE_NAME, LOCK_NAME, FolderLock, atomic_write_text, check_unlocked
+from .io.atomic import INCOMPLETE_NAME, atomic_write_text, check_unlocked, held_output
 from .options import from_dict, to_dict
 from .errors import HslamError
 from .io import open_log
@@ -122,44 +121,19 @@ def resume_job(out: Path, progress=None, command: list[str] | None = None) -> di
 
 
 def _run(job: dict, cfg: Config, out: Path, progress, resume: bool) -> dict:
-    """Run ``job`` into ``out`` holding ``out/.lock`` (a second run into ``out`` is refused) with
-    ``out/.incomplete`` present until the very end: outputs next to it are partial. A run that
-    fails before writing anything (a bad log or reference) leaves ``out`` as it found it."""
-    out = Path(out)
-    created = not out.exists()
-    marker = out / INCOMPLETE_NAME
-    had_marker = marker.exists()
-    with FolderLock(out):  # creates out: a folder that cannot be written fails here, before any work
-        try:
-            atomic_write_text(marker, f"hslam run in progress (pid {os.getpid()}, started "
-                                      f"{time.strftime('%Y-%m-%d %H:%M:%S')}): the outputs in this folder are "
-                                      "incomplete while this file exists\n")
-        except OSError as e:
-            raise HslamError(f"-o {out}: cannot write there ({e.strerror or e})") from None
-        state = {"writing": False}
-        try:
-            report = _work(job, cfg, out, progress, resume, state)
-        except BaseException:
-            if not state["writing"] and not had_marker:  # nothing written: leave no trace
-                with contextlib.suppress(OSError):
-                    marker.unlink()
-                    if created:
-                        (out / LOCK_NAME).unlink(missing_ok=True)
-                        out.rmdir()
-            raise
-        try:
-            marker.unlink()  # the very last step: from now on the folder is complete
-        except OSError as e:
-            raise HslamError(f"-o {out}: cannot remove {marker} ({e.strerror or e}); the run finished") from None
-    return report
+    """Run ``job`` into ``out`` holding it (:func:`hslam.io.atomic.held_output`: a second run into
+    ``out`` is refused, ``out/.incomplete`` marks partial outputs). A run that fails before writing
+    anything (a bad log or reference) leaves ``out`` as it found it."""
+    with held_output(out) as started:
+        return _work(job, cfg, Path(out), progress, resume, started)
 
 
-def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, state: dict) -> dict:
+def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) -> dict:
     log, loops, every = Path(job["log"]), job["loops"], job["checkpoint_every"]
     ground_truth, relations = job["ground_truth"], job["relations"]
     reader = open_log(log, cfg.reader)
     truth, rel = _read_references(ground_truth, relations)
-    state["writing"] = True
+    started()
     if not resume:
         if job.get("overwrite"):
             clear_outputs(out, keep=job.get("keep", ()))

@@ -16,7 +16,7 @@ import numpy as np
 
 from .config import Config, dump_config
 from .errors import HslamError
-from .io.atomic import atomic_open, atomic_write_text
+from .io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_open, atomic_write_text, held_here
 from .io.g2o import write_g2o
 from .io.mapfile import write_map_server
 from .io.trajectory import write_kitti, write_tum
@@ -65,6 +65,8 @@ def check_output_dir(out: Path, overwrite: bool = False, keep=()) -> None:
     if overwrite:
         return
     kept = {Path(p).resolve() for p in keep}
+    if held_here(out):  # held by this process (hslam demo around its run): its own lock and marker
+        kept |= {(out / LOCK_NAME).resolve(), (out / INCOMPLETE_NAME).resolve()}
     entries = sorted(p.name for p in out.iterdir() if p.resolve() not in kept)
     if entries:
         shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")

@@ -784,3 +784,38 @@ def test_a_grid_larger_than_the_machine_is_refused_before_allocating(tmp_path, l
     mosaic.write_text("output: {mosaic_resolution: 1.0e-5}\n")
     one_error(*hslam("run", log, "-c", mosaic, "-o", tmp_path / "o", "--quiet", timeout=30),
               "output.mosaic_resolution", "needs")
+
+
+def test_map_and_demo_hold_their_folder_as_run_does(tmp_path, monkeypatch, capsys):
+    from hslam import job
+    from hslam.cli import main
+    from hslam.io.atomic import FolderLock
+
+    posed = tmp_path / "posed.clf"
+    posed.write_text("".join(f"FLASER 3 1.0 1.0 1.0 {0.1 * i} 0 0 {0.1 * i} 0 0 {i}.0 h {i}.0\n" for i in range(5)))
+    for cmd in (["map", posed, "--poses", "odometry"], ["demo", "--scans", "2"]):
+        out = tmp_path / cmd[0]
+        with FolderLock(out):
+            one_error(*hslam(*cmd, "-o", out, timeout=60), str(out), "another hslam run is writing into this folder")
+        rc, err = hslam(*cmd, "-o", out, "--quiet" if cmd[0] == "demo" else "--overwrite", timeout=300)
+        assert rc == 0 and "Traceback" not in err, err
+        assert not (out / ".incomplete").exists() and not (out / ".lock").exists()
+    # a map whose write fails stays marked incomplete; a demo whose run fails too
+    import errno
+
+    from hslam.io import mapfile
+
+    def full(grid, out, *a, **k):
+        (Path(out) / "map.pgm").write_text("partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(mapfile, "write_map_server", full)
+    out = tmp_path / "map-full"
+    assert main(["map", str(posed), "--poses", "odometry", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and (out / ".incomplete").is_file() and not (out / ".lock").exists()
+    monkeypatch.setattr(job, "write_all", lambda out, *a, **k: (_ for _ in ()).throw(
+        OSError(errno.ENOSPC, "No space left on device")))
+    out = tmp_path / "demo-full"
+    assert main(["demo", "--scans", "2", "-o", str(out), "--quiet"]) == 2
+    assert (out / ".incomplete").is_file() and not (out / ".lock").exists()

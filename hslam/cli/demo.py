@@ -73,6 +73,7 @@ def main(args: argparse.Namespace) -> int:
 
     from ..config import Config
     from ..errors import ConfigError
+    from ..io.atomic import check_unlocked, held_output
     from ..eval.metrics import ate
     from ..job import run_job
     from ..outputs import check_output_dir
@@ -82,18 +83,21 @@ def main(args: argparse.Namespace) -> int:
     if args.scans < 2:
         raise ConfigError(f"--scans {args.scans}: must be at least 2")
     out = args.output
+    check_unlocked(out)
     check_output_dir(out, args.overwrite)
     cfg = Config()
     cfg = dataclasses.replace(cfg, dynamic=dataclasses.replace(cfg.dynamic, enabled=True))
     show = wanted(args.quiet, cfg.output.progress)
     t0 = time.perf_counter()
-    sim, paths, (wheel, truth), sim_s = _simulate(out / SIM_DIR, args.scans, args.seed, show)
-    print(f"simulated {SCENARIO} with {len(sim.objects)} moving people: {len(truth.stamps)} scans, seed {sim.seed}, "
-          f"{sim_s:.1f} s -> {out / SIM_DIR}")
-    log, gt_path = paths["carmen"], paths["truth"]
-    with LogProgress(log, cfg.reader, desc="slam", enabled=show) as bar:
-        report = run_job(log, cfg, out, ground_truth=gt_path, progress=bar.callback, overwrite=args.overwrite,
-                         keep=[out / SIM_DIR], command=args.command_line)
+    with held_output(out, "hslam demo") as started:  # the simulated log and the run: one lock, one marker
+        started()
+        sim, paths, (wheel, truth), sim_s = _simulate(out / SIM_DIR, args.scans, args.seed, show)
+        print(f"simulated {SCENARIO} with {len(sim.objects)} moving people: {len(truth.stamps)} scans, "
+              f"seed {sim.seed}, {sim_s:.1f} s -> {out / SIM_DIR}")
+        log, gt_path = paths["carmen"], paths["truth"]
+        with LogProgress(log, cfg.reader, desc="slam", enabled=show) as bar:
+            report = run_job(log, cfg, out, ground_truth=gt_path, progress=bar.callback, overwrite=args.overwrite,
+                             keep=[out / SIM_DIR], command=args.command_line)
     _print_table(report, out)
     g = report["ground_truth"]
     loops = g["loops"]

@@ -26,6 +26,8 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from ..io import ReaderConfig, open_log
+    from ..errors import HslamError
+    from ..io.atomic import INCOMPLETE_NAME, check_unlocked, held_output
     from ..io.mapfile import write_map_server
     from ..mapping.grid import GridConfig, check_grid_memory
     from ..mapping.known_poses import INITIAL_SIZE_M, build_map
@@ -41,16 +43,22 @@ def run(args: argparse.Namespace) -> int:
                       "raise --resolution")
     prep_cfg = from_dict(PreprocessConfig, {} if args.free_cap is None else {"free_cap": args.free_cap}, "preprocess")
     out = Path(args.output)
+    check_unlocked(out)
     check_output_dir(out, args.overwrite, keep=[args.log])
     reader_cfg = ReaderConfig(format=args.format)
-    reader = open_log(args.log, reader_cfg)
-    t0 = time.perf_counter()
-    with LogProgress(reader.path, reader_cfg, enabled=wanted(args.quiet)) as bar:
-        counted = _Counter(_posed(reader, args.poses), bar.callback)
-        grid = build_map(counted, grid_cfg, prep_cfg)
-    out.mkdir(parents=True, exist_ok=True)
-    write_map_server(grid, out)
-    render_png(grid, out / "map.png", scale_bar=True)
+    with held_output(out, "hslam map") as started:  # .lock throughout, .incomplete until the last file
+        reader = open_log(args.log, reader_cfg)
+        t0 = time.perf_counter()
+        with LogProgress(reader.path, reader_cfg, enabled=wanted(args.quiet)) as bar:
+            counted = _Counter(_posed(reader, args.poses), bar.callback)
+            grid = build_map(counted, grid_cfg, prep_cfg)
+        started()
+        try:
+            write_map_server(grid, out)
+            render_png(grid, out / "map.png", scale_bar=True)
+        except OSError as e:
+            raise HslamError(f"-o {out}: writing the map failed: {e.strerror or e}; the folder holds partial "
+                             f"outputs ({out / INCOMPLETE_NAME} marks them)") from None
     ny, nx = grid.shape
     print(f"map: {counted.n} scans -> {out}/map.{{pgm,yaml,png}}: {nx} x {ny} cells of {grid.resolution} m "
           f"({nx * grid.resolution:.1f} x {ny * grid.resolution:.1f} m, origin {grid.origin[0]:.2f} "

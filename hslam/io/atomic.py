@@ -144,12 +144,69 @@ class FolderLock:
         return False
 
 
+_HELD: set[Path] = set()  # output folders this process holds (held_output)
+
+
+def held_here(folder) -> bool:
+    """Whether this process holds ``folder`` (inside :func:`held_output`)."""
+    return Path(folder).resolve() in _HELD
+
+
+@contextlib.contextmanager
+def held_output(out, command: str = "hslam run"):
+    """Hold the output folder ``out`` for one command: ``out/.lock`` (:class:`FolderLock`) throughout and
+    ``out/.incomplete`` from the start until the block ends without an error, so partial outputs never
+    look complete. Yields ``started()``, to call once the first output is written: a block that fails
+    before it leaves ``out`` as it found it. Reentrant: a block inside another for the same folder
+    (``hslam demo`` -> ``run_job``) leaves both files to the outer one."""
+    import time
+
+    from ..errors import HslamError
+
+    out = Path(out)
+    key = out.resolve()
+    if key in _HELD:
+        yield lambda: None
+        return
+    created = not out.exists()
+    marker = out / INCOMPLETE_NAME
+    had_marker = marker.exists()
+    with FolderLock(out):  # creates out: a folder that cannot be written fails here, before any work
+        _HELD.add(key)
+        try:
+            try:
+                atomic_write_text(marker, f"{command} in progress (pid {os.getpid()}, started "
+                                          f"{time.strftime('%Y-%m-%d %H:%M:%S')}): the outputs in this folder are "
+                                          "incomplete while this file exists\n")
+            except OSError as e:
+                raise HslamError(f"-o {out}: cannot write there ({e.strerror or e})") from None
+            state = {"writing": False}
+            try:
+                yield lambda: state.update(writing=True)
+            except BaseException:
+                if not state["writing"] and not had_marker:  # nothing written: leave no trace
+                    with contextlib.suppress(OSError):
+                        marker.unlink()
+                        if created:
+                            (out / LOCK_NAME).unlink(missing_ok=True)
+                            out.rmdir()
+                raise
+            try:
+                marker.unlink()  # the very last step: from now on the folder is complete
+            except OSError as e:
+                raise HslamError(f"-o {out}: cannot remove {marker} ({e.strerror or e}); {command} finished") from None
+        finally:
+            _HELD.discard(key)
+
+
 def check_unlocked(folder, what: str = "-o") -> None:
     """``HslamError`` when another run holds ``FOLDER/.lock`` (for a clear error before other checks)."""
     import fcntl
 
     from ..errors import HslamError
 
+    if held_here(folder):
+        return  # this process holds it (hslam demo around its run)
     path = Path(folder) / LOCK_NAME
     try:
         fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
