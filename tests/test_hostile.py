@@ -7,6 +7,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -19,9 +20,18 @@ LOG_LINE = "FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 h 1.0\n"
 
 
 def hslam(*args, timeout: float = 60, cwd=None) -> tuple[int, str]:
-    """Run ``python -m hslam ARGS``; (exit status, stderr)."""
-    proc = subprocess.run([sys.executable, "-m", "hslam", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=cwd)
+    """Run ``python -m hslam ARGS``; (exit status, stderr). Without ``cwd`` it runs in an empty
+    folder with an empty ``TMPDIR``, and both must be empty afterwards: a failing command touches
+    nothing outside the paths it was given."""
+    if cwd is not None:
+        proc = subprocess.run([sys.executable, "-m", "hslam", *map(str, args)], capture_output=True, text=True,
+                              timeout=timeout, cwd=cwd)
+        return proc.returncode, proc.stderr
+    with tempfile.TemporaryDirectory() as box, tempfile.TemporaryDirectory() as tmp:
+        proc = subprocess.run([sys.executable, "-m", "hslam", *map(str, args)], capture_output=True, text=True,
+                              timeout=timeout, cwd=box, env={**os.environ, "TMPDIR": tmp})
+        left = sorted(os.listdir(box)) + sorted(os.listdir(tmp))
+        assert not left, f"hslam {' '.join(map(str, args))} left {left} behind in its working or temporary folder"
     return proc.returncode, proc.stderr
 
 
