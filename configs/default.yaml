@@ -58,7 +58,7 @@ local:  # local SLAM: search windows, match acceptance
   refresh_distance: 0.1  # rebuild the likelihood grid after the scans inserted since cover this path (m) ...
   refresh_angle_deg: 10.0  # ... or this much turning (deg)
   min_points: 20  # scans with fewer hit points are not matched (the prior is kept)
-  min_score: 0.15  # matches scoring below this are rejected and the prior kept
+  min_score: 0.05  # matches scoring below this are rejected and the prior kept (a low mean likelihood mostly means little overlap, e.g. sparse outdoor scans a metre apart: the motion prior keeps such a match near the odometry)
   velocity_candidate: auto  # also match around the last corrected motion (constant velocity) and keep the better score: on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); auto = the odometry source's own choice (always for kiss_icp: it loses track on 2D scans; never for wheel)
   skip_first_scans: 1  # scans inserted at the prior before matching starts in a new log
   still_trans: 0.002  # odometry steps shorter than this (m) and ...
@@ -123,7 +123,7 @@ loops:  # loop detection and the global EKF
   max_cached: 16  # branch-and-bound grids kept in memory (least recently used dropped)
 store:  # finished submaps: memory budget and spilling
   budget_mb: 512.0  # finished submaps kept in memory up to this size (MB); the rest are spilled to disk
-  spill_dir: null  # where spilled submaps go; null = a temporary folder (the checkpoint folder when checkpointing)
+  spill_dir: null  # where spilled submaps go, in a folder of each run's own removed at its end; null = the system's temporary folder (the checkpoint folder when checkpointing)
 output:  # what hslam run writes
   mosaic_resolution: null  # cell size of the mosaic (m); null = the submaps' cell size
   write_submaps: true  # write every submap (log-odds crop and world pose) to DIR/submaps/

@@ -42,7 +42,9 @@ class LocalConfig:
     refresh_distance: float = opt(0.1, "rebuild the likelihood grid after the scans inserted since cover this path (m) ...")
     refresh_angle_deg: float = opt(10.0, "... or this much turning (deg)")
     min_points: int = opt(20, "scans with fewer hit points are not matched (the prior is kept)")
-    min_score: float = opt(0.15, "matches scoring below this are rejected and the prior kept")
+    min_score: float = opt(0.05, "matches scoring below this are rejected and the prior kept (a low mean likelihood "
+                                   "mostly means little overlap, e.g. sparse outdoor scans a metre apart: the motion "
+                                   "prior keeps such a match near the odometry)")
     velocity_candidate: Literal["auto", "never", "on_failure", "always"] = opt(
         "auto", "also match around the last corrected motion (constant velocity) and keep the better score: "
         "on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); "
