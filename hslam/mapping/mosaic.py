@@ -9,9 +9,11 @@ with nearest-cell lookup (each world cell centre is mapped into the submap).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 from .. import se2
 from .grid import GridConfig, OccupancyGrid
@@ -53,9 +55,39 @@ def mosaic(grids: Sequence[OccupancyGrid], poses, cfg: GridConfig,
     return out
 
 
-def _blend(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi, values, rows: int = 256) -> None:
-    """Add submap ``g`` (at world pose ``T``) into the accumulator, nearest cell, a band of
-    ``rows`` mosaic rows at a time so the temporaries stay small whatever the submap's size."""
+def _blend(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi, values) -> None:
+    """Add submap ``g`` (at world pose ``T``) into the accumulator, nearest cell (:func:`_blend_kernel`)."""
+    (cx0, cy0), (cx1, cy1) = out.world_to_cell(blo)[0], out.world_to_cell(bhi)[0]
+    cx0, cy0 = max(cx0, 0), max(cy0, 0)
+    cx1, cy1 = min(cx1 + 1, out.shape[1]), min(cy1 + 1, out.shape[0])
+    T_submap_world = se2.inverse(T)
+    c, s = np.cos(T_submap_world[2]), np.sin(T_submap_world[2])
+    _blend_kernel(acc, seen, int(cx0), int(cy0), int(cx1), int(cy1), float(out.origin[0]), float(out.origin[1]),
+                  out.resolution, float(T_submap_world[0]), float(T_submap_world[1]), float(c), float(s),
+                  float(g.origin[0]), float(g.origin[1]), g.resolution, g.last_scan, np.ascontiguousarray(values),
+                  np.float32(g.cfg.l0))
+
+
+@njit(cache=True)
+def _blend_kernel(acc, seen, cx0, cy0, cx1, cy1, ox, oy, res, tx, ty, c, s, gx, gy, gres, last_scan, values, l0):
+    """For every mosaic cell ``[cx0, cx1) x [cy0, cy1)``: map its centre into the submap
+    (``T_submap_world = (tx, ty, atan2(s, c))``), and where that submap cell was observed add
+    ``values - l0`` to ``acc`` and mark ``seen``. The arithmetic is :func:`_blend_reference`'s,
+    operation for operation, so the mosaic is the same to the bit."""
+    h, w = values.shape
+    for iy in range(cy0, cy1):
+        wy = oy + (iy + 0.5) * res
+        for ix in range(cx0, cx1):
+            wx = ox + (ix + 0.5) * res
+            sx = math.floor(((tx + c * wx - s * wy) - gx) / gres)
+            sy = math.floor(((ty + s * wx + c * wy) - gy) / gres)
+            if 0 <= sx < w and 0 <= sy < h and last_scan[sy, sx] > 0:
+                acc[iy, ix] += values[sy, sx] - l0
+                seen[iy, ix] = True
+
+
+def _blend_reference(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi, values, rows: int = 256) -> None:
+    """Plain-NumPy twin of :func:`_blend`, a band of ``rows`` mosaic rows at a time (for tests)."""
     (cx0, cy0), (cx1, cy1) = out.world_to_cell(blo)[0], out.world_to_cell(bhi)[0]
     cx0, cy0 = max(cx0, 0), max(cy0, 0)
     cx1, cy1 = min(cx1 + 1, out.shape[1]), min(cy1 + 1, out.shape[0])

@@ -1,0 +1,64 @@
+"""Mosaic blending: the numba kernel == the NumPy reference to the bit, and a no-JIT run."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+from hslam.mapping import mosaic as mosaic_mod
+from hslam.mapping.grid import GridConfig, OccupancyGrid
+
+CFG = GridConfig(resolution=0.1)
+
+
+def _random_submaps(seed, n):
+    """``n`` submaps with random log-odds, a random observed patch and random world poses."""
+    rng = np.random.default_rng(seed)
+    grids, poses = [], []
+    for _ in range(n):
+        ny, nx = rng.integers(20, 70, size=2)
+        g = OccupancyGrid(CFG, rng.uniform(-3, 0, size=2), (ny, nx))
+        g.logodds[:] = rng.uniform(CFG.l_min, CFG.l_max, g.shape).astype(np.float32)
+        g.last_scan[:] = rng.random(g.shape) < 0.7
+        grids.append(g)
+        poses.append([rng.uniform(-4, 4), rng.uniform(-4, 4), rng.uniform(-np.pi, np.pi)])
+    return grids, np.array(poses)
+
+
+def _blend_all(blend, grids, poses, resolution):
+    boxes = [mosaic_mod._footprint(g.extent, T) for g, T in zip(grids, poses)]
+    lo = np.min([b[0] for b in boxes], axis=0)
+    hi = np.max([b[1] for b in boxes], axis=0)
+    origin = np.floor(lo / resolution) * resolution
+    shape = (int(np.ceil((hi[1] - origin[1]) / resolution)) + 1, int(np.ceil((hi[0] - origin[0]) / resolution)) + 1)
+    out = OccupancyGrid(GridConfig(resolution=resolution), origin, shape)
+    acc, seen = np.zeros(shape, np.float32), np.zeros(shape, bool)
+    for g, T, (blo, bhi) in zip(grids, poses, boxes):
+        blend(acc, seen, out, g, T, blo, bhi, g.logodds)
+    return acc, seen
+
+
+def test_kernel_matches_reference_bit_for_bit():
+    grids, poses = _random_submaps(3, 12)
+    for resolution in (0.1, 0.07, 0.25):
+        a, sa = _blend_all(mosaic_mod._blend, grids, poses, resolution)
+        b, sb = _blend_all(mosaic_mod._blend_reference, grids, poses, resolution)
+        assert sa.any() and np.array_equal(sa, sb)
+        assert np.array_equal(a, b)  # same float32 sums, not merely close
+        assert np.count_nonzero(sa) < sa.size  # some cells unseen: the bounds and the mask were exercised
+
+
+def test_kernel_without_jit():
+    code = ("import numpy as np\n"
+            "from tests.test_mosaic import _random_submaps, _blend_all\n"
+            "from hslam.mapping import mosaic as m\n"
+            "assert not hasattr(m._blend_kernel, 'py_func'), 'jit active'\n"
+            "grids, poses = _random_submaps(5, 3)\n"
+            "a, sa = _blend_all(m._blend, grids, poses, 0.1)\n"
+            "b, sb = _blend_all(m._blend_reference, grids, poses, 0.1)\n"
+            "assert np.array_equal(a, b) and np.array_equal(sa, sb), 'mismatch'\n")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    r = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
