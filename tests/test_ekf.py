@@ -107,6 +107,50 @@ def test_block_update_equals_filterpys_dense_joseph_update():
     np.testing.assert_allclose(ekf.P, 0.5 * (dense.P + dense.P.T), atol=1e-12)
 
 
+def _joseph_numpy(P, KPHt, KSKt):
+    """The covariance update as whole-matrix NumPy operations (the reference of ``_joseph_symmetric``)."""
+    P -= KPHt
+    P -= KPHt.T
+    P += KSKt
+    P += P.T.copy()
+    P *= 0.5
+
+
+@pytest.mark.parametrize("n, capacity", [(3, 3), (63, 63), (130, 200), (257, 300)])
+def test_fused_covariance_update_equals_the_numpy_sequence_bit_for_bit(n, capacity):
+    from hslam.estimation.ekf import _joseph_symmetric
+
+    rng = np.random.default_rng(n)
+    A = rng.normal(size=(capacity, capacity))
+    big = A @ A.T + np.eye(capacity)
+    ref = big.copy()
+    PHt, K = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) * 1e-2
+    S = np.diag(rng.uniform(0.5, 2.0, 3))
+    KPHt, KSKt = K @ PHt.T, (K @ S) @ K.T
+    _joseph_symmetric(big[:n, :n], KPHt, KSKt)  # a view with the spare capacity's row stride, as in the filter
+    _joseph_numpy(ref[:n, :n], KPHt, KSKt)
+    assert np.array_equal(big, ref)
+
+
+def test_fused_covariance_update_without_jit():
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np\n"
+            "from hslam.estimation import ekf\n"
+            "from tests.test_ekf import _joseph_numpy\n"
+            "assert not hasattr(ekf._joseph_symmetric, 'py_func'), 'jit active'\n"
+            "rng = np.random.default_rng(0); A = rng.normal(size=(20, 20)); P = A @ A.T; Q = P.copy()\n"
+            "K, H = rng.normal(size=(20, 3)), rng.normal(size=(20, 3))\n"
+            "ekf._joseph_symmetric(P, K @ H.T, K @ K.T, 8); _joseph_numpy(Q, K @ H.T, K @ K.T)\n"
+            "assert np.array_equal(P, Q), 'mismatch'\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, NUMBA_DISABLE_JIT="1"), cwd=root,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
 def test_vectorised_relative_prediction_equals_the_single_one():
     rng = np.random.default_rng(9)
     ekf = SubmapEKF(capacity=2)

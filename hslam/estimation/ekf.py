@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from numba import njit
 from scipy.stats import chi2
 
 from .. import se2
@@ -84,12 +85,7 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
         if dx is not None:
             self.y = self.y - sum(J @ dx[k:k + 3] for k, J in blocks)
         self.x[:n] += self.K @ self.y
-        KPHt = self.K @ PHt.T
-        P -= KPHt
-        P -= KPHt.T
-        P += (self.K @ S) @ self.K.T
-        P += P.T.copy()
-        P *= 0.5
+        _joseph_symmetric(P, self.K @ PHt.T, (self.K @ S) @ self.K.T)
         self.z = z.copy()
         self.x_post = self.x
         self._log_likelihood = self._likelihood = self._mahalanobis = None
@@ -106,6 +102,25 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
         P = self.P[:n, :n]
         PHt = sum(P[:, k:k + 3] @ J.T for k, J in blocks)
         return PHt, sum(J @ PHt[k:k + 3, :] for k, J in blocks) + R
+
+
+@njit(cache=True)
+def _joseph_symmetric(P, KPHt, KSKt, tile=64):
+    """``P <- sym(P - KPHt - KPHt^T + KSKt)`` in place, ``sym(Q) = (Q + Q^T) * 0.5``: the expanded Joseph
+    form of ``update_blocks`` in one pass over ``P`` (tiles of ``tile`` x ``tile`` cells, each cell pair
+    ``(a, b)``, ``(b, a)`` visited once), instead of six passes of whole-matrix NumPy operations and their
+    n x n temporaries. Every cell gets the NumPy sequence's operations in its order,
+    ``(((P - KPHt) - KPHt^T) + KSKt)``, then the pair's sum times 0.5, so the result is the same to the bit."""
+    n = P.shape[0]
+    for a0 in range(0, n, tile):
+        for b0 in range(a0, n, tile):
+            for a in range(a0, min(a0 + tile, n)):
+                for b in range(max(b0, a), min(b0 + tile, n)):
+                    qab = ((P[a, b] - KPHt[a, b]) - KPHt[b, a]) + KSKt[a, b]
+                    qba = ((P[b, a] - KPHt[b, a]) - KPHt[a, b]) + KSKt[b, a]
+                    v = (qab + qba) * 0.5
+                    P[a, b] = v
+                    P[b, a] = v
 
 
 @functools.lru_cache(maxsize=16)
