@@ -27,16 +27,19 @@ def room():
     return segs, grid_of(segs, (130, 170))[1]
 
 
-def test_max_pool_stack_matches_naive():
+@pytest.mark.parametrize("shape, depth", [((9, 14), 4), ((21, 5), 6), ((1, 1), 1)])
+def test_max_pool_stack_matches_naive(shape, depth):
     rng = np.random.default_rng(20)
-    values = rng.random((9, 14)).astype(np.float32)
-    stack = max_pool_stack(values, 4)
-    for d in range(4):
+    values = rng.random(shape).astype(np.float32)
+    stack = max_pool_stack(values, depth)
+    h, w = shape
+    assert stack.shape == (depth, h + (1 << (depth - 1)) - 1, w + (1 << (depth - 1)) - 1)
+    for d in range(depth):
         wd = 1 << d
-        for r in range(9 + wd - 1):
-            for col in range(14 + wd - 1):
+        for r in range(stack.shape[1]):
+            for col in range(stack.shape[2]):
                 block = values[max(0, r - wd + 1):r + 1, max(0, col - wd + 1):col + 1]
-                assert stack[d, r, col] == block.max()
+                assert stack[d, r, col] == (block.max() if block.size else 0.0)
 
 
 def _exhaustive(grid, pts, prior, win):

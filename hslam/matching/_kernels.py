@@ -256,6 +256,23 @@ def _bnb(pooled, h, w, cells, nx, ny, top, top_nodes, top_bounds, threshold, exc
 
 
 @njit(cache=True)
+def _max_pool_level(prev, half, out):
+    """``out[r, c] = max(prev[r - i, c - j] for i, j in {0, half}^2)``, terms outside ``prev`` left out:
+    one doubling step of the branch-and-bound max-pooled levels (Hess et al. 2016, sec. V-B)."""
+    h, w = prev.shape
+    for r in range(h):
+        for c in range(w):
+            m = prev[r, c]
+            if c >= half:
+                m = max(m, prev[r, c - half])
+            if r >= half:
+                m = max(m, prev[r - half, c])
+                if c >= half:
+                    m = max(m, prev[r - half, c - half])
+            out[r, c] = m
+
+
+@njit(cache=True)
 def _splat_likelihood(log_odds, kernel, radius, out):
     """``out[c] = max over obstacle cells o (log-odds > 0) of kernel[o - c]``.
 

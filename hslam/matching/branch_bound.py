@@ -55,20 +55,15 @@ def max_pool_stack(values: np.ndarray, depth: int) -> np.ndarray:
     (cells outside the grid count as 0; values are likelihoods, >= 0).
 
     Doubling: a window of ``2^d`` is two windows of ``2^(d-1)`` side by side, so
-    ``A_d[r] = max(A_(d-1)[r], A_(d-1)[r - 2^(d-1)])`` per axis: two maxima per cell
-    and level instead of a filter whose width grows with the level.
+    ``A_d[r, c] = max(A_(d-1)[r, c], A_(d-1)[r - 2^(d-1), c], A_(d-1)[r, c - 2^(d-1)], A_(d-1)[r - 2^(d-1), c - 2^(d-1)])``:
+    four reads per cell and level (``_kernels._max_pool_level``) instead of a filter whose width grows with the level.
     """
     h, w = values.shape
     big = 1 << (depth - 1)
     out = np.zeros((depth, h + big - 1, w + big - 1), dtype=np.float32)
     out[0, :h, :w] = values
     for d in range(1, depth):
-        half = 1 << (d - 1)
-        level = out[d]
-        level[:] = out[d - 1]
-        np.maximum(level[half:], out[d - 1][:-half], out=level[half:])
-        shifted = level.copy()
-        np.maximum(level[:, half:], shifted[:, :-half], out=level[:, half:])
+        _kernels._max_pool_level(out[d - 1], 1 << (d - 1), out[d])
     return out
 
 
