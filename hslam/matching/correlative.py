@@ -18,6 +18,8 @@ refined off-lattice on the bilinear likelihood.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..se2 import wrap
@@ -65,15 +67,26 @@ def surface_covariance(total: np.ndarray, win: SearchWindow, best, cfg: MatcherC
     has a std below ``covariance_floor`` cells (x, y) or heading steps.
     """
     w = np.exp((total - total.max()) / cfg.temperature).ravel()
-    a, oy, ox = np.meshgrid(np.arange(win.shape[0]), np.arange(win.shape[1]), np.arange(win.shape[2]),
-                            indexing="ij")
-    x = np.stack([ox.ravel() * win.resolution, oy.ravel() * win.resolution,
-                  win.angle_offsets[a.ravel()] - win.angle_offsets[best[0]]], axis=1)
+    a, xy = _lattice_offsets(win.shape, win.resolution)
+    x = xy.copy()
+    x[:, 2] = win.angle_offsets[a] - win.angle_offsets[best[0]]
     w = w / w.sum()
     mu = w @ x
     sigma = (x * w[:, None]).T @ x - np.outer(mu, mu)
     return floor_covariance(sigma, cfg.covariance_floor * np.array([win.resolution, win.resolution,
                                                                     win.angular_step]))
+
+
+@functools.lru_cache(maxsize=64)
+def _lattice_offsets(shape: tuple[int, int, int], resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """For the candidates of a window of ``shape`` in volume order: their heading index ``a`` and an
+    ``(N, 3)`` array of their ``(ox, oy)`` offsets in metres (third column left 0 for the caller).
+    Cached (read-only): the real-time matcher asks for the same few shapes scan after scan."""
+    a, oy, ox = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), np.arange(shape[2]), indexing="ij")
+    xy = np.stack([ox.ravel() * resolution, oy.ravel() * resolution, np.zeros(a.size)], axis=1)
+    a = a.ravel()
+    a.flags.writeable = xy.flags.writeable = False
+    return a, xy
 
 
 def floor_covariance(sigma: np.ndarray, floor_std: np.ndarray) -> np.ndarray:
