@@ -185,10 +185,14 @@ class SubmapStore:
         return self.directory / f"{k:05d}.npz"
 
     def _write(self, k: int, arrays: dict[str, np.ndarray]) -> None:
-        from ..io.atomic import atomic_open
+        if self.persistent:  # a checkpoint's: atomic and synced, a resumed run reads it
+            from ..io.atomic import atomic_open
 
-        with atomic_open(self._path(k), "wb") as f:
-            np.savez(f, **arrays)
+            with atomic_open(self._path(k), "wb") as f:
+                np.savez(f, **arrays)
+        else:  # a spill into the run's own temporary folder, gone with the process: no fsync
+            with open(self._path(k), "wb") as f:
+                np.savez(f, **arrays)
         self._on_disk.add(k)
 
     def _keep(self, k: int, arrays: dict[str, np.ndarray]) -> None:
