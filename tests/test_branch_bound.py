@@ -64,6 +64,23 @@ def test_bnb_equals_exhaustive_on_random_grids(depth):
         assert vol[best] == got.score
 
 
+def test_levels_are_built_as_searches_need_them():
+    rng = np.random.default_rng(5)
+    lo = np.where(rng.random((60, 70)) < 0.04, 2.0, -1.0)
+    grid = LikelihoodGrid.from_log_odds(lo, (-0.4, 0.3), RES, sigma=0.08)
+    cfg = MatcherConfig(bnb_depth=7, refine=False, angular_step_deg=2.0)
+    m = BranchBoundMatcher(grid, cfg)
+    pts = rng.uniform(-1.5, 1.5, (40, 2))
+    prior = np.array([1.4, 1.8, 0.3])
+    for window, wide in (((0.1, 0.1, 0.05), False), ((2.0, 2.0, 0.1), True), ((0.1, 0.1, 0.05), True)):
+        got = m.match(pts, prior, window)  # a narrow window first: the coarse levels wait
+        built = m._built
+        assert (built == 7) == wide
+        assert np.array_equal(m._pooled[:built], max_pool_stack(grid.values, 7)[:built])
+        vol = _exhaustive(grid, pts, prior, search_window(pts, RES, cfg, window))
+        assert got.score == vol.max()
+
+
 def test_second_peak_equals_exhaustive_outside_the_exclusion():
     rng = np.random.default_rng(30)
     lo = np.where(rng.random((80, 80)) < 0.05, 2.0, -1.0)

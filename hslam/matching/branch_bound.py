@@ -58,24 +58,41 @@ def max_pool_stack(values: np.ndarray, depth: int) -> np.ndarray:
     ``A_d[r, c] = max(A_(d-1)[r, c], A_(d-1)[r - 2^(d-1), c], A_(d-1)[r, c - 2^(d-1)], A_(d-1)[r - 2^(d-1), c - 2^(d-1)])``:
     four reads per cell and level (``_kernels._max_pool_level``) instead of a filter whose width grows with the level.
     """
-    h, w = values.shape
-    big = 1 << (depth - 1)
-    out = np.zeros((depth, h + big - 1, w + big - 1), dtype=np.float32)
-    out[0, :h, :w] = values
+    out = _level_zero(values, depth)
     for d in range(1, depth):
         _kernels._max_pool_level(out[d - 1], 1 << (d - 1), out[d])
     return out
 
 
+def _level_zero(values: np.ndarray, depth: int) -> np.ndarray:
+    """The ``max_pool_stack`` array with only level 0 written; the others are zero pages the
+    operating system maps when first written, so a level never built costs no memory."""
+    h, w = values.shape
+    big = 1 << (depth - 1)
+    out = np.zeros((depth, h + big - 1, w + big - 1), dtype=np.float32)
+    out[0, :h, :w] = values
+    return out
+
+
 class BranchBoundMatcher:
-    """Wide-window matcher over one grid; the max-pooled levels are built once here
-    (``bnb_depth`` float32 copies of the grid, each grown by ``2^(bnb_depth-1) - 1`` cells:
-    crop a submap to what it observed before building one)."""
+    """Wide-window matcher over one grid; the max-pooled levels (up to ``bnb_depth`` float32 copies of
+    the grid, each grown by ``2^(bnb_depth-1) - 1`` cells: crop a submap to what it observed before
+    building one) are built once each, when a search first needs them: a narrow window's search
+    starts from a fine level and never needs the coarse ones."""
 
     def __init__(self, grid: LikelihoodGrid, cfg: MatcherConfig):
         self.grid = grid
         self.cfg = cfg
-        self._pooled = max_pool_stack(grid.values, cfg.bnb_depth)
+        self._pooled = _level_zero(grid.values, cfg.bnb_depth)
+        self._built = 1  # levels 0 .. _built - 1 are written
+
+    def _levels(self, top: int) -> np.ndarray:
+        """The max-pooled stack with levels ``0..top`` built (``max_pool_stack``'s, level by level)."""
+        while self._built <= top:
+            d = self._built
+            _kernels._max_pool_level(self._pooled[d - 1], 1 << (d - 1), self._pooled[d])
+            self._built += 1
+        return self._pooled
 
     def match(self, points, prior, window=None) -> SearchResult | None:
         """Best pose of scan ``points`` (scan frame) within ``window`` = half-widths
@@ -102,8 +119,8 @@ class BranchBoundMatcher:
         cfg = self.cfg
         h, w = self.grid.shape
         top = min(cfg.bnb_depth - 1, math.ceil(math.log2(2 * max(win.nx, win.ny) + 1)))
-        search = (self._pooled, h, w, cells, win.nx, win.ny, top,
-                  *_kernels._top_nodes(self._pooled, h, w, cells, win.nx, win.ny, top))
+        pooled = self._levels(top)
+        search = (pooled, h, w, cells, win.nx, win.ny, top, *_kernels._top_nodes(pooled, h, w, cells, win.nx, win.ny, top))
         score, a, ox, oy = _kernels._bnb(*search, cfg.min_score, np.zeros(5))
         if a < 0:
             return None
