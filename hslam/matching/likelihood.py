@@ -94,7 +94,9 @@ def _splat(log_odds, resolution: float, sigma: float, cap_sigmas: float) -> np.n
     d2 = d[None, :] ** 2 + d[:, None] ** 2
     kernel = np.exp(-0.5 * d2 / sigma ** 2)
     kernel[d2 > (cap_sigmas * sigma) ** 2 * (1 + 1e-9)] = 0.0
-    lo = np.ascontiguousarray(log_odds, dtype=np.float32)
+    lo = np.asarray(log_odds)
+    if lo.dtype != np.float32:  # a float32 window of a grid is read in place, strided: no copy per rebuild
+        lo = lo.astype(np.float32)
     out = np.zeros(lo.shape, dtype=np.float32)
     _kernels._splat_likelihood(lo, kernel.astype(np.float32), radius, out)
     return out
