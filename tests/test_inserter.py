@@ -38,6 +38,16 @@ def test_kernel_matches_reference_on_random_scans(growable, margin):
     assert (a.logodds == cfg.l_max).any() and (a.logodds == cfg.l_min).any()  # the clamps were exercised
 
 
+def test_end_cells_kernel_equals_numpy():
+    from hslam.mapping.inserter import _prepare, _prepare_numpy
+
+    grid = OccupancyGrid(CFG, (-5.0, -5.0), (100, 120))
+    for pose, hits, misses in _random_scans(3, 40):
+        got, want = _prepare(grid, pose, hits, misses), _prepare_numpy(grid, pose, hits, misses)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and got[2] == want[2]
+        assert got[1].dtype == want[1].dtype == np.int64
+
+
 def test_bresenham_closed_form_is_8_connected_and_ends_right():
     rng = np.random.default_rng(1)
     start = np.array([3, -2])

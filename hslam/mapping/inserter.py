@@ -153,10 +153,40 @@ def _free_ray_clipped(lo, mv, seen, stamp, x, y, nx, ny, x_major, stx, sty, du, 
             x += stx if bump else 0
 
 
+@njit(cache=True)
+def _end_cells(x, y, c, s, hits, misses, x0, y0, res):
+    """Cells ``(ix, iy)`` (int64) of laser-frame ``hits`` then ``misses`` seen from pose ``(x, y)`` with
+    heading cosine and sine ``(c, s)``: ``transform_points`` then ``world_to_cell``, operation for operation."""
+    nh = hits.shape[0]
+    out = np.empty((nh + misses.shape[0], 2), np.int64)
+    for k in range(out.shape[0]):
+        if k < nh:
+            px, py = hits[k, 0], hits[k, 1]
+        else:
+            px, py = misses[k - nh, 0], misses[k - nh, 1]
+        out[k, 0] = math.floor(((x + c * px - s * py) - x0) / res)
+        out[k, 1] = math.floor(((y + s * px + c * py) - y0) / res)
+    return out
+
+
 def _prepare(grid: OccupancyGrid, T_grid_laser, hits, misses):
-    """World points -> (laser cell, stacked end cells, number of hits); grows a growable grid."""
-    hits_g = transform_points(T_grid_laser, np.asarray(hits, dtype=float).reshape(-1, 2))
-    misses_g = transform_points(T_grid_laser, np.asarray(misses, dtype=float).reshape(-1, 2))
+    """World points -> (laser cell, stacked end cells, number of hits); grows a growable grid.
+    A fixed grid's cells come from one kernel (``_end_cells``), a growable one's from NumPy."""
+    hits = np.asarray(hits, dtype=float).reshape(-1, 2)
+    misses = np.asarray(misses, dtype=float).reshape(-1, 2)
+    if grid.growable:
+        return _prepare_numpy(grid, T_grid_laser, hits, misses)
+    x, y, theta = (float(v) for v in np.asarray(T_grid_laser, dtype=float))
+    ox, oy, res = float(grid.origin[0]), float(grid.origin[1]), grid.resolution
+    ends = _end_cells(x, y, float(np.cos(theta)), float(np.sin(theta)), hits, misses, ox, oy, res)
+    start = np.array([math.floor((x - ox) / res), math.floor((y - oy) / res)], dtype=np.int64)
+    return start, ends, hits.shape[0]
+
+
+def _prepare_numpy(grid: OccupancyGrid, T_grid_laser, hits, misses):
+    """:func:`_prepare` in NumPy: ``transform_points`` and ``world_to_cell`` (after growing the grid)."""
+    hits_g = transform_points(T_grid_laser, hits)
+    misses_g = transform_points(T_grid_laser, misses)
     pts = np.concatenate([hits_g, misses_g, np.asarray(T_grid_laser, dtype=float)[None, :2]])
     if grid.growable:
         grid.grow_to(pts.min(axis=0), pts.max(axis=0))
