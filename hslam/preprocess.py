@@ -17,9 +17,11 @@ cap of every miss is ``min(free_cap, max_range)``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .errors import ConfigError
 from .options import opt
@@ -85,6 +87,35 @@ def scan_points(scan: Scan, cfg: PreprocessConfig) -> ScanPoints:
 
 def subsample(points: np.ndarray, cell: float) -> np.ndarray:
     """Keep the first point of each ``cell`` x ``cell`` voxel, in input order (``cell <= 0``: all)."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    if cell <= 0 or points.shape[0] == 0:
+        return points
+    return points[_first_per_voxel(np.ascontiguousarray(points), float(cell))]
+
+
+@njit(cache=True)
+def _first_per_voxel(points, cell):
+    """Indices (ascending) of the first point of each voxel: :func:`subsample_reference`'s voxel keys,
+    one int64 per voxel row-major over the cloud's bounding box, grouped by a stable sort."""
+    n = points.shape[0]
+    kx = np.empty(n, np.int64)
+    ky = np.empty(n, np.int64)
+    for i in range(n):
+        kx[i] = math.floor(points[i, 0] / cell)
+        ky[i] = math.floor(points[i, 1] / cell)
+    kx -= kx.min()
+    ky -= ky.min()
+    flat = kx * (ky.max() + 1) + ky
+    order = np.argsort(flat, kind="mergesort")
+    keep = np.zeros(n, np.bool_)
+    for k in range(n):
+        if k == 0 or flat[order[k]] != flat[order[k - 1]]:
+            keep[order[k]] = True  # stable: the lowest index of its voxel
+    return np.flatnonzero(keep)
+
+
+def subsample_reference(points: np.ndarray, cell: float) -> np.ndarray:
+    """Plain-NumPy twin of :func:`subsample` (for tests)."""
     points = np.asarray(points, dtype=float).reshape(-1, 2)
     if cell <= 0 or points.shape[0] == 0:
         return points

@@ -5,7 +5,8 @@ import pytest
 
 from hslam.errors import ConfigError
 from hslam.options import from_dict
-from hslam.preprocess import PreprocessConfig, classify, matcher_points, scan_points, subsample, to_frame
+from hslam.preprocess import (PreprocessConfig, classify, matcher_points, scan_points, subsample, subsample_reference,
+                              to_frame)
 from hslam.types import Scan
 
 
@@ -43,6 +44,15 @@ def test_max_range_crops_returns_to_misses_capped_at_max_range():
     np.testing.assert_allclose(pts.misses, [[5.0, 0.0], [5.0, 0.0]])
 
 
+def test_subsample_kernel_equals_numpy_reference():
+    rng = np.random.default_rng(9)
+    for n, spread, cell in ((1, 1.0, 0.2), (50, 3.0, 0.5), (2000, 60.0, 0.2), (500, 0.3, 0.1)):
+        pts = rng.normal(0, spread, (n, 2)) + rng.uniform(-100, 100, 2)
+        pts = np.concatenate([pts, pts[rng.integers(0, n, n // 3)]])  # repeats: ties within a voxel
+        got, want = subsample(pts, cell), subsample_reference(pts, cell)
+        assert np.array_equal(got, want)
+
+
 def test_subsample_keeps_one_point_per_voxel_in_order():
     rng = np.random.default_rng(3)
     pts = rng.uniform(-2, 2, (500, 2))
@@ -74,3 +84,19 @@ def test_config_rejects_unknown_keys_and_bad_values():
         from_dict(PreprocessConfig, {"freecap": 5})
     with pytest.raises(ConfigError):
         from_dict(PreprocessConfig, {"free_cap": -1.0})
+
+
+def test_subsample_kernel_without_jit():
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np\n"
+            "from hslam import preprocess as p\n"
+            "assert not hasattr(p._first_per_voxel, 'py_func'), 'jit active'\n"
+            "pts = np.random.default_rng(1).normal(0, 2, (300, 2))\n"
+            "assert np.array_equal(p.subsample(pts, 0.3), p.subsample_reference(pts, 0.3)), 'mismatch'\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, NUMBA_DISABLE_JIT="1"), cwd=root,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
