@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
@@ -118,3 +120,26 @@ def test_score_pose_bilinear_matches_scipy():
         c, s = np.cos(pose[2]), np.sin(pose[2])
         world = scan @ np.array([[c, s], [-s, c]]) + pose[:2]
         assert g == pytest.approx(grid.interpolate(world).mean(), abs=1e-12)
+
+
+def _bilinear_loop(values, u, v):
+    """The bilinear kernel's general form in plain Python (every corner checked), the same operations."""
+    h, w = values.shape
+    i0, j0 = math.floor(u), math.floor(v)
+    fu, fv = u - i0, v - j0
+    s = 0.0
+    for dj in range(2):
+        if not 0 <= j0 + dj < h:
+            continue
+        wv = fv if dj else 1.0 - fv
+        for di in range(2):
+            if 0 <= i0 + di < w:
+                s += wv * (fu if di else 1.0 - fu) * float(values[j0 + dj, i0 + di])
+    return s
+
+
+def test_bilinear_inside_fast_path_is_the_general_form_to_the_bit():
+    rng = np.random.default_rng(12)
+    values = rng.random((13, 17)).astype(np.float32)
+    for u, v in rng.uniform(-2, 19, (3000, 2)):
+        assert _kernels._bilinear(values, u, v) == _bilinear_loop(values, u, v)

@@ -40,6 +40,13 @@ def _bilinear(values, u, v):
     j0 = math.floor(v)
     fu = u - i0
     fv = v - j0
+    if 0 <= i0 and i0 + 1 < w and 0 <= j0 and j0 + 1 < h:  # all four inside: the loop below, unrolled
+        s = 0.0
+        s += (1.0 - fv) * (1.0 - fu) * float(values[j0, i0])
+        s += (1.0 - fv) * fu * float(values[j0, i0 + 1])
+        s += fv * (1.0 - fu) * float(values[j0 + 1, i0])
+        s += fv * fu * float(values[j0 + 1, i0 + 1])
+        return s
     s = 0.0
     for dj in range(2):
         j = j0 + dj
