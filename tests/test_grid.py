@@ -78,3 +78,15 @@ def test_around_centres_the_grid():
     assert g.shape == (80, 80)
     x0, y0, x1, y1 = g.extent
     assert x0 < 3.02 < x1 and y0 < -7.01 < y1 and abs((x0 + x1) / 2 - 3.02) < 0.1
+
+
+def test_from_arrays_takes_the_arrays_and_checks_them():
+    cfg = GridConfig(resolution=0.5)
+    lo, seen = np.full((3, 4), 1.5, np.float32), np.ones((3, 4), np.int32)
+    g = OccupancyGrid.from_arrays(cfg, (1.0, 2.0), lo, seen)
+    assert g.logodds is lo and g.last_scan is seen and g.shape == (3, 4) and not g.growable
+    assert g.extent == (1.0, 2.0, 3.0, 3.5) and g.moving is None and g.scans_inserted == 0
+    with pytest.raises(ValueError):
+        OccupancyGrid.from_arrays(cfg, (0, 0), lo.astype(np.float64), seen)
+    with pytest.raises(ValueError):
+        OccupancyGrid.from_arrays(cfg, (0, 0), lo, seen[:2])

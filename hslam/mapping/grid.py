@@ -127,6 +127,24 @@ class OccupancyGrid:
         self.scans_inserted = 0
 
     @classmethod
+    def from_arrays(cls, cfg: GridConfig, origin, logodds: np.ndarray, last_scan: np.ndarray) -> "OccupancyGrid":
+        """A fixed-extent grid that takes ownership of ``logodds`` (float32) and ``last_scan`` (int32), both
+        ``(ny, nx)``: no grid of ``l0`` is filled only to be overwritten (the store loads, crops)."""
+        if logodds.dtype != np.float32 or last_scan.dtype != np.int32 or logodds.ndim != 2 \
+                or logodds.shape != last_scan.shape or 0 in logodds.shape:
+            raise ValueError(f"need float32 log-odds and int32 last_scan of one positive 2-D shape, got "
+                             f"{logodds.dtype} {logodds.shape} and {last_scan.dtype} {last_scan.shape}")
+        g = cls.__new__(cls)
+        g.cfg = cfg
+        g.resolution = float(cfg.resolution)
+        g.origin = np.asarray(origin, dtype=float).reshape(2).copy()
+        g.logodds, g.last_scan = logodds, last_scan
+        g.moving = None
+        g.growable = False
+        g.scans_inserted = 0
+        return g
+
+    @classmethod
     def around(cls, cfg: GridConfig, center, size: float, growable: bool = False) -> "OccupancyGrid":
         """A square grid of side ``size`` (m) centred on ``center`` (x, y), origin on the cell lattice."""
         n = max(1, int(math.ceil(size / cfg.resolution)))
@@ -195,15 +213,15 @@ class OccupancyGrid:
     def crop(self, margin: int = 0) -> "OccupancyGrid":
         """A new fixed-extent grid holding the bounding box of the observed cells plus ``margin`` cells;
         a grid that observed nothing (a stretch of scans without returns) keeps its centre cell."""
-        iy, ix = np.nonzero(self.observed)
+        observed = self.observed
+        iy, ix = np.flatnonzero(observed.any(axis=1)), np.flatnonzero(observed.any(axis=0))  # the box's rows, columns
         if iy.size == 0:
             iy, ix = np.array([self.shape[0] // 2]), np.array([self.shape[1] // 2])
         ny, nx = self.shape
         y0, y1 = max(0, iy.min() - margin), min(ny, iy.max() + 1 + margin)
         x0, x1 = max(0, ix.min() - margin), min(nx, ix.max() + 1 + margin)
-        out = OccupancyGrid(self.cfg, self.origin + np.array([x0, y0]) * self.resolution, (y1 - y0, x1 - x0))
-        out.logodds[:] = self.logodds[y0:y1, x0:x1]
-        out.last_scan[:] = self.last_scan[y0:y1, x0:x1]
+        out = OccupancyGrid.from_arrays(self.cfg, self.origin + np.array([x0, y0]) * self.resolution,
+                                        self.logodds[y0:y1, x0:x1].copy(), self.last_scan[y0:y1, x0:x1].copy())
         out.moving = None if self.moving is None else self.moving[y0:y1, x0:x1].copy()
         out.scans_inserted = self.scans_inserted
         return out

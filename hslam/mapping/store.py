@@ -157,9 +157,8 @@ class SubmapStore:
             raise IndexError(k)
         arrays = self._arrays(k)
         m = self.meta[k]
-        g = OccupancyGrid(self.grid_cfg, m.origin, m.shape)
-        g.logodds[:] = arrays["logodds"]
-        g.last_scan[:] = arrays["observed"]
+        g = OccupancyGrid.from_arrays(self.grid_cfg, m.origin, arrays["logodds"].astype(np.float32),
+                                      arrays["observed"].astype(np.int32))
         if "moving" in arrays:
             g.moving = arrays["moving"].astype(np.float32)
         return g
