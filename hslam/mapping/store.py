@@ -40,8 +40,10 @@ class SubmapMeta:
     resolution: float
     packed: np.ndarray      # np.packbits(observed, axis=1)
 
-    @property
+    @functools.cached_property
     def extent(self) -> tuple[float, float, float, float]:
+        """``(x_min, y_min, x_max, y_max)`` in the submap frame (cached: loop screening reads every submap's
+        on every try)."""
         ny, nx = self.shape
         x0, y0 = self.origin
         return x0, y0, x0 + nx * self.resolution, y0 + ny * self.resolution
