@@ -143,3 +143,30 @@ def test_bilinear_inside_fast_path_is_the_general_form_to_the_bit():
     values = rng.random((13, 17)).astype(np.float32)
     for u, v in rng.uniform(-2, 19, (3000, 2)):
         assert _kernels._bilinear(values, u, v) == _bilinear_loop(values, u, v)
+
+
+def _splat_numpy(lo, kernel, radius):
+    """Max-splat of the whole kernel around every obstacle with NumPy slices (reference of the kernel)."""
+    h, w = lo.shape
+    out = np.zeros(lo.shape, np.float32)
+    for iy, ix in zip(*np.nonzero(lo > 0)):
+        y0, y1, x0, x1 = max(iy - radius, 0), min(iy + radius + 1, h), max(ix - radius, 0), min(ix + radius + 1, w)
+        k = kernel[y0 - iy + radius:y1 - iy + radius, x0 - ix + radius:x1 - ix + radius]
+        np.maximum(out[y0:y1, x0:x1], k, out=out[y0:y1, x0:x1])
+    return out
+
+
+@pytest.mark.parametrize("sigma, shape, frac", [(0.15, (23, 31), 0.05), (0.3, (40, 9), 0.2), (0.05, (5, 5), 0.3)])
+def test_splat_kernel_equals_numpy_splat_to_the_bit(sigma, shape, frac):
+    from hslam.matching.likelihood import _splat
+
+    rng = np.random.default_rng(8)
+    lo = _random_log_odds(rng, shape, frac).astype(np.float32)
+    radius = int(np.floor(3.0 * sigma / RES + 1e-9))
+    d = np.arange(-radius, radius + 1) * RES
+    d2 = d[None, :] ** 2 + d[:, None] ** 2
+    kernel = np.exp(-0.5 * d2 / sigma ** 2)
+    kernel[d2 > (3.0 * sigma) ** 2 * (1 + 1e-9)] = 0.0
+    want = _splat_numpy(lo, kernel.astype(np.float32), radius)
+    assert np.array_equal(_splat(lo, RES, sigma, 3.0), want)
+    assert np.array_equal(_splat(lo[1:, ::2], RES, sigma, 3.0), _splat_numpy(lo[1:, ::2], kernel.astype(np.float32), radius))

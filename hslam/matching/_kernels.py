@@ -285,21 +285,36 @@ def _splat_likelihood(log_odds, kernel, radius, out):
 
     With ``kernel = exp(-d^2 / (2 sigma^2))`` cut at ``radius`` cells this is
     the likelihood of the nearest obstacle (Olson 2009, sec. III-A), at a cost
-    proportional to the obstacle cells rather than the whole grid.
+    proportional to the obstacle cells rather than the whole grid. Only the
+    kernel's nonzero taps are visited (a zero never raises ``out >= 0``), and an
+    obstacle ``radius`` cells inside the grid skips the bounds checks.
     """
     h, w = log_odds.shape
+    taps = 0
+    for dy in range(2 * radius + 1):
+        for dx in range(2 * radius + 1):
+            taps += kernel[dy, dx] > 0
+    ty = np.empty(taps, np.int64)
+    tx = np.empty(taps, np.int64)
+    tk = np.empty(taps, kernel.dtype)
+    t = 0
+    for dy in range(2 * radius + 1):
+        for dx in range(2 * radius + 1):
+            if kernel[dy, dx] > 0:
+                ty[t], tx[t], tk[t] = dy - radius, dx - radius, kernel[dy, dx]
+                t += 1
     for iy in range(h):
+        inner_y = radius <= iy < h - radius
         for ix in range(w):
             if log_odds[iy, ix] <= 0.0:
                 continue
-            for dy in range(-radius, radius + 1):
-                y = iy + dy
-                if y < 0 or y >= h:
-                    continue
-                for dx in range(-radius, radius + 1):
-                    x = ix + dx
-                    if x < 0 or x >= w:
-                        continue
-                    k = kernel[dy + radius, dx + radius]
+            if inner_y and radius <= ix < w - radius:
+                for t in range(taps):
+                    y, x, k = iy + ty[t], ix + tx[t], tk[t]
                     if k > out[y, x]:
                         out[y, x] = k
+                continue
+            for t in range(taps):
+                y, x, k = iy + ty[t], ix + tx[t], tk[t]
+                if 0 <= y < h and 0 <= x < w and k > out[y, x]:
+                    out[y, x] = k
