@@ -5,6 +5,7 @@ report.json and the figures. Every file is written atomically.
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import io
 import json
@@ -21,7 +22,7 @@ from .io.g2o import write_g2o
 from .io.mapfile import write_map_server
 from .io.trajectory import write_kitti, write_tum
 from .mapping.dynamic import filtered_mosaic
-from .mapping.mosaic import mosaic
+from .mapping.mosaic import mosaic, mosaics
 from .mapping.render import render_png
 from .pipeline import RunResult
 from .types import Trajectory
@@ -163,16 +164,77 @@ def write_trajectories(out: Path, result: RunResult) -> None:
 
 def write_submaps(out: Path, result: RunResult) -> None:
     """``submaps/NNNN.npz``: cropped log-odds, observed mask, origin, resolution, world pose (+ moving layer)."""
-    d = out / "submaps"
+    d = out / SUBMAPS_DIR
     d.mkdir(parents=True, exist_ok=True)
     for k, g in enumerate(result.grids):
-        buf = io.BytesIO()
-        np.savez_compressed(buf, logodds=g.logodds, observed=g.observed, origin=g.origin,
-                            resolution=g.resolution, T_world_submap=result.submap_poses[k],
-                            T_world_submap_open_loop=result.submap_poses_open_loop[k],
-                            **({} if g.moving is None else {"moving": g.moving}))
-        with atomic_open(d / f"{k:04d}.npz", "wb") as f:
-            f.write(buf.getvalue())
+        _write_submap(d, k, g, result)
+
+
+def _write_submap(d: Path, k: int, g, result: RunResult) -> None:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, logodds=g.logodds, observed=g.observed, origin=g.origin,
+                        resolution=g.resolution, T_world_submap=result.submap_poses[k],
+                        T_world_submap_open_loop=result.submap_poses_open_loop[k],
+                        **({} if g.moving is None else {"moving": g.moving}))
+    with atomic_open(d / f"{k:04d}.npz", "wb") as f:
+        f.write(buf.getvalue())
+
+
+def write_maps(out: Path, result: RunResult, cfg: Config) -> None:
+    """The mosaic (:func:`write_mosaic`), with figures the open-loop one (``map_open_loop.png``), and with
+    ``output.write_submaps`` the submap files (:func:`write_submaps`), in one pass over the submaps: each is
+    loaded once (a spilled one from disk), blended into both mosaics, and handed to a worker thread that
+    compresses and writes its file while the next ones are blended."""
+    if cfg.dynamic.enabled:  # the filtered mosaic has its own pass
+        if cfg.output.write_submaps:
+            write_submaps(out, result)
+        write_mosaic(out, result, cfg)
+        if cfg.output.figures:
+            write_mosaic(out, result, cfg, name="map_open_loop", open_loop=True, png_only=True)
+        return
+    pose_sets = [result.submap_poses] + ([result.submap_poses_open_loop] if cfg.output.figures else [])
+    extents = [m.extent for m in result.grids.meta]  # sizes the mosaics without loading a submap
+    d = out / SUBMAPS_DIR
+    if cfg.output.write_submaps:
+        d.mkdir(parents=True, exist_ok=True)
+    with _Writer() as writer:
+        visit = (lambda k, g: writer.submit(_write_submap, d, k, g, result)) if cfg.output.write_submaps else None
+        grids = mosaics(result.grids, pose_sets, cfg.grid, cfg.output.mosaic_resolution, extents=extents,
+                        visit=visit)
+    _save_mosaic(out, grids[0], "map")
+    if cfg.output.figures:
+        _save_mosaic(out, grids[1], "map_open_loop", png_only=True)
+
+
+class _Writer:
+    """File writes on one worker thread (zlib and fsync release the GIL), at most ``depth`` waiting;
+    leaving the ``with`` waits for them all and raises the first error."""
+
+    def __init__(self, depth: int = 4):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.depth = depth
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hslam-write")
+        self._pending: collections.deque = collections.deque()
+
+    def submit(self, fn, *args) -> None:
+        self._pending.append(self._pool.submit(fn, *args))
+        while len(self._pending) > self.depth:
+            self._pending.popleft().result()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            for f in self._pending:
+                if exc_type is not None:
+                    f.cancel()  # the with-block failed: its error is the one raised, the writes left undone
+                else:
+                    f.result()  # a failed write raises here
+        finally:
+            self._pool.shutdown(wait=True)
+        return False
 
 
 def write_mosaic(out: Path, result: RunResult, cfg: Config, name: str = "map", open_loop: bool = False,
@@ -188,10 +250,14 @@ def write_mosaic(out: Path, result: RunResult, cfg: Config, name: str = "map", o
             render_png(grid, out / f"{name}_moving.png", legend="seed", scale_bar=True)
     else:
         grid = mosaic(result.grids, poses, cfg.grid, cfg.output.mosaic_resolution, extents=extents)
+    _save_mosaic(out, grid, name, png_only)
+    return grid
+
+
+def _save_mosaic(out: Path, grid, name: str, png_only: bool = False) -> None:
     if not png_only:
         write_map_server(grid, out, name)
     render_png(grid, out / f"{name}.png", scale_bar=True)
-    return grid
 
 
 def write_loops_csv(out: Path, result: RunResult) -> None:
@@ -255,10 +321,7 @@ def write_all(out: Path, result: RunResult, cfg: Config, truth: Trajectory | Non
     write_trajectories(out, result)
     write_loops_csv(out, result)
     write_graph(out, result)
-    if cfg.output.write_submaps:
-        write_submaps(out, result)
-    write_mosaic(out, result, cfg)
+    write_maps(out, result, cfg)
     if cfg.output.figures:
-        write_mosaic(out, result, cfg, name="map_open_loop", open_loop=True, png_only=True)
         write_figures(out, result, cfg.output.figure_format, truth)
     return {"files": sorted(p.name for p in out.iterdir() if not p.name.startswith("."))}

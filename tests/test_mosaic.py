@@ -62,3 +62,26 @@ def test_kernel_without_jit():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     r = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+
+
+def test_mosaics_of_two_pose_sets_equal_two_mosaics_and_load_each_grid_once():
+    grids, poses = _random_submaps(4, 6)
+    other = poses + np.random.default_rng(1).normal(0, 0.3, poses.shape)
+    loads = []
+
+    class Lazy:  # counts loads, as the SubmapStore would load from disk
+        def __len__(self):
+            return len(grids)
+
+        def __getitem__(self, k):
+            loads.append(k)
+            return grids[k]
+
+    visited = []
+    extents = [g.extent for g in grids]
+    a, b = mosaic_mod.mosaics(Lazy(), [poses, other], CFG, 0.1, extents=extents, visit=lambda k, g: visited.append(k))
+    assert loads == visited == list(range(len(grids)))
+    for got, P in ((a, poses), (b, other)):
+        want = mosaic_mod.mosaic(grids, P, CFG, 0.1)
+        assert np.array_equal(got.logodds, want.logodds) and np.array_equal(got.last_scan, want.last_scan)
+        assert np.array_equal(got.origin, want.origin)

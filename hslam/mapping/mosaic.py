@@ -35,24 +35,38 @@ def mosaic(grids: Sequence[OccupancyGrid], poses, cfg: GridConfig,
     ``SubmapStore``) keeps one submap in memory; ``extents`` (each grid's
     ``extent``) spares loading every grid once more just to size the mosaic.
     """
+    return mosaics(grids, [poses], cfg, resolution, view, extents)[0]
+
+
+def mosaics(grids: Sequence[OccupancyGrid], pose_sets, cfg: GridConfig, resolution: float | None = None,
+            view=None, extents=None, visit=None) -> list[OccupancyGrid]:
+    """:func:`mosaic` of the same grids at each of several pose sets (``pose_sets[m][k]`` places
+    ``grids[k]`` in mosaic ``m``), every grid loaded once for all of them; ``visit(k, grid)``, when
+    given, is called with each grid as it is loaded (the outputs write the submap files there)."""
     res = float(resolution or cfg.resolution)
-    poses = np.asarray(poses, float).reshape(-1, 3)
+    pose_sets = [np.asarray(p, float).reshape(-1, 3) for p in pose_sets]
     if extents is None:
         extents = [grids[k].extent for k in range(len(grids))]
-    boxes = [_footprint(e, T) for e, T in zip(extents, poses)]
-    lo = np.min([b[0] for b in boxes], axis=0)
-    hi = np.max([b[1] for b in boxes], axis=0)
-    origin = np.floor(lo / res) * res
-    shape = (int(np.ceil((hi[1] - origin[1]) / res)) + 1, int(np.ceil((hi[0] - origin[0]) / res)) + 1)
-    out = OccupancyGrid(dataclasses.replace(cfg, resolution=res), origin, shape)
-    acc = np.zeros(shape, dtype=np.float32)
-    seen = np.zeros(shape, dtype=bool)
-    for k, (blo, bhi) in enumerate(boxes):
+    plans = []
+    for poses in pose_sets:
+        boxes = [_footprint(e, T) for e, T in zip(extents, poses)]
+        lo = np.min([b[0] for b in boxes], axis=0)
+        hi = np.max([b[1] for b in boxes], axis=0)
+        origin = np.floor(lo / res) * res
+        shape = (int(np.ceil((hi[1] - origin[1]) / res)) + 1, int(np.ceil((hi[0] - origin[0]) / res)) + 1)
+        out = OccupancyGrid(dataclasses.replace(cfg, resolution=res), origin, shape)
+        plans.append((poses, boxes, out, np.zeros(shape, dtype=np.float32), np.zeros(shape, dtype=bool)))
+    for k in range(len(extents)):
         g = grids[k]
-        _blend(acc, seen, out, g, poses[k], blo, bhi, g.logodds if view is None else view(g))
-    out.logodds[:] = np.clip(cfg.l0 + acc, cfg.l_min, cfg.l_max)
-    out.last_scan[seen] = 1
-    return out
+        if visit is not None:
+            visit(k, g)
+        values = g.logodds if view is None else view(g)
+        for poses, boxes, out, acc, seen in plans:
+            _blend(acc, seen, out, g, poses[k], *boxes[k], values)
+    for _, _, out, acc, seen in plans:
+        out.logodds[:] = np.clip(cfg.l0 + acc, cfg.l_min, cfg.l_max)
+        out.last_scan[seen] = 1
+    return [plan[2] for plan in plans]
 
 
 def _blend(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi, values) -> None:
@@ -68,7 +82,7 @@ def _blend(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi, values)
                   np.float32(g.cfg.l0))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _blend_kernel(acc, seen, cx0, cy0, cx1, cy1, ox, oy, res, tx, ty, c, s, gx, gy, gres, last_scan, values, l0):
     """For every mosaic cell ``[cx0, cx1) x [cy0, cy1)``: map its centre into the submap
     (``T_submap_world = (tx, ty, atan2(s, c))``), and where that submap cell was observed add
