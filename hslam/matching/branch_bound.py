@@ -65,11 +65,14 @@ def max_pool_stack(values: np.ndarray, depth: int) -> np.ndarray:
 
 
 def _level_zero(values: np.ndarray, depth: int) -> np.ndarray:
-    """The ``max_pool_stack`` array with only level 0 written; the others are zero pages the
-    operating system maps when first written, so a level never built costs no memory."""
+    """The ``max_pool_stack`` array with only level 0 written (the grid, zero around it); the others are
+    left unwritten (``_max_pool_level`` writes every cell of a level it builds), so the operating system
+    maps their pages only when a level is built, and a level never built costs no memory."""
     h, w = values.shape
     big = 1 << (depth - 1)
-    out = np.zeros((depth, h + big - 1, w + big - 1), dtype=np.float32)
+    out = np.empty((depth, h + big - 1, w + big - 1), dtype=np.float32)
+    out[0, h:, :] = 0.0
+    out[0, :h, w:] = 0.0
     out[0, :h, :w] = values
     return out
 
