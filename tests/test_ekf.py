@@ -117,8 +117,8 @@ def _joseph_numpy(P, KPHt, KSKt):
 
 
 @pytest.mark.parametrize("n, capacity", [(3, 3), (63, 63), (130, 200), (257, 300)])
-def test_fused_covariance_update_equals_the_numpy_sequence_bit_for_bit(n, capacity):
-    from hslam.estimation.ekf import _joseph_symmetric
+def test_fused_covariance_update_equals_the_numpy_sequence(n, capacity):
+    from hslam.estimation.ekf import _joseph_fused
 
     rng = np.random.default_rng(n)
     A = rng.normal(size=(capacity, capacity))
@@ -126,10 +126,10 @@ def test_fused_covariance_update_equals_the_numpy_sequence_bit_for_bit(n, capaci
     ref = big.copy()
     PHt, K = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) * 1e-2
     S = np.diag(rng.uniform(0.5, 2.0, 3))
-    KPHt, KSKt = K @ PHt.T, (K @ S) @ K.T
-    _joseph_symmetric(big[:n, :n], KPHt, KSKt)  # a view with the spare capacity's row stride, as in the filter
-    _joseph_numpy(ref[:n, :n], KPHt, KSKt)
-    assert np.array_equal(big, ref)
+    _joseph_fused(big[:n, :n], K, PHt, K @ S)  # a view with the spare capacity's row stride, as in the filter
+    _joseph_numpy(ref[:n, :n], K @ PHt.T, (K @ S) @ K.T)
+    np.testing.assert_allclose(big, ref, rtol=1e-13, atol=1e-13 * np.abs(ref).max())  # BLAS sums in its own order
+    assert np.array_equal(big, big.T) and np.array_equal(big[n:], ref[n:]) and np.array_equal(big[:, n:], ref[:, n:])
 
 
 def test_fused_covariance_update_without_jit():
@@ -140,11 +140,11 @@ def test_fused_covariance_update_without_jit():
     code = ("import numpy as np\n"
             "from hslam.estimation import ekf\n"
             "from tests.test_ekf import _joseph_numpy\n"
-            "assert not hasattr(ekf._joseph_symmetric, 'py_func'), 'jit active'\n"
+            "assert not hasattr(ekf._joseph_fused, 'py_func'), 'jit active'\n"
             "rng = np.random.default_rng(0); A = rng.normal(size=(20, 20)); P = A @ A.T; Q = P.copy()\n"
             "K, H = rng.normal(size=(20, 3)), rng.normal(size=(20, 3))\n"
-            "ekf._joseph_symmetric(P, K @ H.T, K @ K.T, 8); _joseph_numpy(Q, K @ H.T, K @ K.T)\n"
-            "assert np.array_equal(P, Q), 'mismatch'\n")
+            "ekf._joseph_fused(P, K, H, K, 8); _joseph_numpy(Q, K @ H.T, K @ K.T)\n"
+            "assert np.allclose(P, Q, rtol=1e-12, atol=1e-12), 'mismatch'\n")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, NUMBA_DISABLE_JIT="1"), cwd=root,
                        capture_output=True, text=True, timeout=120)

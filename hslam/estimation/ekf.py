@@ -47,7 +47,8 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
     filterpy's ``update`` forms the dense Joseph form ``(I - KH) P (I - KH)^T + K R K^T``:
     O(n^3) for an n-dimensional state. Expanded with ``PHt = P H^T`` and ``S = H P H^T + R``
     the same expression is ``P - K PHt^T - PHt K^T + K S K^T``, which costs O(n^2) when
-    ``PHt`` is built from the touched block columns only. Same algebra, same numbers.
+    ``PHt`` is built from the touched block columns only, in one pass over ``P`` (``_joseph_fused``).
+    Same algebra, the same numbers up to rounding.
     """
 
     def __init__(self, dim_x: int, dim_z: int):
@@ -85,7 +86,7 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
         if dx is not None:
             self.y = self.y - sum(J @ dx[k:k + 3] for k, J in blocks)
         self.x[:n] += self.K @ self.y
-        _joseph_symmetric(P, self.K @ PHt.T, (self.K @ S) @ self.K.T)
+        _joseph_fused(P, self.K, PHt, self.K @ S)
         self.z = z.copy()
         self.x_post = self.x
         self._log_likelihood = self._likelihood = self._mahalanobis = None
@@ -105,19 +106,25 @@ class _RelativePoseEKF(ExtendedKalmanFilter):
 
 
 @njit(cache=True)
-def _joseph_symmetric(P, KPHt, KSKt, tile=64):
-    """``P <- sym(P - KPHt - KPHt^T + KSKt)`` in place, ``sym(Q) = (Q + Q^T) * 0.5``: the expanded Joseph
-    form of ``update_blocks`` in one pass over ``P`` (tiles of ``tile`` x ``tile`` cells, each cell pair
-    ``(a, b)``, ``(b, a)`` visited once), instead of six passes of whole-matrix NumPy operations and their
-    n x n temporaries. Every cell gets the NumPy sequence's operations in its order,
-    ``(((P - KPHt) - KPHt^T) + KSKt)``, then the pair's sum times 0.5, so the result is the same to the bit."""
+def _joseph_fused(P, K, PHt, KS, tile=64):
+    """``P <- sym(P - K PHt^T - PHt K^T + KS K^T)`` in place, ``sym(Q) = (Q + Q^T) * 0.5``, with the
+    rank-3 products formed cell by cell (three products and two sums each) inside one pass over ``P``:
+    no n x n product is ever stored, so the update reads and writes ``P`` once. The sums are not BLAS's
+    (whose own order depends on its thread count), so cells may differ from the NumPy form in the last bit."""
     n = P.shape[0]
     for a0 in range(0, n, tile):
         for b0 in range(a0, n, tile):
             for a in range(a0, min(a0 + tile, n)):
+                ka0, ka1, ka2 = K[a, 0], K[a, 1], K[a, 2]
+                ha0, ha1, ha2 = PHt[a, 0], PHt[a, 1], PHt[a, 2]
+                sa0, sa1, sa2 = KS[a, 0], KS[a, 1], KS[a, 2]
                 for b in range(max(b0, a), min(b0 + tile, n)):
-                    qab = ((P[a, b] - KPHt[a, b]) - KPHt[b, a]) + KSKt[a, b]
-                    qba = ((P[b, a] - KPHt[b, a]) - KPHt[a, b]) + KSKt[b, a]
+                    kab = ka0 * PHt[b, 0] + ka1 * PHt[b, 1] + ka2 * PHt[b, 2]
+                    kba = K[b, 0] * ha0 + K[b, 1] * ha1 + K[b, 2] * ha2
+                    mab = sa0 * K[b, 0] + sa1 * K[b, 1] + sa2 * K[b, 2]
+                    mba = KS[b, 0] * ka0 + KS[b, 1] * ka1 + KS[b, 2] * ka2
+                    qab = ((P[a, b] - kab) - kba) + mab
+                    qba = ((P[b, a] - kba) - kab) + mba
                     v = (qab + qba) * 0.5
                     P[a, b] = v
                     P[b, a] = v
