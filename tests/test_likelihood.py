@@ -169,4 +169,5 @@ def test_splat_kernel_equals_numpy_splat_to_the_bit(sigma, shape, frac):
     kernel[d2 > (3.0 * sigma) ** 2 * (1 + 1e-9)] = 0.0
     want = _splat_numpy(lo, kernel.astype(np.float32), radius)
     assert np.array_equal(_splat(lo, RES, sigma, 3.0), want)
-    assert np.array_equal(_splat(lo[1:, ::2], RES, sigma, 3.0), _splat_numpy(lo[1:, ::2], kernel.astype(np.float32), radius))
+    strided = lo[1:, ::2]  # a window of a grid, read in place
+    assert np.array_equal(_splat(strided, RES, sigma, 3.0), _splat_numpy(strided, kernel.astype(np.float32), radius))

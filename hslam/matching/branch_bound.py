@@ -55,7 +55,8 @@ def max_pool_stack(values: np.ndarray, depth: int) -> np.ndarray:
     (cells outside the grid count as 0; values are likelihoods, >= 0).
 
     Doubling: a window of ``2^d`` is two windows of ``2^(d-1)`` side by side, so
-    ``A_d[r, c] = max(A_(d-1)[r, c], A_(d-1)[r - 2^(d-1), c], A_(d-1)[r, c - 2^(d-1)], A_(d-1)[r - 2^(d-1), c - 2^(d-1)])``:
+    ``A_d[r, c]`` is the max of ``A_(d-1)`` at ``(r, c)``, ``(r - h, c)``, ``(r, c - h)`` and ``(r - h, c - h)``,
+    ``h = 2^(d-1)``:
     four reads per cell and level (``_kernels._max_pool_level``) instead of a filter whose width grows with the level.
     """
     out = _level_zero(values, depth)
@@ -123,7 +124,8 @@ class BranchBoundMatcher:
         h, w = self.grid.shape
         top = min(cfg.bnb_depth - 1, math.ceil(math.log2(2 * max(win.nx, win.ny) + 1)))
         pooled = self._levels(top)
-        search = (pooled, h, w, cells, win.nx, win.ny, top, *_kernels._top_nodes(pooled, h, w, cells, win.nx, win.ny, top))
+        search = (pooled, h, w, cells, win.nx, win.ny, top,
+                  *_kernels._top_nodes(pooled, h, w, cells, win.nx, win.ny, top))
         score, a, ox, oy = _kernels._bnb(*search, cfg.min_score, np.zeros(5))
         if a < 0:
             return None
