@@ -57,6 +57,27 @@ def test_edmonton_perturbed_closes_loops_at_a_scan_per_metre(datasets, tmp_path)
     assert closed <= 0.21, closed
 
 
+def test_outdoor_campus_perturbed_meets_the_target(datasets, tmp_path):
+    # sparse outdoor scans a metre apart score a low mean likelihood because little of each scan
+    # overlaps the map: with local.min_score 0.15, 197 of 2008 scans kept the odometry and the
+    # open loop erred 11.5 m (closed 11.3 m); measured now: 58 kept, open 4.70 m, closed 0.380 m
+    log, truth = _perturbed(datasets, tmp_path, "freiburg-campus", 0)
+    g = _run(log, truth, tmp_path / "run")
+    closed, open_loop = g["ate_closed"]["rmse_aligned"], g["ate_open_loop"]["rmse_aligned"]
+    assert open_loop <= 6.0, open_loop
+    assert closed <= 0.53 and closed < open_loop, (closed, open_loop)  # the campus target
+
+
+def test_corridor_submaps_carry_no_length_bias(tmp_path):
+    # without grid.hit_margin range noise eroded surfaces from the viewer's side and every submap came out
+    # 0.22 % too long: 0.085 m here; measured with the margin 0.046 m (the target is 0.05 m)
+    sim = tmp_path / "corridor"
+    assert main(["sim", "corridor", "-o", str(sim), "--seed", "2", "--format", "carmen", "--no-progress"]) == 0
+    g = _run(sim / "log.clf.gz", sim / "ground_truth.tum", tmp_path / "run")
+    assert g["ate_closed"]["rmse_aligned"] <= 0.05, g["ate_closed"]
+    assert g["loops"]["false_accepted"] == 0, g["loops"]
+
+
 def test_short_city_at_another_seed_accepts_no_false_loop(tmp_path):
     sim = tmp_path / "city"
     assert main(["sim", "city", "-o", str(sim), "--seed", "3", "--scans", "4000", "--format", "carmen",
