@@ -27,7 +27,7 @@ from scipy.stats import chi2
 
 from .. import se2
 from ..types import Trajectory
-from .metrics import ate, nearest_index
+from .metrics import align_se2, ate, nearest_index
 
 
 def submap_start_scans(result) -> np.ndarray:
@@ -76,23 +76,16 @@ def submap_truth(result, gt: Trajectory, tolerance: float = 0.1) -> np.ndarray:
 
 
 def rigid_fit(poses, targets, min_spread: float = 1.0) -> np.ndarray:
-    """The ``T`` (x, y, theta) that minimises ``sum |T (+) poses - targets|^2`` over the positions
-    (Umeyama 1991, no scale), or, when the poses span less than ``min_spread`` m (the rotation
-    is then poorly fixed by positions), with theta the mean heading difference."""
+    """The ``T`` (x, y, theta) that best places ``poses`` on ``targets``: :func:`align_se2` of
+    their positions, or, when the poses span less than ``min_spread`` m (the rotation is then
+    poorly fixed by positions), theta the mean heading difference and t the centroids'."""
     P, Q = np.asarray(poses, dtype=float).reshape(-1, 3), np.asarray(targets, dtype=float).reshape(-1, 3)
-    mp, mq = P[:, :2].mean(axis=0), Q[:, :2].mean(axis=0)
-    spread = float(np.sqrt(((P[:, :2] - mp) ** 2).sum(axis=1).mean()))
-    if P.shape[0] >= 3 and spread >= min_spread:
-        H = (P[:, :2] - mp).T @ (Q[:, :2] - mq)
-        U, _, Vt = np.linalg.svd(H)
-        D = np.diag([1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-        R = Vt.T @ D @ U.T
-        th = float(np.arctan2(R[1, 0], R[0, 0]))
-    else:
-        d = se2.wrap(Q[:, 2] - P[:, 2])
-        th = float(np.arctan2(np.sin(d).mean(), np.cos(d).mean()))
-    c, s = np.cos(th), np.sin(th)
-    t = mq - np.array([[c, -s], [s, c]]) @ mp
+    mp = P[:, :2].mean(axis=0)
+    if P.shape[0] >= 3 and np.sqrt(((P[:, :2] - mp) ** 2).sum(axis=1).mean()) >= min_spread:
+        return align_se2(P[:, :2], Q[:, :2])
+    d = se2.wrap(Q[:, 2] - P[:, 2])
+    th = float(np.arctan2(np.sin(d).mean(), np.cos(d).mean()))
+    t = Q[:, :2].mean(axis=0) - se2.transform_points(np.array([0.0, 0.0, th]), mp[None])[0]
     return np.array([t[0], t[1], th])
 
 
