@@ -91,7 +91,7 @@ BOUNDS: dict[str, tuple] = {
     "matcher.saliency_distance": _POS, "matcher.saliency_angle_deg": (0, 180, False, True),
     "matcher.saliency_margin": (0, 1, False, True), "matcher.min_score": _UNIT,
     "store.budget_mb": _NONNEG, "output.mosaic_resolution": (1e-6, BIG, True, True),
-    "grid.resolution": (1e-6, BIG, True, True), "grid.hit_margin": (0, 1000, True, True), "grid.grow_chunk": _POS,
+    "grid.resolution": (1e-6, BIG, True, True), "grid.grow_chunk": _POS,
     "submaps.width": _POS, "submaps.height": _POS,
     "submaps.margin": _NONNEG, "submaps.max_distance": _POS, "submaps.max_scans": _INT1, "submaps.max_path": _NONNEG,
     "submaps.seed_path": _NONNEG, "submaps.drift_trans_per_sqrt_m": _NONNEG, "submaps.drift_rot_deg_per_sqrt_m": _NONNEG,

@@ -42,19 +42,19 @@ def machine_memory() -> int:
 def human_bytes(n: float) -> str:
     if not math.isfinite(n):
         return "more bytes than a float holds"
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"):
-        if n < 1024 or unit == "EiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
-        n /= 1024
-    return ""
+    unit = 0
+    while n >= 1024 and unit < 6:
+        n, unit = n / 1024, unit + 1
+    return f"{n:.0f} B" if unit == 0 else f"{n:.3g} {'KMGTPE'[unit - 1]}iB"
 
 
 def check_grid_memory(width: float, height: float, resolution: float, what: str, hint: str,
                       bytes_per_cell: int = BYTES_PER_CELL) -> None:
     """Refuse, before allocating, a ``width`` x ``height`` m grid at ``resolution`` that needs more
     memory than the machine has: ``ConfigError`` with the number (``what`` names the grid)."""
-    need, have = math.ceil(width / resolution) * math.ceil(height / resolution) * bytes_per_cell \
-        if width / resolution < 1e15 and height / resolution < 1e15 else math.inf, machine_memory()
+    nx, ny = width / resolution, height / resolution
+    need = math.ceil(nx) * math.ceil(ny) * bytes_per_cell if max(nx, ny) < 1e15 else math.inf
+    have = machine_memory()
     if need > have:
         raise ConfigError(f"{what}: a {width:g} x {height:g} m grid at {resolution:g} m needs {human_bytes(need)}; "
                           f"this machine has {human_bytes(have)} ({hint})")
@@ -85,8 +85,8 @@ class GridConfig:
             raise ConfigError(f"grid: need 0 < p_miss < p0 < p_hit < 1, got {self.p_miss}, {self.p0}, {self.p_hit}")
         if not self.l_min < self.l0 < self.l_max:
             raise ConfigError(f"grid: need l_min < l0 < l_max, got {self.l_min}, {self.l0:.3f}, {self.l_max}")
-        if not self.hit_margin >= 0:
-            raise ConfigError(f"grid.hit_margin must be >= 0, got {self.hit_margin}")
+        if not 0 <= self.hit_margin <= 1000:
+            raise ConfigError(f"grid.hit_margin must be in [0, 1000] m, got {self.hit_margin}")
         if self.grow_chunk <= 0:
             raise ConfigError(f"grid.grow_chunk must be > 0, got {self.grow_chunk}")
 

@@ -252,7 +252,7 @@ def insert_scan_reference(grid: OccupancyGrid, T_grid_laser, hits, misses, dynam
     margin = cfg.hit_margin / grid.resolution
     length = np.maximum(np.hypot(dudv[:, 0], dudv[:, 1]), 1.0)
     skip = np.where((margin > 0) & (dudv[:, 0] > 0), np.ceil(margin * dudv[:, 0] / length - 1e-9), 0).astype(np.int64)
-    near_end = k[:] >= (dudv[ray, 0] - skip[ray])  # the end cell and the margin before it
+    near_end = k >= dudv[ray, 0] - skip[ray]  # the end cell and the margin before it
     free = cells[~((ray < n_hits) & near_end)]
     hit = ends[:n_hits]
     hit_idx = _flat_inside(grid, hit)
