@@ -12,6 +12,7 @@ import textwrap
 import numpy as np
 import pytest
 
+from conftest import run_without_jit
 from hslam.matching import _kernels
 from hslam.matching.branch_bound import BranchBoundMatcher, max_pool_stack
 from hslam.matching.correlative import match
@@ -181,10 +182,7 @@ _NO_JIT_SCRIPT = textwrap.dedent("""
 def test_pure_python_path_agrees_with_jit():
     tests = os.path.dirname(os.path.abspath(__file__))
     script = _NO_JIT_SCRIPT.format(tests=tests)
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    no_jit = json.loads(out.stdout)
+    no_jit = json.loads(run_without_jit(script))
     jit = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert jit.returncode == 0, jit.stderr
     np.testing.assert_allclose(np.hstack([np.ravel(v) for v in no_jit]),

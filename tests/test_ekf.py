@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from conftest import run_without_jit
 from hslam import se2
 from hslam.estimation.ekf import SubmapEKF
 
@@ -133,10 +134,6 @@ def test_fused_covariance_update_equals_the_numpy_sequence(n, capacity):
 
 
 def test_fused_covariance_update_without_jit():
-    import os
-    import subprocess
-    import sys
-
     code = ("import numpy as np\n"
             "from hslam.estimation import ekf\n"
             "from tests.test_ekf import _joseph_numpy\n"
@@ -145,10 +142,7 @@ def test_fused_covariance_update_without_jit():
             "K, H = rng.normal(size=(20, 3)), rng.normal(size=(20, 3))\n"
             "ekf._joseph_fused(P, K, H, K, 8); _joseph_numpy(Q, K @ H.T, K @ K.T)\n"
             "assert np.allclose(P, Q, rtol=1e-12, atol=1e-12), 'mismatch'\n")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, NUMBA_DISABLE_JIT="1"), cwd=root,
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
+    run_without_jit(code)
 
 
 def test_vectorised_relative_prediction_equals_the_single_one():
@@ -211,15 +205,18 @@ def test_an_update_that_breaks_an_earlier_measurement_leaves_the_state_unchanged
     assert not ekf.gate_many(*earlier, probability=1 - 1e-12)[0]
 
 
-def test_the_posterior_preview_equals_the_written_posterior():
-    rng = np.random.default_rng(5)
+def _random_chain(seed: int, n: int) -> tuple[np.random.Generator, SubmapEKF]:
+    """An EKF over ``n + 1`` submaps chained by random steps and covariances, and the generator after it."""
+    rng = np.random.default_rng(seed)
     ekf = SubmapEKF()
-    for k in range(8):
+    for k in range(n):
         ekf.add_submap(k, rng.normal(size=3) * [3, 3, 0.5], np.diag(rng.uniform(0.01, 0.3, 3)) ** 2)
+    return rng, ekf
+
+
+def test_the_posterior_preview_equals_the_written_posterior():
+    rng, ekf = _random_chain(5, 8)
     i, j = rng.integers(0, 4, 30), rng.integers(4, 9, 30)
-    z = np.array([se2.compose(ekf.predict_relative(a, b)[0], rng.normal(size=3) * [0.5, 0.5, 0.1])
-                  for a, b in zip(i, j)])
-    R = np.repeat(np.eye(3)[None] * 1e-2, 30, axis=0)
     loop = se2.compose(ekf.predict_relative(2, 7)[0], [0.3, -0.2, 0.05])
     blocks, hx = ekf._linearise(ekf._kf.x, 2, 7)
     U, S = ekf._kf._gain_terms(blocks, np.eye(3) * 1e-3, ekf._n)
@@ -235,10 +232,7 @@ def test_the_posterior_preview_equals_the_written_posterior():
 
 
 def test_gate_many_equals_gate_one_by_one():
-    rng = np.random.default_rng(3)
-    ekf = SubmapEKF()
-    for k in range(10):
-        ekf.add_submap(k, rng.normal(size=3) * [3, 3, 0.5], np.diag(rng.uniform(0.01, 0.3, 3)) ** 2)
+    rng, ekf = _random_chain(3, 10)
     i, j = rng.integers(0, 5, 40), rng.integers(5, 11, 40)
     z = np.array([se2.compose(ekf.predict_relative(a, b)[0], rng.normal(size=3) * [2.0, 2.0, 0.5])
                   for a, b in zip(i, j)])

@@ -384,14 +384,19 @@ def test_eval_empty_relations_file_is_named(tmp_path):
 
 # -- item 6: output faults (-o unwritable, partial outputs, two runs into one folder) -------------
 
-@pytest.fixture(scope="module")
-def sim_log(tmp_path_factory) -> Path:
+def _office_log(tmp_path_factory, seed: int, scans: int) -> Path:
+    """A short simulated office log (CARMEN)."""
     from hslam.cli import main
 
-    d = tmp_path_factory.mktemp("sim")
-    assert main(["sim", "office", "-o", str(d), "--seed", "0", "--scans", "30", "--format", "carmen",
+    d = tmp_path_factory.mktemp(f"office-{scans}")
+    assert main(["sim", "office", "-o", str(d), "--seed", str(seed), "--scans", str(scans), "--format", "carmen",
                  "--no-progress"]) == 0
     return d / "log.clf.gz"
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory) -> Path:
+    return _office_log(tmp_path_factory, 0, 30)
 
 
 def test_finished_run_leaves_neither_lock_nor_marker(sim_log, tmp_path):
@@ -709,12 +714,7 @@ def json_report(out: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def tiny_log(tmp_path_factory) -> Path:
-    from hslam.cli import main
-
-    d = tmp_path_factory.mktemp("tiny")
-    assert main(["sim", "office", "-o", str(d), "--seed", "1", "--scans", "12", "--format", "carmen",
-                 "--no-progress"]) == 0
-    return d / "log.clf.gz"
+    return _office_log(tmp_path_factory, 1, 12)
 
 
 HOSTILE = [float("nan"), float("inf"), float("-inf"), -1, -1e-3, 0, 0.0, 1e-300, 1e308, 10**30, -10**30,

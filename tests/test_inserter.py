@@ -1,12 +1,9 @@
 """Ray-casting inserter: numba kernel == NumPy reference, the update rule, clipping, growth, no-JIT run."""
 
-import os
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
+from conftest import run_without_jit
 from hslam.mapping.grid import GridConfig, OccupancyGrid
 from hslam.mapping.inserter import bresenham_cells, insert_scan, insert_scan_reference
 from hslam.se2 import inverse, transform_points
@@ -136,7 +133,4 @@ def test_kernel_runs_without_jit():
             "    insert_scan(a, *s); insert_scan_reference(b, *s)\n"
             "assert np.array_equal(a.logodds, b.logodds), 'mismatch'\n"
             "import hslam.mapping.inserter as m; assert not hasattr(m._kernel, 'py_func'), 'jit active'\n")
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    r = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
+    run_without_jit(code)

@@ -1,11 +1,8 @@
 """Mosaic blending: the numba kernel == the NumPy reference to the bit, and a no-JIT run."""
 
-import os
-import subprocess
-import sys
-
 import numpy as np
 
+from conftest import run_without_jit
 from hslam.mapping import mosaic as mosaic_mod
 from hslam.mapping.grid import GridConfig, OccupancyGrid
 
@@ -58,10 +55,7 @@ def test_kernel_without_jit():
             "a, sa = _blend_all(m._blend, grids, poses, 0.1)\n"
             "b, sb = _blend_all(m._blend_reference, grids, poses, 0.1)\n"
             "assert np.array_equal(a, b) and np.array_equal(sa, sb), 'mismatch'\n")
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    r = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
+    run_without_jit(code)
 
 
 def test_mosaics_of_two_pose_sets_equal_two_mosaics_and_load_each_grid_once():

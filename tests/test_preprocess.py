@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from conftest import run_without_jit
 from hslam.errors import ConfigError
 from hslam.options import from_dict
 from hslam.preprocess import (PreprocessConfig, classify, matcher_points, scan_points, subsample, subsample_reference,
@@ -87,16 +88,9 @@ def test_config_rejects_unknown_keys_and_bad_values():
 
 
 def test_subsample_kernel_without_jit():
-    import os
-    import subprocess
-    import sys
-
     code = ("import numpy as np\n"
             "from hslam import preprocess as p\n"
             "assert not hasattr(p._first_per_voxel, 'py_func'), 'jit active'\n"
             "pts = np.random.default_rng(1).normal(0, 2, (300, 2))\n"
             "assert np.array_equal(p.subsample(pts, 0.3), p.subsample_reference(pts, 0.3)), 'mismatch'\n")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, NUMBA_DISABLE_JIT="1"), cwd=root,
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
+    run_without_jit(code)
