@@ -54,7 +54,7 @@ local:  # local SLAM: search windows, match acceptance
   max_window_xy: 0.5  # largest search half-width in x and y (m)
   min_window_deg: 3.0  # smallest angular search half-width (deg)
   max_window_deg: 15.0  # largest angular search half-width (deg)
-  match_range: 20.0  # only the part of the submap within this distance of the robot is matched against (m)
+  match_range: 20.0  # only the part of the submap within this distance of the robot is matched against, and only the returns within it go into the loop closer's query cloud (m)
   refresh_distance: 0.1  # rebuild the likelihood grid after the scans inserted since cover this path (m) ...
   refresh_angle_deg: 10.0  # ... or this much turning (deg)
   min_points: 20  # scans with fewer hit points are not matched (the prior is kept)
@@ -110,7 +110,8 @@ loops:  # loop detection and the global EKF
   confirm_xy: 1.0  # a match found in a window wider than this (m) ...
   confirm_deg: 10.0  # ... or than this (deg) is applied only when a later, independent query cloud matches the same relative pose (a wide window offers more chances for a wrong peak)
   confirm_within: 5.0  # a pending match waits at most this many query-cloud lengths of path for its confirmation
-  min_score: 0.55  # accept a loop only when the mean likelihood of the cloud is at least this
+  min_score: 0.4  # accept a loop only when the mean likelihood of the cloud is at least this (a match in a narrow window, or one confirming a pending match)
+  min_score_wide: 0.55  # ... and at least this for a match in a window wider than confirm_xy or confirm_deg: a wide window holds more wrong peaks, so it asks for more
   min_saliency: 0.08  # accept only when (best - best distinct other) / best is at least this
   gate_probability: 0.999  # chi-square (3 dof) gate of the innovation
   sigma_xy: 0.03  # floor of the loop measurement std in x, y (m)

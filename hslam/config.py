@@ -73,7 +73,7 @@ BOUNDS: dict[str, tuple] = {
     "loops.cloud_path": _POS, "loops.max_candidates": _INT1, "loops.min_overlap": _UNIT, "loops.reach": _NONNEG,
     "loops.window_sigmas": _POS, "loops.min_window_xy": _POS, "loops.min_window_deg": (0, 180, False, True),
     "loops.confirm_xy": _NONNEG, "loops.confirm_deg": _NONNEG, "loops.confirm_within": _NONNEG,
-    "loops.min_score": _UNIT, "loops.min_saliency": _UNIT, "loops.gate_probability": (0, 1, False, False),
+    "loops.min_score": _UNIT, "loops.min_score_wide": _UNIT, "loops.min_saliency": _UNIT, "loops.gate_probability": (0, 1, False, False),
     "loops.sigma_xy": _POS, "loops.sigma_deg": _POS, "loops.drift_weight": _NONNEG,
     "loops.pair_cooldown_path": _NONNEG, "loops.origin_sigma": _POS, "loops.angular_step_deg": (1e-3, 90, True, True),
     "loops.cloud_subsample": _NONNEG, "loops.max_cached": _INT1,

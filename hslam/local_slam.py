@@ -38,7 +38,8 @@ class LocalConfig:
     max_window_xy: float = opt(0.50, "largest search half-width in x and y (m)")
     min_window_deg: float = opt(3.0, "smallest angular search half-width (deg)")
     max_window_deg: float = opt(15.0, "largest angular search half-width (deg)")
-    match_range: float = opt(20.0, "only the part of the submap within this distance of the robot is matched against (m)")
+    match_range: float = opt(20.0, "only the part of the submap within this distance of the robot is matched against, "
+                                   "and only the returns within it go into the loop closer's query cloud (m)")
     refresh_distance: float = opt(0.1, "rebuild the likelihood grid after the scans inserted since cover this path (m) ...")
     refresh_angle_deg: float = opt(10.0, "... or this much turning (deg)")
     min_points: int = opt(20, "scans with fewer hit points are not matched (the prior is kept)")

@@ -28,11 +28,12 @@ class LoopCloser:
     """Loop detection and closing against the finished submaps."""
 
     def __init__(self, cfg: LoopConfig, matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig,
-                 store: SubmapStore):
+                 store: SubmapStore, match_range: float = np.inf):
         self.cfg = cfg
+        self.match_range = match_range  # the query cloud keeps the returns within this distance of the robot
         # min_score lets branch and bound prune every node that cannot reach acceptance
         self.matcher_cfg = dataclasses.replace(matcher_cfg, angular_step_deg=cfg.angular_step_deg,
-                                               min_score=cfg.min_score)
+                                               min_score=min(cfg.min_score, cfg.min_score_wide))
         self.prep_cfg = prep_cfg
         self.store = store
         self._matchers: collections.OrderedDict[int, BranchBoundMatcher] = collections.OrderedDict()
@@ -108,6 +109,9 @@ class LoopCloser:
         if not queue:
             return []
         cloud = subsample(relative_cloud(local.recent_hits(cfg.cloud_path), T_j_laser), cfg.cloud_subsample)
+        # far returns mostly land beyond any submap's grid, where they score 0 at every pose: left in, they
+        # would only lower the score (fr-clinic: a quarter of the returns are beyond 20 m)
+        cloud = cloud[np.einsum("ij,ij->i", cloud, cloud) < self.match_range ** 2]
         if cloud.shape[0] < 20:
             return []
         r_max = float(np.sqrt((cloud ** 2).sum(axis=1).max()))
@@ -171,7 +175,8 @@ class LoopCloser:
         def attempt(m2, ok, reason):
             return LoopAttempt(scan, i, j, z, R, res.score, saliency, m2, ok, reason, window)
 
-        if res.score < cfg.min_score:
+        wide = window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg)
+        if res.score < (cfg.min_score_wide if wide and pending is None else cfg.min_score):
             return attempt(np.nan, False, "low score")
         if saliency < cfg.min_saliency:
             return attempt(np.nan, False, "ambiguous")
@@ -184,7 +189,7 @@ class LoopCloser:
                 z_then, R_then = se2.compose(pending.z, z_chain), J1 @ pending.R @ J1.T + J2 @ S_chain @ J2.T
             if not _agree(z, R, z_then, R_then, cfg.gate_probability):
                 return attempt(np.nan, False, "unconfirmed")
-        elif window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg):
+        elif wide:
             self._pending[i] = _Pending(z, R, j, path)
             return attempt(np.nan, False, "pending")
         g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays())
