@@ -17,9 +17,9 @@ from ..mapping.store import SubmapMeta, SubmapStore
 from ..matching.branch_bound import BranchBoundMatcher
 from ..matching.likelihood import LikelihoodGrid
 from ..matching.search import MatcherConfig
-from ..preprocess import PreprocessConfig, subsample
+from ..preprocess import PreprocessConfig
 from .ekf import SubmapEKF, chi2_bound
-from .loops import LoopAttempt, LoopConfig, relative_cloud, search_window
+from .loops import LoopAttempt, LoopConfig, query_cloud, search_window
 
 log = logging.getLogger(__name__)
 
@@ -108,10 +108,7 @@ class LoopCloser:
                       for _, i, T, cov in self._candidates(j, T_j_laser, ekf) if i not in self._pending]
         if not queue:
             return []
-        cloud = subsample(relative_cloud(local.recent_hits(cfg.cloud_path), T_j_laser), cfg.cloud_subsample)
-        # far returns mostly land beyond any submap's grid, where they score 0 at every pose: left in, they
-        # would only lower the score (fr-clinic: a quarter of the returns are beyond 20 m)
-        cloud = cloud[np.einsum("ij,ij->i", cloud, cloud) < self.match_range ** 2]
+        cloud = query_cloud(local.recent_hits(cfg.cloud_path), T_j_laser, cfg, self.match_range)
         if cloud.shape[0] < 20:
             return []
         r_max = float(np.sqrt((cloud ** 2).sum(axis=1).max()))

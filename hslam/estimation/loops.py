@@ -19,6 +19,7 @@ import numpy as np
 
 from .. import se2
 from ..matching.search import window_from_covariance
+from ..preprocess import subsample
 from ..options import opt
 
 
@@ -79,6 +80,15 @@ def search_window(cov: np.ndarray, cfg: LoopConfig, max_xy: float) -> tuple[floa
     180 deg bound it, since beyond them the whole region is searched already."""
     return window_from_covariance(cov, cfg.window_sigmas, cfg.min_window_xy, max(max_xy, cfg.min_window_xy),
                                   cfg.min_window_deg, 180.0)
+
+
+def query_cloud(recent, T_submap_laser_now, cfg: LoopConfig, max_range: float = np.inf) -> np.ndarray:
+    """The loop closer's query: the recent ``(T_submap_laser, hits)`` stacked in the current laser frame,
+    thinned to ``cfg.cloud_subsample`` voxels, keeping the points within ``max_range`` of the laser (farther
+    ones mostly land beyond any submap's grid, where they score 0 at every pose and only lower the score:
+    a quarter of fr-clinic's returns are beyond 20 m)."""
+    cloud = subsample(relative_cloud(recent, T_submap_laser_now), cfg.cloud_subsample)
+    return cloud[np.einsum("ij,ij->i", cloud, cloud) < max_range ** 2]
 
 
 def relative_cloud(recent, T_submap_laser_now) -> np.ndarray:

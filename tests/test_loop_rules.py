@@ -1,0 +1,76 @@
+"""The loop closer's acceptance rules, on a stub matcher: what score a match needs in a narrow and in a
+wide search window, and which returns go into the query cloud."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hslam.estimation.closer import LoopCloser
+from hslam.estimation.ekf import SubmapEKF
+from hslam.estimation.loops import LoopConfig, query_cloud
+from hslam.mapping.grid import GridConfig
+from hslam.mapping.store import SubmapStore
+from hslam.matching.branch_bound import SearchResult
+from hslam.matching.search import MatcherConfig
+from hslam.preprocess import PreprocessConfig
+
+
+class _Stub:
+    """A branch-and-bound matcher that finds the robot where the chain says, with a given score."""
+
+    def __init__(self, score: float, pose):
+        self.score, self.pose = score, np.asarray(pose, float)
+
+    def match(self, cloud, prior, window=None):
+        return SearchResult(self.pose, self.score, 0.0, np.diag([1e-4, 1e-4, 1e-5]), cloud.shape[0])
+
+
+def _closer_and_ekf():
+    cfg = LoopConfig()
+    closer = LoopCloser(cfg, MatcherConfig(), PreprocessConfig(), SubmapStore(GridConfig(), budget_mb=1.0))
+    ekf = SubmapEKF()
+    for k in range(3):
+        ekf.add_submap(k, np.array([5.0, 0.0, 0.0]), np.diag([0.05, 0.05, 0.01]) ** 2)
+    return cfg, closer, ekf
+
+
+def _verify(closer, ekf, score: float, window):
+    T_j_laser = np.array([1.0, 0.0, 0.0])
+    T_i_laser = np.array([16.0, 0.0, 0.0])  # submap 3 is 15 m on from submap 0: what the chain predicts
+    closer._matcher = lambda i: _Stub(score, T_i_laser)
+    return closer._verify(0, 0, 3, T_i_laser, window, np.zeros((50, 2)), T_j_laser, ekf, np.zeros((3, 3)), None, 0.0)
+
+
+@pytest.mark.parametrize("score", [0.45, 0.5])
+def test_a_narrow_window_match_between_the_two_thresholds_is_applied(score):
+    cfg, closer, ekf = _closer_and_ekf()
+    assert cfg.min_score < score < cfg.min_score_wide
+    a = _verify(closer, ekf, score, (cfg.min_window_xy, cfg.min_window_xy, np.radians(cfg.min_window_deg)))
+    assert a.reason == "accepted" and a.accepted
+
+
+@pytest.mark.parametrize("wide", [(3.0, 3.0, np.radians(5.0)), (0.5, 0.5, np.radians(30.0))])
+def test_a_wide_window_asks_for_the_higher_score(wide):
+    cfg, closer, ekf = _closer_and_ekf()
+    a = _verify(closer, ekf, 0.5, wide)
+    assert a.reason == "low score" and not a.accepted
+    a = _verify(closer, ekf, cfg.min_score_wide + 0.05, wide)
+    assert a.reason == "pending"  # high enough: it waits for an independent confirmation
+
+
+def test_a_narrow_window_match_below_min_score_is_refused():
+    cfg, closer, ekf = _closer_and_ekf()
+    a = _verify(closer, ekf, cfg.min_score - 0.05, (0.5, 0.5, np.radians(5.0)))
+    assert a.reason == "low score" and not a.accepted
+
+
+def test_the_query_cloud_keeps_only_returns_within_the_range():
+    cfg = LoopConfig(cloud_subsample=0.0)
+    hits = np.array([[1.0, 0.0], [19.0, 0.0], [0.0, -21.0], [30.0, 30.0]])
+    recent = [(np.zeros(3), hits), (np.array([1.0, 0.0, 0.0]), np.array([[18.5, 0.0]]))]
+    T_now = np.array([1.0, 0.0, 0.0])  # the second scan is the current one
+    near = query_cloud(recent, T_now, cfg, max_range=20.0)
+    # in the current frame: (0, 0), (18, 0), (-1, -21) -> 21.02 m, (29, 30), (18.5, 0)
+    np.testing.assert_allclose(np.sort(near[:, 0]), [0.0, 18.0, 18.5])
+    assert len(query_cloud(recent, T_now, cfg)) == 5  # no range: every point
