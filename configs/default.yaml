@@ -60,6 +60,7 @@ local:  # local SLAM: search windows, match acceptance
   min_points: 20  # scans with fewer hit points are not matched (the prior is kept)
   min_score: 0.05  # matches scoring below this are rejected and the prior kept (a low mean likelihood mostly means little overlap, e.g. sparse outdoor scans a metre apart: the motion prior keeps such a match near the odometry)
   velocity_candidate: auto  # also match around the last corrected motion (constant velocity) and keep the better score: on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); auto = the odometry source's own choice (always for kiss_icp: it loses track on 2D scans; never for wheel)
+  lidar_heading_window_deg: 30.0  # lidar-only motion sources (constant_velocity, kiss_icp): branch and bound, without the motion prior, over this heading half-width (deg) around each motion hypothesis (the source's, the last corrected motion, standing still); the best heading seeds the real-time match (a robot turning in place turns tens of degrees between scans, and a constant-velocity guess is wrong at each start and stop of a turn); 0 = off
   skip_first_scans: 1  # scans inserted at the prior before matching starts in a new log
   still_trans: 0.002  # odometry steps shorter than this (m) and ...
   still_rot_deg: 0.05  # ... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing

@@ -20,6 +20,7 @@ from .mapping.dynamic import DynamicConfig, stationary_view
 from .mapping.grid import GridConfig
 from .mapping.inserter import insert_scan
 from .mapping.submaps import Submap, SubmapConfig
+from .matching.branch_bound import BranchBoundMatcher
 from .matching.correlative import match
 from .matching.likelihood import LikelihoodGrid
 from .matching.search import MatcherConfig, window_from_covariance
@@ -50,6 +51,11 @@ class LocalConfig:
         "auto", "also match around the last corrected motion (constant velocity) and keep the better score: "
         "on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); "
         "auto = the odometry source's own choice (always for kiss_icp: it loses track on 2D scans; never for wheel)")
+    lidar_heading_window_deg: float = opt(
+        30.0, "lidar-only motion sources (constant_velocity, kiss_icp): branch and bound, without the motion prior, "
+        "over this heading half-width (deg) around each motion hypothesis (the source's, the last corrected motion, "
+        "standing still); the best heading seeds the real-time match (a robot turning in place turns tens of "
+        "degrees between scans, and a constant-velocity guess is wrong at each start and stop of a turn); 0 = off")
     skip_first_scans: int = opt(1, "scans inserted at the prior before matching starts in a new log")
     still_trans: float = opt(0.002, "odometry steps shorter than this (m) and ...")
     still_rot_deg: float = opt(0.05, "... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing")
@@ -143,6 +149,7 @@ class LocalSLAM:
         self.submap = Submap(0, submap_cfg, grid_cfg)
         self.pose = np.zeros(3)              # T_submap_laser of the last scan
         self._motion: np.ndarray | None = None  # the last accepted step; None after a rejected match
+        self._last_step: np.ndarray | None = None  # the last scan's step, accepted or not (wide heading search)
         self._recent = RecentScans(max(submap_cfg.seed_path, loop_cloud_path))
         self._lik: LikelihoodGrid | None = None
         self._since_refresh = np.zeros(2)  # path (m) and turning (rad) inserted since the last rebuild
@@ -154,6 +161,8 @@ class LocalSLAM:
         self.n_still = 0
         self.n_velocity = 0  # scans whose accepted match came from the constant-velocity candidate
         self._velocity_mode = self._resolve_velocity_mode()
+        self._wide_heading = getattr(odometry, "lidar_only", False) and cfg.lidar_heading_window_deg > 0
+        self._wide: BranchBoundMatcher | None = None  # over self._lik, for the wide heading search
 
     def _resolve_velocity_mode(self) -> str:
         if isinstance(self.odometry, ConstantVelocity):
@@ -204,9 +213,13 @@ class LocalSLAM:
         mpts = subsample(pts.hits, self.prep_cfg.matcher_subsample)
         pose, score, matched = prior, 0.0, False
         if self.n_scans >= self.cfg.skip_first_scans and mpts.shape[0] >= self.cfg.min_points:
-            res = match(self._likelihood(), mpts, prior, self.matcher_cfg, window=self._window(cov))
+            if self._wide_heading:
+                res = self._match_wide_heading(mpts, delta, cov)
+            else:
+                res = match(self._likelihood(), mpts, prior, self.matcher_cfg, window=self._window(cov))
             mode = self._velocity_mode
-            if self._motion is not None and (mode == "always" or (mode == "on_failure" and res.score < self.cfg.min_score)):
+            if (not self._wide_heading and self._motion is not None
+                    and (mode == "always" or (mode == "on_failure" and res.score < self.cfg.min_score))):
                 cv_prior = se2.compose(self.pose, self._motion)
                 cv_cov = velocity_covariance(self._motion, self.odometry.cfg)
                 cv = match(self._likelihood(), mpts, cv_prior, self.matcher_cfg, window=self._window(cv_cov))
@@ -220,6 +233,7 @@ class LocalSLAM:
         step = se2.between(self.pose, pose)
         # after a rejected match the step is the odometry's guess, not a motion to extrapolate
         self._motion = step if matched else None
+        self._last_step = step
         self.submap.record(scan.index, step)
         self.pose = pose
         self.travelled += (np.hypot(step[0], step[1]), abs(step[2]))
@@ -229,6 +243,40 @@ class LocalSLAM:
         record = ScanRecord(scan.index, scan.stamp, self.submap.index, pose.copy(), score, matched)
         start = self._start_submap() if self.submap.is_finished(pose) else None
         return record, start
+
+    def _match_wide_heading(self, mpts: np.ndarray, delta: np.ndarray, cov: np.ndarray):
+        """Lidar-only: the prior says little about heading. Branch and bound (pure score) over
+        ``lidar_heading_window_deg`` around each motion hypothesis, its translation window from that
+        hypothesis's covariance; the winner's heading at the hypothesis's position seeds the real-time match
+        (its motion prior then pulls the position towards the hypothesis, as in a featureless corridor)."""
+        lik = self._likelihood()
+        if self._wide is None or self._wide.grid is not lik:
+            self._wide = BranchBoundMatcher(lik, self.matcher_cfg)
+        cfg = self.odometry.cfg
+        hypotheses = [(delta, cov, False)]
+        if self._motion is not None:
+            hypotheses.append((self._motion, velocity_covariance(self._motion, cfg), True))
+        still = velocity_covariance(np.zeros(3), cfg)
+        hypotheses.append((np.zeros(3), still, False))
+        if self._last_step is not None:  # back where the scan before was: the last one was out of order or mismatched
+            hypotheses.append((se2.inverse(self._last_step), still, False))
+        wide = np.radians(self.cfg.lidar_heading_window_deg)
+        best, tried = None, []
+        for step, step_cov, is_velocity in hypotheses:
+            if any(np.allclose(step, t) for t in tried):
+                continue
+            tried.append(step)
+            center = se2.compose(self.pose, step)
+            wxy = self._window(step_cov)[0]
+            found = self._wide.best(mpts, center, (wxy, wxy, wide))
+            if found is not None and (best is None or found[1] > best[0]):
+                best = (found[1], np.array([center[0], center[1], found[0][2]]), wxy, is_velocity)
+        if best is None:
+            return match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
+        _, seed, wxy, is_velocity = best
+        res = match(lik, mpts, seed, self.matcher_cfg, window=(wxy, wxy, np.radians(self.cfg.min_window_deg)))
+        self.n_velocity += is_velocity and res.score >= self.cfg.min_score
+        return res
 
     def recent_hits(self, path: float) -> list[tuple[np.ndarray, np.ndarray]]:
         """The scans of the last ``path`` metres (at least the last scan) as ``(T_submap_laser, hits)``,
@@ -242,6 +290,7 @@ class LocalSLAM:
     def _keep(self, scan: Scan) -> tuple[ScanRecord, None]:
         """A standing robot: its pose stays, the map is not fed the same view again."""
         self._motion = np.zeros(3)
+        self._last_step = np.zeros(3)
         self.submap.record(scan.index, self._motion)
         self.n_scans += 1
         self.n_still += 1
@@ -265,6 +314,7 @@ class LocalSLAM:
     def to_state(self) -> dict:
         lik = self._lik
         return {"submap": self.submap.to_state(), "pose": self.pose, "motion": self._motion,
+                "last_step": self._last_step,
                 "recent": self._recent.to_state(), "odometry": self.odometry.to_state(),
                 "lik": None if lik is None else {"values": lik.values, "origin": lik.origin,
                                                  "resolution": lik.resolution},
@@ -277,6 +327,7 @@ class LocalSLAM:
         self.submap = Submap.from_state(self.submap_cfg, self.grid_cfg, f.section("submap"))
         self.pose = f.array("pose", np.float64, (3,))
         self._motion = f.optional_array("motion", np.float64, (3,))
+        self._last_step = f.optional_array("last_step", np.float64, (3,))
         self._recent.restore(f.section("recent"))
         self.odometry.restore(f.section("odometry"))
         self._lik = None

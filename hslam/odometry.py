@@ -68,6 +68,7 @@ class WheelOdometry:
     """Laser motion from the log's odometry: ``T_odom_laser = odom (+) T_base_laser``."""
 
     name = "wheel"
+    lidar_only = False  # local SLAM searches a wide heading window only for lidar-only sources
     measures_standstill = True  # zero odometry means the robot stood still
     velocity_candidate = "never"  # local.velocity_candidate: auto (measured: helps fr079, hurts intel)
 
@@ -96,6 +97,7 @@ class ConstantVelocity:
     """The last corrected motion, repeated for the next scan (scaled by the time gap when the stamps are regular)."""
 
     name = "constant_velocity"
+    lidar_only = True
     REGULAR = 0.2  # stamps are regular when 90 % of the recent intervals are within this fraction of their median
 
     def __init__(self, cfg: OdometryConfig):
@@ -137,6 +139,7 @@ class KissIcpOdometry:
     """Lidar-only odometry from kiss-icp on the scan's 2D points lifted to z = 0."""
 
     name = "kiss_icp"
+    lidar_only = True
     checkpointable = False  # kiss-icp's voxel map lives in C++: no to_state()
     velocity_candidate = "always"  # local.velocity_candidate: auto (kiss-icp loses track on 2D scans)
 

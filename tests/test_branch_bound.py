@@ -187,3 +187,22 @@ def test_pure_python_path_agrees_with_jit():
     assert jit.returncode == 0, jit.stderr
     np.testing.assert_allclose(np.hstack([np.ravel(v) for v in no_jit]),
                                np.hstack([np.ravel(v) for v in json.loads(jit.stdout)]), atol=1e-12)
+
+
+def test_best_is_the_first_search_of_match():
+    """``best`` (the local matcher's wide heading search) finds the exhaustive lattice maximum, as ``match`` does."""
+    rng = np.random.default_rng(40)
+    for _ in range(6):
+        lo = np.where(rng.random((60, 70)) < 0.04, 2.0, -1.0)
+        grid = LikelihoodGrid.from_log_odds(lo, (-0.4, 0.3), RES, sigma=0.08)
+        pts = rng.uniform(-1.5, 1.5, (rng.integers(5, 60), 2))
+        center = np.array([1.4, 1.8, rng.uniform(-3, 3)])
+        window = (rng.uniform(0, 0.4), rng.uniform(0, 0.4), rng.uniform(0, 0.6))
+        cfg = MatcherConfig(refine=False, angular_step_deg=2.0)
+        pose, score = BranchBoundMatcher(grid, cfg).best(pts, center, window)
+        win = search_window(pts, RES, cfg, window)
+        vol = _exhaustive(grid, pts, center, win)
+        assert score == vol.max() == BranchBoundMatcher(grid, cfg).match(pts, center, window).score
+        found = _exhaustive(grid, pts, pose, search_window(pts, RES, cfg, (0.0, 0.0, 0.0)))
+        assert found[0, 0, 0] == score  # the pose returned is the candidate that scored it
+    assert BranchBoundMatcher(grid, MatcherConfig(min_score=1.0)).best(pts, center, window) is None

@@ -19,6 +19,7 @@ from hslam.matching.search import MatcherConfig
 from hslam.odometry import ConstantVelocity, OdometryConfig, make_odometry
 from hslam.pipeline import Pipeline
 from hslam.preprocess import PreprocessConfig
+from hslam.se2 import wrap
 from hslam.types import Scan, Trajectory
 
 STEP = np.array([0.1, 0.0, np.radians(3.0)])
@@ -89,3 +90,53 @@ def test_lidar_only_mit_csail(datasets):
     assert local.trans_abs_mean <= 0.032 and local.rot_abs_mean_deg <= 0.6, local.to_json()
     assert every.trans_abs_mean <= 0.40, every.to_json()
     assert result.counts["velocity_matches"] > 0
+
+
+def _room_scan(i: int, pose, segs) -> Scan:
+    """A 180-beam, 1 deg laser (Intel's) at ``pose`` in the test room, no-returns at its 8 m range."""
+    from test_correlative import ray_cast
+
+    pts = ray_cast(segs, pose, n_beams=360, max_range=8.0)
+    angles = np.radians(np.arange(-90.0, 90.0))
+    ang = np.arctan2(pts[:, 1], pts[:, 0])
+    ranges = np.full(angles.shape, 8.0)
+    for a, r in zip(ang, np.hypot(pts[:, 0], pts[:, 1])):
+        k = int(round(np.degrees(a))) + 90
+        if 0 <= k < 180 and abs(np.degrees(a) - (k - 90)) < 1e-6:
+            ranges[k] = r
+    return Scan(i, 0.2 * i, ranges, angles, 8.0)
+
+
+def _track(headings_deg, wide_deg, stale=()):
+    """Heading errors (deg) of lidar-only local SLAM (constant velocity) on a robot turning in place in the room;
+    the scans at ``stale`` indices are taken at the heading of the scan two before (delivered late)."""
+    from test_correlative import room_segments
+
+    segs = room_segments()
+    cfg = LocalConfig(lidar_heading_window_deg=wide_deg)
+    local = LocalSLAM(cfg, SubmapConfig(), GridConfig(), MatcherConfig(), PreprocessConfig(),
+                      make_odometry(OdometryConfig(source="constant_velocity"), has_odometry=False))
+    start, errors = np.array([3.3, 2.9, 0.0]), []
+    for i, h in enumerate(headings_deg):
+        true = np.radians(headings_deg[i - 2] if i in stale else h)
+        rec, _ = local.process(_room_scan(i, start + [0.0, 0.0, true], segs))
+        errors.append(np.degrees(abs(wrap(rec.T_submap_laser[2] - (true - start[2])))))
+    return np.array(errors)
+
+
+# turns of 5-25 deg between scans, starting and stopping abruptly (as Intel's robot does)
+TURNS = np.cumsum([0, 0, 0, 25, 25, 25, 0, 0, -20, -20, 5, 25, 0, 0])
+
+
+def test_lidar_only_follows_turns_in_place():
+    """A constant-velocity prior is 25 deg wrong at each start and stop of a turn: the wide heading search
+    around the zero-motion and constant-velocity hypotheses follows; the plain window around the prior does not."""
+    assert _track(TURNS, 30.0).max() < 1.0
+    assert _track(TURNS, 0.0).max() > 5.0
+
+
+def test_lidar_only_recovers_from_a_late_scan():
+    """A scan taken two scans earlier (Intel delivers some late): matched where it was taken, and the next one
+    found again from the pose before it."""
+    errors = _track(TURNS, 30.0, stale=(5,))
+    assert errors.max() < 1.0

@@ -117,15 +117,33 @@ class BranchBoundMatcher:
         pose = refine(grid, pts, best, local, cfg) if cfg.refine else best
         return SearchResult(pose, score, second, covariance, pts.shape[0])
 
+    def best(self, points, center, window) -> tuple[np.ndarray, float] | None:
+        """The best lattice pose of scan ``points`` within ``window`` = half-widths ``(x m, y m, theta rad)``
+        around ``center`` and its score, or ``None`` when nothing scores above ``cfg.min_score``: the first
+        search of :meth:`match` alone (no distinct-peak search, no refinement, no covariance), for a caller
+        that refines the pose itself."""
+        pts = as_points(points)
+        center = np.asarray(center, dtype=float).reshape(3)
+        win = search_window(pts, self.grid.resolution, self.cfg, window)
+        search = self._top(scan_cells(pts, center, win, self.grid.origin, self.grid.resolution), win)
+        score, a, ox, oy = _kernels._bnb(*search, self.cfg.min_score, np.zeros(5))
+        if a < 0:
+            return None
+        return lattice_pose(center, win, (int(a), int(oy) + win.ny, int(ox) + win.nx)), float(score)
+
+    def _top(self, cells: np.ndarray, win) -> tuple:
+        """The arguments of ``_kernels._bnb`` up to its threshold: the levels, the window and the coarsest nodes."""
+        h, w = self.grid.shape
+        top = min(self.cfg.bnb_depth - 1, math.ceil(math.log2(2 * max(win.nx, win.ny) + 1)))
+        pooled = self._levels(top)
+        return (pooled, h, w, cells, win.nx, win.ny, top,
+                *_kernels._top_nodes(pooled, h, w, cells, win.nx, win.ny, top))
+
     def _search(self, cells: np.ndarray, win) -> tuple[float, float, tuple[int, int, int]] | None:
         """``(score, second_score, (a, ox, oy))`` of the best candidate, or ``None`` below ``min_score``.
         Both searches share the coarsest level's bounds."""
         cfg = self.cfg
-        h, w = self.grid.shape
-        top = min(cfg.bnb_depth - 1, math.ceil(math.log2(2 * max(win.nx, win.ny) + 1)))
-        pooled = self._levels(top)
-        search = (pooled, h, w, cells, win.nx, win.ny, top,
-                  *_kernels._top_nodes(pooled, h, w, cells, win.nx, win.ny, top))
+        search = self._top(cells, win)
         score, a, ox, oy = _kernels._bnb(*search, cfg.min_score, np.zeros(5))
         if a < 0:
             return None
