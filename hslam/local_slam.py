@@ -246,36 +246,37 @@ class LocalSLAM:
 
     def _match_wide_heading(self, mpts: np.ndarray, delta: np.ndarray, cov: np.ndarray):
         """Lidar-only: the prior says little about heading. Branch and bound (pure score) over
-        ``lidar_heading_window_deg`` around each motion hypothesis, its translation window from that
-        hypothesis's covariance; the winner's heading at the hypothesis's position seeds the real-time match
-        (its motion prior then pulls the position towards the hypothesis, as in a featureless corridor)."""
+        ``lidar_heading_window_deg`` around every motion hypothesis, its translation window from that
+        hypothesis's covariance: one search over the box around all their windows (they mostly overlap;
+        the box is their union but for its corners). The best heading, at the position of the hypothesis
+        whose window holds the best pose most centrally, seeds the real-time match (its motion prior then
+        pulls the position towards the hypothesis, as in a featureless corridor)."""
         lik = self._likelihood()
         if self._wide is None or self._wide.grid is not lik:
             self._wide = BranchBoundMatcher(lik, self.matcher_cfg)
         cfg = self.odometry.cfg
-        hypotheses = [(delta, cov, False)]
+        still = velocity_covariance(np.zeros(3), cfg)
+        hypotheses = [(delta, cov, False), (np.zeros(3), still, False)]
         if self._motion is not None:
             hypotheses.append((self._motion, velocity_covariance(self._motion, cfg), True))
-        still = velocity_covariance(np.zeros(3), cfg)
-        hypotheses.append((np.zeros(3), still, False))
         if self._last_step is not None:  # back where the scan before was: the last one was out of order or mismatched
             hypotheses.append((se2.inverse(self._last_step), still, False))
         wide = np.radians(self.cfg.lidar_heading_window_deg)
-        best, tried = None, []
-        for step, step_cov, is_velocity in hypotheses:
-            if any(np.allclose(step, t) for t in tried):
-                continue
-            tried.append(step)
-            center = se2.compose(self.pose, step)
-            wxy = self._window(step_cov)[0]
-            found = self._wide.best(mpts, center, (wxy, wxy, wide))
-            if found is not None and (best is None or found[1] > best[0]):
-                best = (found[1], np.array([center[0], center[1], found[0][2]]), wxy, is_velocity)
-        if best is None:
+        centers = np.array([se2.compose(self.pose, h) for h, _, _ in hypotheses])
+        wxy = np.array([self._window(c)[0] for _, c, _ in hypotheses])
+        turn = np.array([h[2] for h, _, _ in hypotheses])  # headings relative to the pose's, no wrap
+        lo = np.array([(centers[:, 0] - wxy).min(), (centers[:, 1] - wxy).min(), turn.min() - wide])
+        hi = np.array([(centers[:, 0] + wxy).max(), (centers[:, 1] + wxy).max(), turn.max() + wide])
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        found = self._wide.best(mpts, [mid[0], mid[1], self.pose[2] + mid[2]], half)
+        if found is None:
             return match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
-        _, seed, wxy, is_velocity = best
-        res = match(lik, mpts, seed, self.matcher_cfg, window=(wxy, wxy, np.radians(self.cfg.min_window_deg)))
-        self.n_velocity += is_velocity and res.score >= self.cfg.min_score
+        pose = found[0]
+        dtheta = np.abs(se2.wrap(pose[2] - centers[:, 2])) / wide
+        k = int(np.argmin(np.maximum(np.abs(pose[:2] - centers[:, :2]).max(axis=1) / wxy, dtheta)))
+        seed = np.array([centers[k, 0], centers[k, 1], pose[2]])
+        res = match(lik, mpts, seed, self.matcher_cfg, window=(wxy[k], wxy[k], np.radians(self.cfg.min_window_deg)))
+        self.n_velocity += hypotheses[k][2] and res.score >= self.cfg.min_score
         return res
 
     def recent_hits(self, path: float) -> list[tuple[np.ndarray, np.ndarray]]:
