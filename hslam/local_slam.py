@@ -56,6 +56,10 @@ class LocalConfig:
         "over this heading half-width (deg) around each motion hypothesis (the source's, the last corrected motion, "
         "standing still); the best heading seeds the real-time match (a robot turning in place turns tens of "
         "degrees between scans, and a constant-velocity guess is wrong at each start and stop of a turn); 0 = off")
+    lidar_hypothesis_margin: float = opt(
+        0.05, "... the match at another hypothesis's position (standing still, back at the scan before) replaces the "
+        "one at the source's prior only when its score (mean likelihood) is higher by this much: in a featureless "
+        "corridor the best pose is anywhere along it and the prior's speed is the only evidence")
     skip_first_scans: int = opt(1, "scans inserted at the prior before matching starts in a new log")
     still_trans: float = opt(0.002, "odometry steps shorter than this (m) and ...")
     still_rot_deg: float = opt(0.05, "... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing")
@@ -232,7 +236,8 @@ class LocalSLAM:
             self.n_unmatched += 1
         step = se2.between(self.pose, pose)
         # after a rejected match the step is the odometry's guess, not a motion to extrapolate
-        self._motion = step if matched else None
+        # lidar-only, the guess is the last motion: keep it (the robot does not stop when a match fails)
+        self._motion = step if matched or self._wide_heading else None
         self._last_step = step
         self.submap.record(scan.index, step)
         self.pose = pose
@@ -248,9 +253,11 @@ class LocalSLAM:
         """Lidar-only: the prior says little about heading. Branch and bound (pure score) over
         ``lidar_heading_window_deg`` around every motion hypothesis, its translation window from that
         hypothesis's covariance: one search over the box around all their windows (they mostly overlap;
-        the box is their union but for its corners). The best heading, at the position of the hypothesis
-        whose window holds the best pose most centrally, seeds the real-time match (its motion prior then
-        pulls the position towards the hypothesis, as in a featureless corridor)."""
+        the box is their union but for its corners). The best heading, at the source's prior's position, seeds
+        the real-time match (its motion prior pulls the position towards the prior's: in a featureless corridor
+        the best pose is anywhere along it and the robot keeps its speed). When the best pose lies outside the
+        prior's translation window, a second real-time match at the position of the hypothesis holding it most
+        centrally wins if it scores ``lidar_hypothesis_margin`` higher."""
         lik = self._likelihood()
         if self._wide is None or self._wide.grid is not lik:
             self._wide = BranchBoundMatcher(lik, self.matcher_cfg)
@@ -271,12 +278,23 @@ class LocalSLAM:
         found = self._wide.best(mpts, [mid[0], mid[1], self.pose[2] + mid[2]], half)
         if found is None:
             return match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
-        pose = found[0]
-        dtheta = np.abs(se2.wrap(pose[2] - centers[:, 2])) / wide
-        k = int(np.argmin(np.maximum(np.abs(pose[:2] - centers[:, :2]).max(axis=1) / wxy, dtheta)))
-        seed = np.array([centers[k, 0], centers[k, 1], pose[2]])
-        res = match(lik, mpts, seed, self.matcher_cfg, window=(wxy[k], wxy[k], np.radians(self.cfg.min_window_deg)))
-        self.n_velocity += hypotheses[k][2] and res.score >= self.cfg.min_score
+        narrow = np.radians(self.cfg.min_window_deg)
+        heading = found[0][2]
+        res = match(lik, mpts, centers[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
+        margin = self.cfg.lidar_hypothesis_margin
+        if abs(se2.wrap(heading - centers[0, 2])) > narrow:  # the best heading is not the prior's: match there too
+            turned = match(lik, mpts, [centers[0, 0], centers[0, 1], heading], self.matcher_cfg,
+                           window=(wxy[0], wxy[0], narrow))
+            if turned.score > res.score + margin:
+                res = turned
+        off = np.abs(found[0][:2] - centers[:, :2]).max(axis=1) / wxy  # <= 1: the best pose is in k's window
+        if off[0] > 1.0:  # elsewhere than the source's prior: match there too
+            k = int(np.argmin(off))
+            other = match(lik, mpts, [centers[k, 0], centers[k, 1], heading], self.matcher_cfg,
+                          window=(wxy[k], wxy[k], narrow))
+            if other.score > res.score + margin:
+                res = other
+                self.n_velocity += hypotheses[k][2] and res.score >= self.cfg.min_score
         return res
 
     def recent_hits(self, path: float) -> list[tuple[np.ndarray, np.ndarray]]:
