@@ -62,6 +62,8 @@ local:  # local SLAM: search windows, match acceptance
   velocity_candidate: auto  # also match around the last corrected motion (constant velocity) and keep the better score: on_failure = only when the odometry prior's match is rejected, always = every scan (twice the matching); auto = the odometry source's own choice (always for kiss_icp: it loses track on 2D scans; never for wheel)
   lidar_heading_window_deg: 30.0  # lidar-only motion sources (constant_velocity, kiss_icp): branch and bound, without the motion prior, over this heading half-width (deg) around each motion hypothesis (the source's, the last corrected motion, standing still); the best heading seeds the real-time match (a robot turning in place turns tens of degrees between scans, and a constant-velocity guess is wrong at each start and stop of a turn); 0 = off
   lidar_hypothesis_margin: 0.05  # ... the match at another hypothesis's position (standing still, back at the scan before) replaces the one at the source's prior only when its score (mean likelihood) is higher by this much: in a featureless corridor the best pose is anywhere along it and the prior's speed is the only evidence
+  lidar_back_path: 0.5  # ... the hypotheses include being back where each scan of the last this many metres of path was (Intel delivers bursts of scans late, stamped up to 0.4 m after where they were taken) ...
+  lidar_back_turn_deg: 45.0  # ... and of the last this much turning (deg)
   skip_first_scans: 1  # scans inserted at the prior before matching starts in a new log
   still_trans: 0.002  # odometry steps shorter than this (m) and ...
   still_rot_deg: 0.05  # ... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing

@@ -60,6 +60,10 @@ class LocalConfig:
         0.05, "... the match at another hypothesis's position (standing still, back at the scan before) replaces the "
         "one at the source's prior only when its score (mean likelihood) is higher by this much: in a featureless "
         "corridor the best pose is anywhere along it and the prior's speed is the only evidence")
+    lidar_back_path: float = opt(
+        0.5, "... the hypotheses include being back where each scan of the last this many metres of path was "
+        "(Intel delivers bursts of scans late, stamped up to 0.4 m after where they were taken) ...")
+    lidar_back_turn_deg: float = opt(45.0, "... and of the last this much turning (deg)")
     skip_first_scans: int = opt(1, "scans inserted at the prior before matching starts in a new log")
     still_trans: float = opt(0.002, "odometry steps shorter than this (m) and ...")
     still_rot_deg: float = opt(0.05, "... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing")
@@ -153,7 +157,9 @@ class LocalSLAM:
         self.submap = Submap(0, submap_cfg, grid_cfg)
         self.pose = np.zeros(3)              # T_submap_laser of the last scan
         self._motion: np.ndarray | None = None  # the last accepted step; None after a rejected match
-        self._last_step: np.ndarray | None = None  # the last scan's step, accepted or not (wide heading search)
+        # wide heading search: the steps from this pose back to the recent scans' (newest first), their path and turning
+        self._back = np.zeros((0, 3))
+        self._back_travel = np.zeros((0, 2))
         self._recent = RecentScans(max(submap_cfg.seed_path, loop_cloud_path))
         self._lik: LikelihoodGrid | None = None
         self._since_refresh = np.zeros(2)  # path (m) and turning (rad) inserted since the last rebuild
@@ -238,7 +244,8 @@ class LocalSLAM:
         # after a rejected match the step is the odometry's guess, not a motion to extrapolate
         # lidar-only, the guess is the last motion: keep it (the robot does not stop when a match fails)
         self._motion = step if matched or self._wide_heading else None
-        self._last_step = step
+        if self._wide_heading:
+            self._remember_back(step)
         self.submap.record(scan.index, step)
         self.pose = pose
         self.travelled += (np.hypot(step[0], step[1]), abs(step[2]))
@@ -266,8 +273,8 @@ class LocalSLAM:
         hypotheses = [(delta, cov, False), (np.zeros(3), still, False)]
         if self._motion is not None:
             hypotheses.append((self._motion, velocity_covariance(self._motion, cfg), True))
-        if self._last_step is not None:  # back where the scan before was: the last one was out of order or mismatched
-            hypotheses.append((se2.inverse(self._last_step), still, False))
+        # back where a recent scan was: the last ones were out of order (Intel delivers late bursts) or mismatched
+        hypotheses += [(b, still, False) for b in self._back]
         wide = np.radians(self.cfg.lidar_heading_window_deg)
         centers = np.array([se2.compose(self.pose, h) for h, _, _ in hypotheses])
         wxy = np.array([self._window(c)[0] for _, c, _ in hypotheses])
@@ -297,6 +304,18 @@ class LocalSLAM:
                 self.n_velocity += hypotheses[k][2] and res.score >= self.cfg.min_score
         return res
 
+    def _remember_back(self, step: np.ndarray) -> None:
+        """After a scan's ``step``: the steps back to the scans of the last ``lidar_back_path`` m and
+        ``lidar_back_turn_deg`` of turning (at least the one before)."""
+        inv = se2.inverse(step)
+        back = np.vstack([inv[None], se2.compose(inv, self._back).reshape(-1, 3)]) if len(self._back) else inv[None]
+        here = np.array([np.hypot(step[0], step[1]), abs(step[2])])
+        travel = np.vstack([here[None], self._back_travel + here])
+        keep = (travel[:, 0] <= self.cfg.lidar_back_path) & (travel[:, 1] <= np.radians(self.cfg.lidar_back_turn_deg))
+        keep[0] = True
+        n = int(np.argmin(keep)) if not keep.all() else len(keep)  # the contiguous newest run
+        self._back, self._back_travel = back[:n], travel[:n]
+
     def recent_hits(self, path: float) -> list[tuple[np.ndarray, np.ndarray]]:
         """The scans of the last ``path`` metres (at least the last scan) as ``(T_submap_laser, hits)``,
         in the active submap's frame."""
@@ -309,7 +328,6 @@ class LocalSLAM:
     def _keep(self, scan: Scan) -> tuple[ScanRecord, None]:
         """A standing robot: its pose stays, the map is not fed the same view again."""
         self._motion = np.zeros(3)
-        self._last_step = np.zeros(3)
         self.submap.record(scan.index, self._motion)
         self.n_scans += 1
         self.n_still += 1
@@ -333,7 +351,7 @@ class LocalSLAM:
     def to_state(self) -> dict:
         lik = self._lik
         return {"submap": self.submap.to_state(), "pose": self.pose, "motion": self._motion,
-                "last_step": self._last_step,
+                "back": self._back, "back_travel": self._back_travel,
                 "recent": self._recent.to_state(), "odometry": self.odometry.to_state(),
                 "lik": None if lik is None else {"values": lik.values, "origin": lik.origin,
                                                  "resolution": lik.resolution},
@@ -346,7 +364,8 @@ class LocalSLAM:
         self.submap = Submap.from_state(self.submap_cfg, self.grid_cfg, f.section("submap"))
         self.pose = f.array("pose", np.float64, (3,))
         self._motion = f.optional_array("motion", np.float64, (3,))
-        self._last_step = f.optional_array("last_step", np.float64, (3,))
+        self._back = f.array("back", np.float64, (None, 3))
+        self._back_travel = f.array("back_travel", np.float64, (len(self._back), 2))
         self._recent.restore(f.section("recent"))
         self.odometry.restore(f.section("odometry"))
         self._lik = None
