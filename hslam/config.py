@@ -69,7 +69,7 @@ BOUNDS: dict[str, tuple] = {
     "local.refresh_distance": _NONNEG, "local.refresh_angle_deg": _NONNEG, "local.min_points": _INT1,
     "local.min_score": _UNIT, "local.skip_first_scans": _NONNEG, "local.still_trans": _NONNEG,
     "local.still_rot_deg": _DEG, "local.lidar_heading_window_deg": _DEG,
-    "local.lidar_hypothesis_margin": _UNIT, "local.lidar_back_path": _NONNEG, "local.lidar_back_turn_deg": _DEG,
+    "local.lidar_hypothesis_margin": _UNIT, "local.lidar_back_path": _NONNEG, "local.lidar_search_range": _NONNEG, "local.lidar_back_turn_deg": _DEG,
     "loops.every_path": _NONNEG, "loops.every_angle_deg": _NONNEG, "loops.min_submap_gap": _INT1,
     "loops.cloud_path": _POS, "loops.max_candidates": _INT1, "loops.min_overlap": _UNIT, "loops.reach": _NONNEG,
     "loops.window_sigmas": _POS, "loops.min_window_xy": _POS, "loops.min_window_deg": (0, 180, False, True),

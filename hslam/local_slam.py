@@ -60,6 +60,10 @@ class LocalConfig:
         0.05, "... the match at another hypothesis's position (standing still, back at the scan before) replaces the "
         "one at the source's prior only when its score (mean likelihood) is higher by this much: in a featureless "
         "corridor the best pose is anywhere along it and the prior's speed is the only evidence")
+    lidar_search_range: float = opt(
+        10.0, "... the wide search uses the scan's points within this range (m; all when fewer than min_points are): "
+        "it only has to find the right basin, and its heading step and the grid it pools grow with the range; "
+        "0 = every point")
     lidar_back_path: float = opt(
         0.5, "... the hypotheses include being back where each scan of the last this many metres of path was "
         "(Intel delivers bursts of scans late, stamped up to 0.4 m after where they were taken) ...")
@@ -172,7 +176,6 @@ class LocalSLAM:
         self.n_velocity = 0  # scans whose accepted match came from the constant-velocity candidate
         self._velocity_mode = self._resolve_velocity_mode()
         self._wide_heading = getattr(odometry, "lidar_only", False) and cfg.lidar_heading_window_deg > 0
-        self._wide: BranchBoundMatcher | None = None  # over self._lik, for the wide heading search
 
     def _resolve_velocity_mode(self) -> str:
         if isinstance(self.odometry, ConstantVelocity):
@@ -266,23 +269,31 @@ class LocalSLAM:
         prior's translation window, a second real-time match at the position of the hypothesis holding it most
         centrally wins if it scores ``lidar_hypothesis_margin`` higher."""
         lik = self._likelihood()
-        if self._wide is None or self._wide.grid is not lik:
-            self._wide = BranchBoundMatcher(lik, self.matcher_cfg)
         cfg = self.odometry.cfg
-        still = velocity_covariance(np.zeros(3), cfg)
-        hypotheses = [(delta, cov, False), (np.zeros(3), still, False)]
+        still = self._window(velocity_covariance(np.zeros(3), cfg))[0]
+        steps, wxy = [delta, np.zeros(3)], [self._window(cov)[0], still]
+        velocity = -1  # index of the constant-velocity hypothesis, if any
         if self._motion is not None:
-            hypotheses.append((self._motion, velocity_covariance(self._motion, cfg), True))
+            velocity = len(steps)
+            steps.append(self._motion)
+            wxy.append(self._window(velocity_covariance(self._motion, cfg))[0])
         # back where a recent scan was: the last ones were out of order (Intel delivers late bursts) or mismatched
-        hypotheses += [(b, still, False) for b in self._back]
+        steps = np.vstack([np.asarray(steps, dtype=float), self._back])
+        wxy = np.concatenate([wxy, np.full(len(self._back), still)])
         wide = np.radians(self.cfg.lidar_heading_window_deg)
-        centers = np.array([se2.compose(self.pose, h) for h, _, _ in hypotheses])
-        wxy = np.array([self._window(c)[0] for _, c, _ in hypotheses])
-        turn = np.array([h[2] for h, _, _ in hypotheses])  # headings relative to the pose's, no wrap
+        centers = se2.compose(self.pose, steps)
+        turn = steps[:, 2]  # headings relative to the pose's, no wrap
         lo = np.array([(centers[:, 0] - wxy).min(), (centers[:, 1] - wxy).min(), turn.min() - wide])
         hi = np.array([(centers[:, 0] + wxy).max(), (centers[:, 1] + wxy).max(), turn.max() + wide])
         mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        found = self._wide.best(mpts, [mid[0], mid[1], self.pose[2] + mid[2]], half)
+        reach = self.cfg.lidar_search_range
+        near = mpts[np.hypot(mpts[:, 0], mpts[:, 1]) <= reach] if reach > 0 else mpts
+        grid = lik
+        if near.shape[0] < self.cfg.min_points:
+            near = mpts
+        elif reach > 0:  # the search reads only cells within reach of the box: pool those alone
+            grid = lik.crop(lo[:2] - reach - lik.resolution, hi[:2] + reach + lik.resolution)
+        found = BranchBoundMatcher(grid, self.matcher_cfg).best(near, [mid[0], mid[1], self.pose[2] + mid[2]], half)
         if found is None:
             return match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
         narrow = np.radians(self.cfg.min_window_deg)
@@ -301,7 +312,7 @@ class LocalSLAM:
                           window=(wxy[k], wxy[k], narrow))
             if other.score > res.score + margin:
                 res = other
-                self.n_velocity += hypotheses[k][2] and res.score >= self.cfg.min_score
+                self.n_velocity += k == velocity and res.score >= self.cfg.min_score
         return res
 
     def _remember_back(self, step: np.ndarray) -> None:

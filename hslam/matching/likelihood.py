@@ -32,6 +32,18 @@ class LikelihoodGrid:
         object.__setattr__(self, "origin", np.asarray(self.origin, dtype=np.float64).reshape(2))
         object.__setattr__(self, "resolution", float(self.resolution))
 
+    def crop(self, lo, hi) -> LikelihoodGrid:
+        """The cells overlapping the box from ``lo`` to ``hi`` (world x, y) as a grid of their own (one zero
+        cell at ``lo`` when the box misses the grid): what a search reaching only that box needs."""
+        h, w = self.values.shape
+        ix0, iy0 = np.floor((np.asarray(lo, dtype=float) - self.origin) / self.resolution).astype(int)
+        ix1, iy1 = np.floor((np.asarray(hi, dtype=float) - self.origin) / self.resolution).astype(int) + 1
+        ix0, iy0, ix1, iy1 = max(ix0, 0), max(iy0, 0), min(ix1, w), min(iy1, h)
+        if ix1 <= ix0 or iy1 <= iy0:
+            return LikelihoodGrid(np.zeros((1, 1), np.float32), lo, self.resolution)
+        return LikelihoodGrid(self.values[iy0:iy1, ix0:ix1], self.origin + np.array([ix0, iy0]) * self.resolution,
+                              self.resolution)
+
     @classmethod
     def from_log_odds(cls, log_odds, origin, resolution: float, sigma: float,
                       weighted: bool = False, cap_sigmas: float = 3.0) -> LikelihoodGrid:
