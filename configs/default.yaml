@@ -88,7 +88,7 @@ dynamic:  # moving-object layer (seed 001, Figure 3.25)
   moving_max: 10.0  # upper clamp of a cell's moving evidence (events)
   mark_min: 1.0  # moving evidence (events) from which a cell not confidently occupied is moving
 odometry:  # motion prior
-  source: auto  # motion prior: auto = wheel odometry when the log has it, else kiss_icp
+  source: auto  # motion prior: auto = wheel odometry when the log has it, else constant_velocity (lidar-only: with local SLAM's wide heading search it matches kiss_icp's accuracy on the Freiburg logs, faster)
   trans_noise_per_m: 0.05  # std of translation error per metre travelled
   rot_noise_per_rad: 0.1  # std of rotation error per radian turned
   rot_noise_per_m: 0.02  # std of rotation error (rad) per metre travelled

@@ -28,7 +28,8 @@ from .types import Scan
 @dataclass(frozen=True)
 class OdometryConfig:
     source: Literal["auto", "wheel", "constant_velocity", "kiss_icp"] = opt(
-        "auto", "motion prior: auto = wheel odometry when the log has it, else kiss_icp")
+        "auto", "motion prior: auto = wheel odometry when the log has it, else constant_velocity (lidar-only: with "
+        "local SLAM's wide heading search it matches kiss_icp's accuracy on the Freiburg logs, faster)")
     trans_noise_per_m: float = opt(0.05, "std of translation error per metre travelled")
     rot_noise_per_rad: float = opt(0.1, "std of rotation error per radian turned")
     rot_noise_per_m: float = opt(0.02, "std of rotation error (rad) per metre travelled")
@@ -78,7 +79,7 @@ class WheelOdometry:
 
     def step(self, scan: Scan, last_motion: np.ndarray | None = None):
         if scan.odom is None:
-            raise HslamError(f"scan {scan.index} has no odometry; use odometry.source: kiss_icp")
+            raise HslamError(f"scan {scan.index} has no odometry; use odometry.source: constant_velocity (or kiss_icp)")
         cur = se2.compose(scan.odom, scan.T_base_laser)
         prev, self._last = self._last, cur
         if prev is None:
@@ -177,5 +178,5 @@ def make_odometry(cfg: OdometryConfig, has_odometry: bool):
     """The configured motion source; ``auto`` picks wheel odometry when the log has it."""
     name = cfg.source
     if name == "auto":
-        name = "wheel" if has_odometry else "kiss_icp"
+        name = "wheel" if has_odometry else "constant_velocity"
     return SOURCES[name](cfg)

@@ -206,3 +206,24 @@ def test_best_is_the_first_search_of_match():
         found = _exhaustive(grid, pts, pose, search_window(pts, RES, cfg, (0.0, 0.0, 0.0)))
         assert found[0, 0, 0] == score  # the pose returned is the candidate that scored it
     assert BranchBoundMatcher(grid, MatcherConfig(min_score=1.0)).best(pts, center, window) is None
+
+
+def test_a_crop_to_what_the_points_reach_finds_the_same_best():
+    """Local SLAM's wide search pools only the cells within reach of its window (``LikelihoodGrid.crop``)."""
+    rng = np.random.default_rng(41)
+    lo = np.where(rng.random((80, 90)) < 0.04, 2.0, -1.0)
+    grid = LikelihoodGrid.from_log_odds(lo, (-0.4, 0.3), RES, sigma=0.08)
+    cfg = MatcherConfig(refine=False, angular_step_deg=2.0)
+    for _ in range(6):
+        pts = rng.uniform(-1.0, 1.0, (40, 2))
+        center, window = np.array([rng.uniform(1, 3), rng.uniform(1, 3), rng.uniform(-3, 3)]), (0.3, 0.2, 0.5)
+        reach = np.hypot(pts[:, 0], pts[:, 1]).max()
+        margin = np.array(window[:2]) + reach + RES
+        crop = grid.crop(center[:2] - margin, center[:2] + margin)
+        assert crop.values.size < grid.values.size
+        full = BranchBoundMatcher(grid, cfg).best(pts, center, window)
+        part = BranchBoundMatcher(crop, cfg).best(pts, center, window)
+        assert part[1] == full[1]
+        np.testing.assert_allclose(part[0], full[0], atol=1e-12)
+    missed = grid.crop((50.0, 50.0), (51.0, 51.0))
+    assert missed.values.shape == (1, 1) and missed.values[0, 0] == 0.0

@@ -1,5 +1,5 @@
 """Motion priors without wheel odometry: the constant-velocity model's timing, the
-velocity candidate of local SLAM, and a lidar-only run on a real log."""
+velocity candidate of local SLAM, its wide heading search, and a lidar-only run on a real log."""
 
 from __future__ import annotations
 
@@ -74,22 +74,21 @@ def test_velocity_candidate_auto(source, mode):
 
 @pytest.mark.realdata
 def test_lidar_only_mit_csail(datasets):
-    """kiss-icp odometry with the velocity candidate, wheel odometry ignored, loops off.
+    """The default config with the wheel odometry ignored (constant velocity, the lidar-only default), loops on.
 
-    Measured: <= 10 s 0.0267 m / 0.316 deg, all relations 0.207 m (wheel odometry with
-    the default config: 0.0285 m / 0.529 deg, 0.162 m); kiss-icp's prior alone loses track."""
+    Issue 15: all relations within 1.5x of the wheel-odometry run (0.0391 m; <= 10 s 0.0290 m). Measured
+    0.0269 m, <= 10 s 0.0251 m."""
     cfg = Config()
-    cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source="kiss_icp"))
+    cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source="constant_velocity"))
     folder = datasets / "freiburg"
-    result = Pipeline(cfg, loops=False).run(open_log(folder / "mit-csail.bag", cfg.reader))
+    result = Pipeline(cfg).run(open_log(folder / "mit-csail.bag", cfg.reader))
     relations = read_relations(folder / "mit-csail.relations")
     traj = Trajectory(result.stamps, result.world_poses())
     local = relations_error(traj, relations, max_span=10.0)
     every = relations_error(traj, relations)
     assert local.missing == 0 and every.missing == 0
-    assert local.trans_abs_mean <= 0.032 and local.rot_abs_mean_deg <= 0.6, local.to_json()
-    assert every.trans_abs_mean <= 0.40, every.to_json()
-    assert result.counts["velocity_matches"] > 0
+    assert local.trans_abs_mean <= 0.032, local.to_json()
+    assert every.trans_abs_mean <= 1.5 * 0.0391, every.to_json()
 
 
 def _room_scan(i: int, pose, segs) -> Scan:

@@ -97,7 +97,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, help="run outputs (default: /tmp/hslam_bench; suite: out/suite)")
     ap.add_argument("--only", nargs="*", help=f"datasets (default: {' '.join(DATASETS)}); suite: row names or groups")
     ap.add_argument("--no-loops", action="store_true")
-    ap.add_argument("--lidar-only", action="store_true", help="kiss-icp odometry, wheel odometry ignored")
+    ap.add_argument("--lidar-only", action="store_true", help="lidar-only (constant_velocity, the default for logs without odometry), wheel odometry ignored")
     ap.add_argument("--config", type=Path)
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
     ap.add_argument("--suite", action="store_true", help="the generalization suite (issue 11)")
@@ -120,7 +120,7 @@ def main(argv=None) -> int:
         return run_suite(args)
     args.out = args.out or Path("/tmp/hslam_bench")
     args.only = args.only or DATASETS
-    extra = (["--no-loops"] if args.no_loops else []) + (["--odometry", "kiss_icp"] if args.lidar_only else [])
+    extra = (["--no-loops"] if args.no_loops else []) + (["--odometry", "constant_velocity"] if args.lidar_only else [])
     extra += ["-c", str(args.config)] if args.config else []
     rows = []
     for name in args.only:
