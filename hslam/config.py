@@ -70,6 +70,7 @@ BOUNDS: dict[str, tuple] = {
     "local.min_score": _UNIT, "local.skip_first_scans": _NONNEG, "local.still_trans": _NONNEG,
     "local.still_rot_deg": _DEG, "local.lidar_heading_window_deg": _DEG,
     "local.lidar_hypothesis_margin": _UNIT, "local.lidar_back_path": _NONNEG, "local.lidar_search_range": _NONNEG,
+    "local.lidar_heading_step": _POS,
     "local.lidar_back_turn_deg": _DEG,
     "loops.every_path": _NONNEG, "loops.every_angle_deg": _NONNEG, "loops.min_submap_gap": _INT1,
     "loops.cloud_path": _POS, "loops.max_candidates": _INT1, "loops.min_overlap": _UNIT, "loops.reach": _NONNEG,

@@ -9,7 +9,9 @@ insert the scan at the matched pose (``hslam.mapping.inserter``).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -64,6 +66,9 @@ class LocalConfig:
         10.0, "... the wide search uses the scan's points within this range (m; all when fewer than min_points are): "
         "it only has to find the right basin, and its heading step and the grid it pools grow with the range; "
         "0 = every point")
+    lidar_heading_step: float = opt(
+        0.1, "... its heading step moves the farthest point used by this much (m; the real-time match then refines "
+        "at the matcher's own step)")
     lidar_back_path: float = opt(
         0.5, "... the hypotheses include being back where each scan of the last this many metres of path was "
         "(Intel delivers bursts of scans late, stamped up to 0.4 m after where they were taken) ...")
@@ -293,7 +298,7 @@ class LocalSLAM:
             near = mpts
         elif reach > 0:  # the search reads only cells within reach of the box: pool those alone
             grid = lik.crop(lo[:2] - reach - lik.resolution, hi[:2] + reach + lik.resolution)
-        found = BranchBoundMatcher(grid, self.matcher_cfg).best(near, [mid[0], mid[1], self.pose[2] + mid[2]], half)
+        found = BranchBoundMatcher(grid, self._wide_cfg(half, near)).best(near, [mid[0], mid[1], self.pose[2] + mid[2]], half)
         if found is None:
             return match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
         narrow = np.radians(self.cfg.min_window_deg)
@@ -314,6 +319,18 @@ class LocalSLAM:
                 res = other
                 self.n_velocity += k == velocity and res.score >= self.cfg.min_score
         return res
+
+    def _wide_cfg(self, half, points: np.ndarray) -> MatcherConfig:
+        """The matcher config of the wide search over a window of ``half`` widths: its heading step moves the
+        farthest of ``points`` by ``lidar_heading_step`` (the real-time match refines the heading at the fine
+        step), and no more branch-and-bound levels than the window needs (the pooled copies of the grid are
+        padded by the coarsest block only)."""
+        cells = 2 * math.ceil(max(half[0], half[1]) / self.grid_cfg.resolution - 1e-9) + 1
+        depth = min(self.matcher_cfg.bnb_depth, math.ceil(math.log2(cells)) + 1)
+        d_max = max(float(np.sqrt((points ** 2).sum(axis=1).max())), 1e-9)
+        step = math.degrees(math.acos(max(1.0 - self.cfg.lidar_heading_step ** 2 / (2.0 * d_max ** 2), -1.0)))
+        return dataclasses.replace(self.matcher_cfg, bnb_depth=depth,
+                                   angular_step_deg=max(step, self.matcher_cfg.min_angular_step_deg))
 
     def _remember_back(self, step: np.ndarray) -> None:
         """After a scan's ``step``: the steps back to the scans of the last ``lidar_back_path`` m and
