@@ -169,6 +169,7 @@ class LocalSLAM:
         # wide heading search: the steps from this pose back to the recent scans' (newest first), their path and turning
         self._back = np.zeros((0, 3))
         self._back_travel = np.zeros((0, 2))
+        self._wide = None  # (likelihood grid, crop box, BranchBoundMatcher) of the wide search
         self._recent = RecentScans(max(submap_cfg.seed_path, loop_cloud_path))
         self._lik: LikelihoodGrid | None = None
         self._since_refresh = np.zeros(2)  # path (m) and turning (rad) inserted since the last rebuild
@@ -293,12 +294,12 @@ class LocalSLAM:
         mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
         reach = self.cfg.lidar_search_range
         near = mpts[np.hypot(mpts[:, 0], mpts[:, 1]) <= reach] if reach > 0 else mpts
-        grid = lik
         if near.shape[0] < self.cfg.min_points:
-            near = mpts
-        elif reach > 0:  # the search reads only cells within reach of the box: pool those alone
-            grid = lik.crop(lo[:2] - reach - lik.resolution, hi[:2] + reach + lik.resolution)
-        found = BranchBoundMatcher(grid, self._wide_cfg(half, near)).best(near, [mid[0], mid[1], self.pose[2] + mid[2]], half)
+            near, need = mpts, None
+        else:  # the search reads only cells within reach of the box: pool those alone
+            need = (lo[:2] - reach - lik.resolution, hi[:2] + reach + lik.resolution) if reach > 0 else None
+        found = self._wide_matcher(lik, need).best(near, [mid[0], mid[1], self.pose[2] + mid[2]], half,
+                                                   self._wide_cfg(near))
         if found is None:
             return match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
         narrow = np.radians(self.cfg.min_window_deg)
@@ -320,16 +321,28 @@ class LocalSLAM:
                 self.n_velocity += k == velocity and res.score >= self.cfg.min_score
         return res
 
-    def _wide_cfg(self, half, points: np.ndarray) -> MatcherConfig:
-        """The matcher config of the wide search over a window of ``half`` widths: its heading step moves the
-        farthest of ``points`` by ``lidar_heading_step`` (the real-time match refines the heading at the fine
-        step), and no more branch-and-bound levels than the window needs (the pooled copies of the grid are
-        padded by the coarsest block only)."""
-        cells = 2 * math.ceil(max(half[0], half[1]) / self.grid_cfg.resolution - 1e-9) + 1
-        depth = min(self.matcher_cfg.bnb_depth, math.ceil(math.log2(cells)) + 1)
+    def _wide_matcher(self, lik: LikelihoodGrid, need) -> BranchBoundMatcher:
+        """A branch-and-bound matcher over ``lik``, or over its cells in the box ``need`` (``(lo, hi)``, world x, y).
+        Kept while the grid is not rebuilt: a crop then spans ``max_window_xy`` more on every side than asked
+        (its levels are pooled once), and is kept while the box asked for lies inside it."""
+        kept = self._wide
+        if kept is not None and kept[0] is lik and (
+                (need is None and kept[1] is None)
+                or (need is not None and kept[1] is not None
+                    and np.all(need[0] >= kept[1][0]) and np.all(need[1] <= kept[1][1]))):
+            return kept[2]
+        grow = self.cfg.max_window_xy
+        box = None if need is None else (need[0] - grow, need[1] + grow)
+        grid = lik if box is None else lik.crop(*box)
+        self._wide = (lik, box, BranchBoundMatcher(grid, self.matcher_cfg))
+        return self._wide[2]
+
+    def _wide_cfg(self, points: np.ndarray) -> MatcherConfig:
+        """The matcher config of the wide search: its heading step moves the farthest of ``points`` by
+        ``lidar_heading_step`` (the real-time match refines the heading at the matcher's own step)."""
         d_max = max(float(np.sqrt((points ** 2).sum(axis=1).max())), 1e-9)
         step = math.degrees(math.acos(max(1.0 - self.cfg.lidar_heading_step ** 2 / (2.0 * d_max ** 2), -1.0)))
-        return dataclasses.replace(self.matcher_cfg, bnb_depth=depth,
+        return dataclasses.replace(self.matcher_cfg,
                                    angular_step_deg=max(step, self.matcher_cfg.min_angular_step_deg))
 
     def _remember_back(self, step: np.ndarray) -> None:

@@ -117,24 +117,30 @@ class BranchBoundMatcher:
         pose = refine(grid, pts, best, local, cfg) if cfg.refine else best
         return SearchResult(pose, score, second, covariance, pts.shape[0])
 
-    def best(self, points, center, window) -> tuple[np.ndarray, float] | None:
+    def best(self, points, center, window, cfg: MatcherConfig | None = None) -> tuple[np.ndarray, float] | None:
         """The best lattice pose of scan ``points`` within ``window`` = half-widths ``(x m, y m, theta rad)``
         around ``center`` and its score, or ``None`` when nothing scores above ``cfg.min_score``: the first
         search of :meth:`match` alone (no distinct-peak search, no refinement, no covariance), for a caller
-        that refines the pose itself."""
+        that refines the pose itself. ``cfg`` (default: the matcher's) may set another heading step or fewer
+        levels (``bnb_depth`` at most the matcher's)."""
+        cfg = self.cfg if cfg is None else cfg
+        if cfg.bnb_depth > self.cfg.bnb_depth:
+            raise ValueError(f"bnb_depth {cfg.bnb_depth} exceeds the matcher's {self.cfg.bnb_depth}")
         pts = as_points(points)
         center = np.asarray(center, dtype=float).reshape(3)
-        win = search_window(pts, self.grid.resolution, self.cfg, window)
-        search = self._top(scan_cells(pts, center, win, self.grid.origin, self.grid.resolution), win)
-        score, a, ox, oy = _kernels._bnb(*search, self.cfg.min_score, np.zeros(5))
+        win = search_window(pts, self.grid.resolution, cfg, window)
+        search = self._top(scan_cells(pts, center, win, self.grid.origin, self.grid.resolution), win, cfg.bnb_depth)
+        score, a, ox, oy = _kernels._bnb(*search, cfg.min_score, np.zeros(5))
         if a < 0:
             return None
         return lattice_pose(center, win, (int(a), int(oy) + win.ny, int(ox) + win.nx)), float(score)
 
-    def _top(self, cells: np.ndarray, win) -> tuple:
-        """The arguments of ``_kernels._bnb`` up to its threshold: the levels, the window and the coarsest nodes."""
+    def _top(self, cells: np.ndarray, win, depth: int | None = None) -> tuple:
+        """The arguments of ``_kernels._bnb`` up to its threshold: the levels (at most ``depth``, default the
+        config's), the window and the coarsest nodes."""
         h, w = self.grid.shape
-        top = min(self.cfg.bnb_depth - 1, math.ceil(math.log2(2 * max(win.nx, win.ny) + 1)))
+        depth = self.cfg.bnb_depth if depth is None else depth
+        top = min(depth - 1, math.ceil(math.log2(2 * max(win.nx, win.ny) + 1)))
         pooled = self._levels(top)
         return (pooled, h, w, cells, win.nx, win.ny, top,
                 *_kernels._top_nodes(pooled, h, w, cells, win.nx, win.ny, top))
