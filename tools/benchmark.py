@@ -97,7 +97,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, help="run outputs (default: /tmp/hslam_bench; suite: out/suite)")
     ap.add_argument("--only", nargs="*", help=f"datasets (default: {' '.join(DATASETS)}); suite: row names or groups")
     ap.add_argument("--no-loops", action="store_true")
-    ap.add_argument("--lidar-only", action="store_true", help="lidar-only (constant_velocity, the default for logs without odometry), wheel odometry ignored")
+    ap.add_argument("--lidar-only", nargs="?", const="constant_velocity", choices=["constant_velocity", "kiss_icp"],
+                    help="wheel odometry ignored: constant_velocity (the default for logs without odometry) or "
+                         "kiss_icp (the kiss-icp baseline)")
     ap.add_argument("--config", type=Path)
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
     ap.add_argument("--suite", action="store_true", help="the generalization suite (issue 11)")
@@ -120,7 +122,7 @@ def main(argv=None) -> int:
         return run_suite(args)
     args.out = args.out or Path("/tmp/hslam_bench")
     args.only = args.only or DATASETS
-    extra = (["--no-loops"] if args.no_loops else []) + (["--odometry", "constant_velocity"] if args.lidar_only else [])
+    extra = (["--no-loops"] if args.no_loops else []) + (["--odometry", args.lidar_only] if args.lidar_only else [])
     extra += ["-c", str(args.config)] if args.config else []
     rows = []
     for name in args.only:
@@ -132,7 +134,7 @@ def main(argv=None) -> int:
         odom, _ = odometry_trajectory(log)
         floor = lattice_report(odometry_residuals(odom, relations, max_span=10.0)).floor
         rows.append({"dataset": name, **r, "all": full, "span10": local, "reference_floor_span10": floor})
-    mode = ("no loops" if args.no_loops else "loops") + (", lidar only" if args.lidar_only else "")
+    mode = ("no loops" if args.no_loops else "loops") + (f", lidar only ({args.lidar_only})" if args.lidar_only else "")
     print(f"hslam benchmark ({mode}); relations metric: mean abs error, n, missing")
     print(f"{'dataset':<10} {'all relations':>24} {'relations <= 10 s':>24} {'missing':>7} "
           f"{'wall s':>7} {'scans/s':>8} {'peak MB':>8} {'loops':>6} {'ref floor':>10}")
