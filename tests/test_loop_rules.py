@@ -22,7 +22,7 @@ class _Stub:
     def __init__(self, score: float, pose):
         self.score, self.pose = score, np.asarray(pose, float)
 
-    def match(self, cloud, prior, window=None):
+    def match(self, cloud, prior, window=None, min_score=0.0):
         return SearchResult(self.pose, self.score, 0.0, np.diag([1e-4, 1e-4, 1e-5]), cloud.shape[0])
 
 

@@ -31,7 +31,8 @@ class LoopCloser:
                  store: SubmapStore, match_range: float = np.inf):
         self.cfg = cfg
         self.match_range = match_range  # the query cloud keeps the returns within this distance of the robot
-        # min_score lets branch and bound prune every node that cannot reach acceptance
+        # a score threshold lets branch and bound prune every node that cannot reach acceptance (_verify
+        # passes the window's own: loops.min_score or, in a wide window, loops.min_score_wide)
         self.matcher_cfg = dataclasses.replace(matcher_cfg, angular_step_deg=cfg.angular_step_deg,
                                                min_score=min(cfg.min_score, cfg.min_score_wide))
         self.prep_cfg = prep_cfg
@@ -159,7 +160,9 @@ class LoopCloser:
 
     def _verify(self, scan, i, j, T_i_laser, window, cloud, T_j_laser, ekf, drift, pending, path) -> LoopAttempt:
         cfg = self.cfg
-        res = self._matcher(i).match(cloud, T_i_laser, window=window)
+        wide = window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg)
+        need = cfg.min_score_wide if wide and pending is None else cfg.min_score
+        res = self._matcher(i).match(cloud, T_i_laser, window=window, min_score=need)
         nothing = np.zeros(3)
         if res is None:
             return LoopAttempt(scan, i, j, nothing, np.eye(3), 0.0, 0.0, np.nan, False, "no match", window)
@@ -172,8 +175,7 @@ class LoopCloser:
         def attempt(m2, ok, reason):
             return LoopAttempt(scan, i, j, z, R, res.score, saliency, m2, ok, reason, window)
 
-        wide = window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg)
-        if res.score < (cfg.min_score_wide if wide and pending is None else cfg.min_score):
+        if res.score < need:  # branch and bound may report a score at its threshold
             return attempt(np.nan, False, "low score")
         if saliency < cfg.min_saliency:
             return attempt(np.nan, False, "ambiguous")

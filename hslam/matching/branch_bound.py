@@ -98,15 +98,16 @@ class BranchBoundMatcher:
             self._built += 1
         return self._pooled
 
-    def match(self, points, prior, window=None) -> SearchResult | None:
+    def match(self, points, prior, window=None, min_score: float | None = None) -> SearchResult | None:
         """Best pose of scan ``points`` (scan frame) within ``window`` = half-widths
         ``(x m, y m, theta rad)`` around ``prior`` (default: the config's window);
-        ``None`` when no candidate scores above ``cfg.min_score``."""
+        ``None`` when no candidate scores above ``min_score`` (default ``cfg.min_score``)."""
         cfg, grid = self.cfg, self.grid
         pts = as_points(points)
         prior = np.asarray(prior, dtype=float).reshape(3)
         win = search_window(pts, grid.resolution, cfg, window)
-        found = self._search(scan_cells(pts, prior, win, grid.origin, grid.resolution), win)
+        found = self._search(scan_cells(pts, prior, win, grid.origin, grid.resolution), win,
+                             cfg.min_score if min_score is None else min_score)
         if found is None:
             return None
         score, second, (a, ox, oy) = found
@@ -145,12 +146,12 @@ class BranchBoundMatcher:
         return (pooled, h, w, cells, win.nx, win.ny, top,
                 *_kernels._top_nodes(pooled, h, w, cells, win.nx, win.ny, top))
 
-    def _search(self, cells: np.ndarray, win) -> tuple[float, float, tuple[int, int, int]] | None:
+    def _search(self, cells: np.ndarray, win, min_score: float) -> tuple[float, float, tuple[int, int, int]] | None:
         """``(score, second_score, (a, ox, oy))`` of the best candidate, or ``None`` below ``min_score``.
         Both searches share the coarsest level's bounds."""
         cfg = self.cfg
         search = self._top(cells, win)
-        score, a, ox, oy = _kernels._bnb(*search, cfg.min_score, np.zeros(5))
+        score, a, ox, oy = _kernels._bnb(*search, min_score, np.zeros(5))
         if a < 0:
             return None
         exclusion = np.array([a, ox, oy, (cfg.saliency_distance / self.grid.resolution) ** 2,
