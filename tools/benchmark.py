@@ -35,6 +35,8 @@ import sys
 import time
 from pathlib import Path
 
+import yaml
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tools"))
@@ -90,6 +92,17 @@ def run_suite(args) -> int:
     return 0
 
 
+def dynamic_config(base: Path | None, out: Path) -> Path:
+    """``base`` (or the defaults) with the moving-object layer on, written under ``out``."""
+    cfg = yaml.safe_load(base.read_text()) if base else {}
+    cfg = cfg or {}
+    cfg.setdefault("dynamic", {})["enabled"] = True
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "dynamic.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", type=Path, default=REPO.parent / "shared" / "datasets" / "freiburg",
@@ -101,6 +114,8 @@ def main(argv=None) -> int:
                     help="wheel odometry ignored: constant_velocity (the default for logs without odometry) or "
                          "kiss_icp (the kiss-icp baseline)")
     ap.add_argument("--config", type=Path)
+    ap.add_argument("--dynamic", action="store_true",
+                    help="the moving-object layer on (dynamic.enabled: true on top of --config; issue 15)")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
     ap.add_argument("--suite", action="store_true", help="the generalization suite (issue 11)")
     ap.add_argument("--jobs", type=int, default=2, help="suite: parallel hslam runs (default: 2)")
@@ -123,7 +138,10 @@ def main(argv=None) -> int:
     args.out = args.out or Path("/tmp/hslam_bench")
     args.only = args.only or DATASETS
     extra = (["--no-loops"] if args.no_loops else []) + (["--odometry", args.lidar_only] if args.lidar_only else [])
-    extra += ["-c", str(args.config)] if args.config else []
+    config = args.config
+    if args.dynamic:
+        config = dynamic_config(args.config, args.out)
+    extra += ["-c", str(config)] if config else []
     rows = []
     for name in args.only:
         log, rel = args.datasets / f"{name}.bag", args.datasets / f"{name}.relations"
@@ -135,6 +153,7 @@ def main(argv=None) -> int:
         floor = lattice_report(odometry_residuals(odom, relations, max_span=10.0)).floor
         rows.append({"dataset": name, **r, "all": full, "span10": local, "reference_floor_span10": floor})
     mode = ("no loops" if args.no_loops else "loops") + (f", lidar only ({args.lidar_only})" if args.lidar_only else "")
+    mode += ", moving-object layer" if args.dynamic else ""
     print(f"hslam benchmark ({mode}); relations metric: mean abs error, n, missing")
     print(f"{'dataset':<10} {'all relations':>24} {'relations <= 10 s':>24} {'missing':>7} "
           f"{'wall s':>7} {'scans/s':>8} {'peak MB':>8} {'loops':>6} {'ref floor':>10}")
