@@ -66,9 +66,9 @@ def test_quaternion_round_trip(theta):
 
 # --- readers ------------------------------------------------------------------------------------
 @st.composite
-def valid_logs(draw):
-    """Scans with increasing stamps, plausible odometry steps, ranges in (0, 80) m."""
-    n = draw(st.integers(1, 12))
+def valid_logs(draw, n: int | None = None):
+    """``n`` (default 1-12) scans with increasing stamps, plausible odometry steps, ranges in (0, 80) m."""
+    n = draw(st.integers(1, 12)) if n is None else n
     beams = draw(st.sampled_from([1, 5, 180, 181, 361]))
     seed = draw(st.integers(0, 2**31))
     rng = np.random.default_rng(seed)
@@ -105,7 +105,7 @@ def test_flaser_round_trip(tmp_path_factory, scans):
 @st.composite
 def corruptions(draw):
     """A valid 12-scan log and up to 5 edits: a byte replaced, a byte deleted, or the last 5 % cut."""
-    text = _text(draw(valid_logs().filter(lambda s: len(s) == 12)))
+    text = _text(draw(valid_logs(n=12)))  # drawn at 12, not filtered to 12: Hypothesis fails a test that discards most draws
     data = bytearray(text.encode())
     for _ in range(draw(st.integers(1, 5))):
         i = draw(st.integers(0, len(data) - 1))
