@@ -25,7 +25,7 @@ from .mapping.submaps import Submap, SubmapConfig
 from .matching.branch_bound import BranchBoundMatcher
 from .matching.correlative import match
 from .matching.likelihood import LikelihoodGrid
-from .matching.search import MatcherConfig, window_from_covariance
+from .matching.search import MatcherConfig, step_moving_farthest, window_from_covariance
 from .odometry import ConstantVelocity, velocity_covariance
 from .options import opt
 from .preprocess import PreprocessConfig, ScanPoints, scan_points, subsample
@@ -152,6 +152,13 @@ class RecentScans:
         hs, ms = np.split(hits, np.cumsum(n_hits)[:-1]), np.split(misses, np.cumsum(n_misses)[:-1])
         self._items = collections.deque(((T[k], ScanPoints(hs[k], ms[k]), float(path[k])) for k in range(len(T))),
                                         maxlen=self.CAP)
+
+
+def _holds(box, need) -> bool:
+    """Whether a kept crop ``box`` serves a search asking for ``need`` (``(lo, hi)`` boxes; None = the whole grid)."""
+    if box is None or need is None:
+        return box is None and need is None
+    return bool(np.all(need[0] >= box[0]) and np.all(need[1] <= box[1]))
 
 
 class LocalSLAM:
@@ -326,10 +333,7 @@ class LocalSLAM:
         Kept while the grid is not rebuilt: a crop then spans ``max_window_xy`` more on every side than asked
         (its levels are pooled once), and is kept while the box asked for lies inside it."""
         kept = self._wide
-        if kept is not None and kept[0] is lik and (
-                (need is None and kept[1] is None)
-                or (need is not None and kept[1] is not None
-                    and np.all(need[0] >= kept[1][0]) and np.all(need[1] <= kept[1][1]))):
+        if kept is not None and kept[0] is lik and _holds(kept[1], need):
             return kept[2]
         grow = self.cfg.max_window_xy
         box = None if need is None else (need[0] - grow, need[1] + grow)
@@ -340,8 +344,7 @@ class LocalSLAM:
     def _wide_cfg(self, points: np.ndarray) -> MatcherConfig:
         """The matcher config of the wide search: its heading step moves the farthest of ``points`` by
         ``lidar_heading_step`` (the real-time match refines the heading at the matcher's own step)."""
-        d_max = max(float(np.sqrt((points ** 2).sum(axis=1).max())), 1e-9)
-        step = math.degrees(math.acos(max(1.0 - self.cfg.lidar_heading_step ** 2 / (2.0 * d_max ** 2), -1.0)))
+        step = math.degrees(step_moving_farthest(points, self.cfg.lidar_heading_step))
         return dataclasses.replace(self.matcher_cfg,
                                    angular_step_deg=max(step, self.matcher_cfg.min_angular_step_deg))
 

@@ -169,7 +169,8 @@ class Pipeline:
             store = SubmapStore(cfg.grid, cfg.store.budget_mb, directory=self.checkpoint_dir / "submaps")
         else:
             store = SubmapStore(cfg.grid, cfg.store.budget_mb, spill_dir=cfg.store.spill_dir)
-        closer = LoopCloser(cfg.loops, cfg.matcher, cfg.preprocess, store, cfg.local.match_range) if self.loops_enabled else None
+        closer = (LoopCloser(cfg.loops, cfg.matcher, cfg.preprocess, store, cfg.local.match_range)
+                  if self.loops_enabled else None)
         return _State(local, ekf, store, closer)
 
     def _checkpoint(self, state: _State) -> None:

@@ -43,6 +43,15 @@ def test_max_pool_stack_matches_naive(shape, depth):
                 assert stack[d, r, col] == (block.max() if block.size else 0.0)
 
 
+def _random_case(rng, max_xy: float, max_theta: float):
+    """A random grid (4 % obstacles), 5-59 points, a prior and a window of at most these half-widths."""
+    lo = np.where(rng.random((60, 70)) < 0.04, 2.0, -1.0)
+    grid = LikelihoodGrid.from_log_odds(lo, (-0.4, 0.3), RES, sigma=0.08)
+    pts = rng.uniform(-1.5, 1.5, (rng.integers(5, 60), 2))
+    prior = np.array([1.4, 1.8, rng.uniform(-3, 3)])
+    return grid, pts, prior, (rng.uniform(0, max_xy), rng.uniform(0, max_xy), rng.uniform(0, max_theta))
+
+
 def _exhaustive(grid, pts, prior, win):
     cells = scan_cells(pts, prior, win, grid.origin, grid.resolution)
     return _kernels._score_volume(grid.values, cells, win.nx, win.ny)
@@ -52,11 +61,7 @@ def _exhaustive(grid, pts, prior, win):
 def test_bnb_equals_exhaustive_on_random_grids(depth):
     rng = np.random.default_rng(21 + depth)
     for _ in range(8):
-        lo = np.where(rng.random((60, 70)) < 0.04, 2.0, -1.0)
-        grid = LikelihoodGrid.from_log_odds(lo, (-0.4, 0.3), RES, sigma=0.08)
-        pts = rng.uniform(-1.5, 1.5, (rng.integers(5, 60), 2))
-        prior = np.array([1.4, 1.8, rng.uniform(-3, 3)])
-        window = (rng.uniform(0, 0.6), rng.uniform(0, 0.6), rng.uniform(0, 0.3))
+        grid, pts, prior, window = _random_case(rng, max_xy=0.6, max_theta=0.3)
         cfg = MatcherConfig(bnb_depth=depth, refine=False, angular_step_deg=2.0)
         got = BranchBoundMatcher(grid, cfg).match(pts, prior, window)
         vol = _exhaustive(grid, pts, prior, search_window(pts, RES, cfg, window))
@@ -193,11 +198,7 @@ def test_best_is_the_first_search_of_match():
     """``best`` (the local matcher's wide heading search) finds the exhaustive lattice maximum, as ``match`` does."""
     rng = np.random.default_rng(40)
     for _ in range(6):
-        lo = np.where(rng.random((60, 70)) < 0.04, 2.0, -1.0)
-        grid = LikelihoodGrid.from_log_odds(lo, (-0.4, 0.3), RES, sigma=0.08)
-        pts = rng.uniform(-1.5, 1.5, (rng.integers(5, 60), 2))
-        center = np.array([1.4, 1.8, rng.uniform(-3, 3)])
-        window = (rng.uniform(0, 0.4), rng.uniform(0, 0.4), rng.uniform(0, 0.6))
+        grid, pts, center, window = _random_case(rng, max_xy=0.4, max_theta=0.6)
         cfg = MatcherConfig(refine=False, angular_step_deg=2.0)
         pose, score = BranchBoundMatcher(grid, cfg).best(pts, center, window)
         win = search_window(pts, RES, cfg, window)

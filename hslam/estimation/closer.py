@@ -31,10 +31,9 @@ class LoopCloser:
                  store: SubmapStore, match_range: float = np.inf):
         self.cfg = cfg
         self.match_range = match_range  # the query cloud keeps the returns within this distance of the robot
-        # a score threshold lets branch and bound prune every node that cannot reach acceptance (_verify
-        # passes the window's own: loops.min_score or, in a wide window, loops.min_score_wide)
-        self.matcher_cfg = dataclasses.replace(matcher_cfg, angular_step_deg=cfg.angular_step_deg,
-                                               min_score=min(cfg.min_score, cfg.min_score_wide))
+        # _verify gives branch and bound the window's own score threshold, so it prunes every node that
+        # cannot reach acceptance
+        self.matcher_cfg = dataclasses.replace(matcher_cfg, angular_step_deg=cfg.angular_step_deg)
         self.prep_cfg = prep_cfg
         self.store = store
         self._matchers: collections.OrderedDict[int, BranchBoundMatcher] = collections.OrderedDict()

@@ -91,14 +91,19 @@ def as_points(points) -> np.ndarray:
 
 
 def angular_step(points: np.ndarray, resolution: float, cfg: MatcherConfig) -> float:
-    """Heading step (radians) that moves the farthest point by at most one cell:
-    ``d_theta = arccos(1 - r^2 / (2 d_max^2))`` (Olson 2009, sec. IV-A), at least the configured minimum."""
+    """Heading step (radians) that moves the farthest point by at most one cell (:func:`step_moving_farthest`),
+    at least the configured minimum."""
     if cfg.angular_step_deg > 0:
         return math.radians(cfg.angular_step_deg)
+    return max(step_moving_farthest(points, resolution), math.radians(cfg.min_angular_step_deg))
+
+
+def step_moving_farthest(points: np.ndarray, distance: float) -> float:
+    """Heading step (radians) that moves the farthest of ``points`` by ``distance``:
+    ``d_theta = arccos(1 - r^2 / (2 d_max^2))`` (Olson 2009, sec. IV-A)."""
     d_max = float(np.sqrt((points ** 2).sum(axis=1).max()))
-    cos_step = 1.0 - resolution ** 2 / (2.0 * max(d_max, 1e-9) ** 2)
-    step = math.acos(max(cos_step, -1.0))
-    return max(step, math.radians(cfg.min_angular_step_deg))
+    cos_step = 1.0 - distance ** 2 / (2.0 * max(d_max, 1e-9) ** 2)
+    return math.acos(max(cos_step, -1.0))
 
 
 def search_window(points: np.ndarray, resolution: float, cfg: MatcherConfig, window=None) -> SearchWindow:
