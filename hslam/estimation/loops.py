@@ -19,8 +19,8 @@ import numpy as np
 
 from .. import se2
 from ..matching.search import window_from_covariance
-from ..preprocess import subsample
 from ..options import opt
+from ..preprocess import subsample
 
 
 @dataclass(frozen=True)
