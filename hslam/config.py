@@ -79,7 +79,7 @@ BOUNDS: dict[str, tuple] = {
     "loops.min_score": _UNIT, "loops.min_score_wide": _UNIT, "loops.min_saliency": _UNIT, "loops.gate_probability": (0, 1, False, False),
     "loops.sigma_xy": _POS, "loops.sigma_deg": _POS, "loops.drift_weight": _NONNEG,
     "loops.pair_cooldown_path": _NONNEG, "loops.origin_sigma": _POS, "loops.angular_step_deg": (1e-3, 90, True, True),
-    "loops.cloud_subsample": _NONNEG, "loops.max_cached": _INT1,
+    "loops.cloud_subsample": _NONNEG, "loops.max_cached": _INT1, "loops.wide_confirmations": _INT1,
     "odometry.trans_noise_per_m": _NONNEG, "odometry.rot_noise_per_rad": _NONNEG, "odometry.rot_noise_per_m": _NONNEG,
     "odometry.min_trans_sigma": _POS, "odometry.min_rot_sigma_deg": _POS, "odometry.calibration_s": _POS,
     "odometry.max_time_offset": _NONNEG, "odometry.kiss_voxel_size": _POS, "odometry.kiss_max_range": _POS,

@@ -50,13 +50,50 @@ def test_a_narrow_window_match_between_the_two_thresholds_is_applied(score):
     assert a.reason == "accepted" and a.accepted
 
 
-@pytest.mark.parametrize("wide", [(3.0, 3.0, np.radians(5.0)), (0.5, 0.5, np.radians(30.0))])
-def test_a_wide_window_asks_for_the_higher_score(wide):
+def _confirm(closer, ekf, score: float, path: float):
+    """Verify closer's pending match on submap 0 again, narrowly, with a new cloud after ``path`` metres."""
+    T_j_laser = np.array([1.0, 0.0, 0.0])
+    pending = closer._pending[0]
+    T_i_laser, window = closer._hypothesis(pending, 3, T_j_laser, ekf)
+    closer._matcher = lambda i: _Stub(score, T_i_laser)
+    return closer._verify(0, 0, 3, T_i_laser, window, np.zeros((50, 2)), T_j_laser, ekf, np.zeros((3, 3)),
+                          pending, path)
+
+
+WIDE = [(3.0, 3.0, np.radians(5.0)), (0.5, 0.5, np.radians(30.0))]
+
+
+@pytest.mark.parametrize("wide", WIDE)
+def test_a_strong_wide_window_match_is_applied_after_one_confirmation(wide):
     cfg, closer, ekf = _closer_and_ekf()
-    a = _verify(closer, ekf, 0.5, wide)
+    assert _verify(closer, ekf, cfg.min_score_wide + 0.05, wide).reason == "pending"
+    a = _confirm(closer, ekf, cfg.min_score + 0.05, 2.0)
+    assert a.reason == "accepted" and a.accepted and not closer._pending
+
+
+@pytest.mark.parametrize("wide", WIDE)
+def test_a_weaker_wide_window_match_waits_for_more_confirmations(wide):
+    cfg, closer, ekf = _closer_and_ekf()
+    assert cfg.wide_confirmations == 2
+    assert _verify(closer, ekf, 0.5, wide).reason == "pending"  # between min_score and min_score_wide
+    a = _confirm(closer, ekf, 0.45, 2.0)
+    assert a.reason == "pending" and not a.accepted and closer._pending[0].left == 1
+    a = _confirm(closer, ekf, 0.45, 4.0)
+    assert a.reason == "accepted" and a.accepted and not closer._pending
+
+
+@pytest.mark.parametrize("wide", WIDE)
+def test_a_wide_window_match_below_min_score_is_refused(wide):
+    cfg, closer, ekf = _closer_and_ekf()
+    a = _verify(closer, ekf, cfg.min_score - 0.05, wide)
+    assert a.reason == "low score" and not a.accepted and not closer._pending
+
+
+def test_a_confirmation_below_min_score_does_not_confirm():
+    cfg, closer, ekf = _closer_and_ekf()
+    assert _verify(closer, ekf, 0.5, WIDE[0]).reason == "pending"
+    a = _confirm(closer, ekf, cfg.min_score - 0.05, 2.0)
     assert a.reason == "low score" and not a.accepted
-    a = _verify(closer, ekf, cfg.min_score_wide + 0.05, wide)
-    assert a.reason == "pending"  # high enough: it waits for an independent confirmation
 
 
 def test_a_narrow_window_match_below_min_score_is_refused():

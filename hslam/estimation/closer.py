@@ -160,7 +160,7 @@ class LoopCloser:
     def _verify(self, scan, i, j, T_i_laser, window, cloud, T_j_laser, ekf, drift, pending, path) -> LoopAttempt:
         cfg = self.cfg
         wide = window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg)
-        need = cfg.min_score_wide if wide and pending is None else cfg.min_score
+        need = cfg.min_score
         res = self._matcher(i).match(cloud, T_i_laser, window=window, min_score=need)
         nothing = np.zeros(3)
         if res is None:
@@ -187,8 +187,14 @@ class LoopCloser:
                 z_then, R_then = se2.compose(pending.z, z_chain), J1 @ pending.R @ J1.T + J2 @ S_chain @ J2.T
             if not _agree(z, R, z_then, R_then, cfg.gate_probability):
                 return attempt(np.nan, False, "unconfirmed")
+            if pending.left > 1:  # confirmed once more, and more confirmations are wanted
+                self._pending[i] = _Pending(z, R, j, path, pending.left - 1)
+                return attempt(np.nan, False, "pending")
         elif wide:
-            self._pending[i] = _Pending(z, R, j, path)
+            # a wide window holds more wrong peaks: its match waits for independent clouds to confirm
+            # it, one when it scored min_score_wide, more when it scored less
+            left = 1 if res.score >= cfg.min_score_wide else cfg.wide_confirmations
+            self._pending[i] = _Pending(z, R, j, path, left)
             return attempt(np.nan, False, "pending")
         g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays())
         if g.broken:  # the loops accepted before would no longer fit: the new one is the suspect
@@ -206,7 +212,8 @@ class LoopCloser:
                             "z": np.array([p.z for p in self._pending.values()], dtype=np.float64).reshape(-1, 3),
                             "R": np.array([p.R for p in self._pending.values()], dtype=np.float64).reshape(-1, 3, 3),
                             "j": np.array([p.j for p in self._pending.values()], dtype=np.int64),
-                            "path": np.array([p.path for p in self._pending.values()], dtype=np.float64)},
+                            "path": np.array([p.path for p in self._pending.values()], dtype=np.float64),
+                            "left": np.array([p.left for p in self._pending.values()], dtype=np.int64)},
                 "applied": dict(zip("ijzR", self._applied_arrays())),
                 "drift": {"i": np.array(list(self._drift), dtype=np.int64),
                           "R": np.array(list(self._drift.values()), dtype=np.float64).reshape(-1, 3, 3)},
@@ -231,7 +238,10 @@ class LoopCloser:
         i = _indices(p, "i", None, n_submaps)
         z, R = p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
         j, path = _indices(p, "j", len(i), n_submaps), p.array("path", np.float64, (len(i),))
-        self._pending = {int(i[k]): _Pending(z[k], R[k], int(j[k]), float(path[k])) for k in range(len(i))}
+        left = p.array("left", np.int64, (len(i),))
+        p.check((left >= 1).all(), "left", "a pending match wanting fewer than 1 confirmation")
+        self._pending = {int(i[k]): _Pending(z[k], R[k], int(j[k]), float(path[k]), int(left[k]))
+                         for k in range(len(i))}
         p = f.section("applied")
         i = _indices(p, "i", None, n_submaps)
         j, z, R = _indices(p, "j", len(i), n_submaps), p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
@@ -280,7 +290,8 @@ class _Pending:
     z: np.ndarray   # T_i_j
     R: np.ndarray
     j: int          # the active submap when it was found
-    path: float     # local.travelled path when it was found (m)
+    path: float     # local.travelled path when it was found or last confirmed (m)
+    left: int = 1   # confirmations still wanted
 
 
 def _agree(z1, R1, z2, R2, probability: float) -> bool:

@@ -42,9 +42,12 @@ class LoopConfig:
                                    "matches the same relative pose (a wide window offers more chances for a wrong peak)")
     confirm_within: float = opt(5.0, "a pending match waits at most this many query-cloud lengths of path for its confirmation")
     min_score: float = opt(0.4, "accept a loop only when the mean likelihood of the cloud is at least this (a match in "
-                                "a narrow window, or one confirming a pending match)")
-    min_score_wide: float = opt(0.55, "... and at least this for a match in a window wider than confirm_xy or "
-                                      "confirm_deg: a wide window holds more wrong peaks, so it asks for more")
+                                "a narrow window, a wide one, or one confirming a pending match)")
+    min_score_wide: float = opt(0.55, "a match in a window wider than confirm_xy or confirm_deg scoring at least "
+                                      "this waits for one confirmation ...")
+    wide_confirmations: int = opt(2, "... and one scoring between min_score and min_score_wide for this many: a wide "
+                                     "window holds more wrong peaks, so a weaker match needs more independent clouds "
+                                     "agreeing on it")
     min_saliency: float = opt(0.08, "accept only when (best - best distinct other) / best is at least this")
     gate_probability: float = opt(0.999, "chi-square (3 dof) gate of the innovation")
     sigma_xy: float = opt(0.03, "floor of the loop measurement std in x, y (m)")
