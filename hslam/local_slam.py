@@ -73,6 +73,20 @@ class LocalConfig:
         0.5, "... the hypotheses include being back where each scan of the last this many metres of path was "
         "(Intel delivers bursts of scans late, stamped up to 0.4 m after where they were taken) ...")
     lidar_back_turn_deg: float = opt(45.0, "... and of the last this much turning (deg)")
+    edge_fraction: float = opt(0.8, "a wheel-odometry match this close to its search window's heading edge (fraction "
+                                    "of the half-width) ...")
+    edge_searches: int = opt(
+        2, "... is searched again around itself, up to this many times, kept while it scores higher, if the window "
+        "is narrower than window_sigmas heading stds of the prior scaled by the odometry's measured disagreement with "
+        "the matches: the odometry model is then too optimistic for this robot (MIT's heading is wrong by 2-3 deg "
+        "per scan), while where the odometry has agreed with the matches (fr-clinic: 0.2 deg) a match at the edge "
+        "is a wrong one; 0 = off")
+    edge_min_disagreement: float = opt(
+        1.5, "... and only where that disagreement is at least this many prior stds: the odometry is clearly worse "
+        "than modelled (fr079's fits the model, at 1.0; MIT's is at 1.2-2.5)")
+    disagreement_path: float = opt(
+        10.0, "... that disagreement: the heading corrections of the matches to the odometry, in prior stds, over the "
+        "last this many metres of path (m)")
     skip_first_scans: int = opt(1, "scans inserted at the prior before matching starts in a new log")
     still_trans: float = opt(0.002, "odometry steps shorter than this (m) and ...")
     still_rot_deg: float = opt(0.05, "... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing")
@@ -154,6 +168,42 @@ class RecentScans:
                                         maxlen=self.CAP)
 
 
+class Disagreement:
+    """How far the matches turned the odometry's prior over the last ``keep`` metres of path, in units of
+    the prior's heading std: the robust std (1.4826 x median absolute value) of the heading corrections,
+    each divided by the prior's heading std. About 1 where the odometry model fits the robot, above where
+    its odometry is worse than modelled, below where it is better. A hard cap bounds memory while the
+    robot turns in place."""
+
+    CAP = 2000
+    MIN_SAMPLES = 10  # fewer corrections say nothing yet
+
+    def __init__(self, keep: float):
+        self.keep = keep
+        self._items: collections.deque = collections.deque(maxlen=self.CAP)  # (path at, |theta| / std)
+
+    def add(self, path: float, correction, cov) -> None:
+        """A match turned the prior, of covariance ``cov``, by ``correction[2]``, after ``path`` metres."""
+        self._items.append((path, abs(float(se2.wrap(correction[2]))) / math.sqrt(float(cov[2][2]))))
+        while self._items and path - self._items[0][0] > self.keep:
+            self._items.popleft()
+
+    def scale(self) -> float | None:
+        """The robust std of the heading corrections in prior stds, or None with fewer than ``MIN_SAMPLES``."""
+        if len(self._items) < self.MIN_SAMPLES:
+            return None
+        return 1.4826 * float(np.median(np.array(self._items)[:, 1]))
+
+    def to_state(self) -> dict:
+        return {"items": np.array(self._items, dtype=np.float64).reshape(-1, 2)}
+
+    def restore(self, f) -> None:
+        items = f.array("items", np.float64, (None, 2))
+        f.check(len(items) <= self.CAP and (items[:, 1] >= 0).all(), "items",
+                f"more than {self.CAP} corrections or a negative size")
+        self._items = collections.deque(map(tuple, items), maxlen=self.CAP)
+
+
 def _holds(box, need) -> bool:
     """Whether a kept crop ``box`` serves a search asking for ``need`` (``(lo, hi)`` boxes; None = the whole grid)."""
     if box is None or need is None:
@@ -178,6 +228,7 @@ class LocalSLAM:
         self._back_travel = np.zeros((0, 2))
         self._wide = None  # (likelihood grid, crop box, BranchBoundMatcher) of the wide search
         self._recent = RecentScans(max(submap_cfg.seed_path, loop_cloud_path))
+        self._disagreement = Disagreement(cfg.disagreement_path)
         self._lik: LikelihoodGrid | None = None
         self._since_refresh = np.zeros(2)  # path (m) and turning (rad) inserted since the last rebuild
         self._lik_center = np.zeros(2)
@@ -187,6 +238,7 @@ class LocalSLAM:
         self.n_observing = 0  # scans with at least one usable reading (a hit or a no-return)
         self.n_still = 0
         self.n_velocity = 0  # scans whose accepted match came from the constant-velocity candidate
+        self.n_edge = 0  # searches again around a match at its window's edge that were kept
         self._velocity_mode = self._resolve_velocity_mode()
         self._wide_heading = getattr(odometry, "lidar_only", False) and cfg.lidar_heading_window_deg > 0
 
@@ -242,7 +294,9 @@ class LocalSLAM:
             if self._wide_heading:
                 res = self._match_wide_heading(mpts, delta, cov)
             else:
-                res = match(self._likelihood(), mpts, prior, self.matcher_cfg, window=self._window(cov))
+                window = self._window(cov)
+                res = self._follow_edge(mpts, prior, cov, match(self._likelihood(), mpts, prior, self.matcher_cfg,
+                                                                window=window), window)
             mode = self._velocity_mode
             if (not self._wide_heading and self._motion is not None
                     and (mode == "always" or (mode == "on_failure" and res.score < self.cfg.min_score))):
@@ -256,6 +310,8 @@ class LocalSLAM:
                 pose, score, matched = res.pose, float(res.score), True
         if not matched:
             self.n_unmatched += 1
+        elif not self._wide_heading:
+            self._disagreement.add(float(self.travelled[0]), se2.between(prior, pose), cov)
         step = se2.between(self.pose, pose)
         # after a rejected match the step is the odometry's guess, not a motion to extrapolate
         # lidar-only, the guess is the last motion: keep it (the robot does not stop when a match fails)
@@ -271,6 +327,27 @@ class LocalSLAM:
         record = ScanRecord(scan.index, scan.stamp, self.submap.index, pose.copy(), score, matched)
         start = self._start_submap() if self.submap.is_finished(pose) else None
         return record, start
+
+    def _follow_edge(self, mpts: np.ndarray, prior, cov, res, window):
+        """A match at its window's heading edge may have the true heading beyond it. Where the window is
+        narrower than ``window_sigmas`` of the prior's heading std scaled by the measured disagreement of
+        odometry and matches, search the same window again around the match, while the match is at the edge
+        and scores higher. Headings only: a corridor leaves the position along it unconstrained, so a match at
+        the window's end there is the corridor's, not the odometry's, error; walls fix the heading anywhere."""
+        center, scale = np.asarray(prior, dtype=float), None
+        for _ in range(self.cfg.edge_searches):
+            if abs(se2.wrap(res.pose[2] - center[2])) < self.cfg.edge_fraction * window[2]:
+                break
+            scale = self._disagreement.scale() if scale is None else scale
+            if (scale is None or scale < self.cfg.edge_min_disagreement
+                    or window[2] >= self.cfg.window_sigmas * scale * math.sqrt(cov[2, 2])):
+                break
+            again = match(self._likelihood(), mpts, res.pose, self.matcher_cfg, window=window)
+            if again.score <= res.score:
+                break
+            center, res = res.pose, again
+            self.n_edge += 1
+        return res
 
     def _match_wide_heading(self, mpts: np.ndarray, delta: np.ndarray, cov: np.ndarray):
         """Lidar-only: the prior says little about heading. Branch and bound (pure score) over
@@ -396,12 +473,14 @@ class LocalSLAM:
         lik = self._lik
         return {"submap": self.submap.to_state(), "pose": self.pose, "motion": self._motion,
                 "back": self._back, "back_travel": self._back_travel,
-                "recent": self._recent.to_state(), "odometry": self.odometry.to_state(),
+                "recent": self._recent.to_state(), "disagreement": self._disagreement.to_state(),
+                "odometry": self.odometry.to_state(),
                 "lik": None if lik is None else {"values": lik.values, "origin": lik.origin,
                                                  "resolution": lik.resolution},
                 "since_refresh": self._since_refresh, "lik_center": self._lik_center,
                 "travelled": self.travelled,
-                **{k: getattr(self, k) for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity")}}
+                **{k: getattr(self, k) for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity",
+                                                 "n_edge")}}
 
     def restore(self, f) -> None:
         """Take back the state of :meth:`to_state` (``f``: a ``hslam.checkpoint.Fields``)."""
@@ -411,6 +490,7 @@ class LocalSLAM:
         self._back = f.array("back", np.float64, (None, 3))
         self._back_travel = f.array("back_travel", np.float64, (len(self._back), 2))
         self._recent.restore(f.section("recent"))
+        self._disagreement.restore(f.section("disagreement"))
         self.odometry.restore(f.section("odometry"))
         self._lik = None
         if f.has("lik"):
@@ -420,6 +500,6 @@ class LocalSLAM:
         self._since_refresh = f.array("since_refresh", np.float64, (2,))
         self._lik_center = f.array("lik_center", np.float64, (2,))
         self.travelled = f.array("travelled", np.float64, (2,))
-        for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity"):
+        for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity", "n_edge"):
             setattr(self, k, f.integer(k))
 

@@ -268,7 +268,7 @@ class Pipeline:
             submap_poses_open_loop=np.asarray(state.chain), covariance=state.ekf.P, grids=store,
             edges=state.edges, loops=list(attempts),
             counts={"scans": n, "submaps": len(store), "unmatched": local.n_unmatched,
-                    "velocity_matches": local.n_velocity,
+                    "velocity_matches": local.n_velocity, "edge_searches": local.n_edge,
                     "loops_accepted": sum(a.accepted for a in attempts),
                     "loops_rejected": sum(not a.accepted for a in attempts),
                     "submaps_spilled": store.spills, "submaps_loaded": store.loads,
