@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from hslam.checkpoint import VERSION
 from hslam.errors import ConfigError, HslamError
 
 LOG_LINE = "FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 h 1.0\n"
@@ -643,7 +644,8 @@ def test_malformed_checkpoints_are_one_error_naming_file_and_key(sim_log, tmp_pa
     cases = [
         (truncated, (npz.name, "unreadable checkpoint arrays")),
         (case("json", state_json=text[: len(text) // 2]), ("state.json", "unreadable checkpoint")),
-        (case("version", state_json=text.replace('"version": 2', '"version": 7')), ("format version 7",)),
+        (case("version", state_json=text.replace(f'"version": {VERSION}', f'"version": {VERSION + 5}')),
+         (f"format version {VERSION + 5}",)),
         (case("foreign", state_json='{"format": "x"}'), ("state.json", "not an hslam checkpoint")),
         (case("escape", state_json=text.replace(npz.name, "../../etc/passwd")), ("'arrays' does not name",)),
         (case("nan", **{"ekf.P": np.full_like(arrays["ekf.P"], np.nan)}), ("ekf.P", "NaN")),
