@@ -7,11 +7,33 @@ axis has length 3. Composition reads left to right in frames:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+def _one_pose(a, b) -> bool:
+    """Whether ``a`` and ``b`` are single float64 poses ``(3,)`` with a finite heading of ``a``: the
+    per-scan case, which :func:`compose` and :func:`between` compute in Python floats (the same IEEE
+    operations in the same order as the array path, bit for bit, at a tenth of NumPy's per-call
+    overhead on 0-d arrays; an inf or nan heading takes the array path, which gives nan and a warning)."""
+    return (type(a) is np.ndarray and a.shape == (3,) and a.dtype == np.float64 and math.isfinite(a[2])
+            and type(b) is np.ndarray and b.shape == (3,) and b.dtype == np.float64)
+
+
+def _wrap_float(t: float) -> float:
+    """:func:`wrap` of one Python float (``%`` is NumPy's ``mod``: fmod, then the sign fix-up)."""
+    w = (t + _PI) % _TWO_PI - _PI
+    return _PI if w == -_PI else w
 
 
 def wrap(theta):
     """Wrap angles to (-pi, pi]."""
+    if type(theta) is float or type(theta) is np.float64:
+        return _wrap_float(float(theta))
     t = np.asarray(theta, dtype=float)
     w = np.mod(t + np.pi, 2.0 * np.pi) - np.pi
     return np.where(w == -np.pi, np.pi, w) if w.ndim else (np.pi if w == -np.pi else float(w))
@@ -19,6 +41,11 @@ def wrap(theta):
 
 def compose(a, b):
     """``a (+) b``: the pose ``b`` (given in frame ``a``) expressed in ``a``'s parent frame."""
+    if _one_pose(a, b):
+        ax, ay, at = a.tolist()
+        bx, by, bt = b.tolist()
+        c, s = math.cos(at), math.sin(at)
+        return np.array([ax + c * bx - s * by, ay + s * bx + c * by, _wrap_float(at + bt)])
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
@@ -38,6 +65,12 @@ def inverse(a):
 
 def between(a, b):
     """``(-) a (+) b``: pose ``b`` in the frame of pose ``a`` (both in one common frame)."""
+    if _one_pose(a, b):
+        ax, ay, at = a.tolist()
+        bx, by, bt = b.tolist()
+        c, s = math.cos(at), math.sin(at)
+        dx, dy = bx - ax, by - ay
+        return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap_float(bt - at)])
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
