@@ -96,7 +96,8 @@ def subsample(points: np.ndarray, cell: float) -> np.ndarray:
 @njit(cache=True)
 def _first_per_voxel(points, cell):
     """Indices (ascending) of the first point of each voxel: :func:`subsample_reference`'s voxel keys,
-    one int64 per voxel row-major over the cloud's bounding box, grouped by a stable sort."""
+    one int64 per voxel row-major over the cloud's bounding box, each looked up in an open-addressing
+    hash set as the points come in order (O(n); a stable sort of the keys was 5x slower per scan)."""
     n = points.shape[0]
     kx = np.empty(n, np.int64)
     ky = np.empty(n, np.int64)
@@ -106,12 +107,31 @@ def _first_per_voxel(points, cell):
     kx -= kx.min()
     ky -= ky.min()
     flat = kx * (ky.max() + 1) + ky
-    order = np.argsort(flat, kind="mergesort")
-    keep = np.zeros(n, np.bool_)
-    for k in range(n):
-        if k == 0 or flat[order[k]] != flat[order[k - 1]]:
-            keep[order[k]] = True  # stable: the lowest index of its voxel
-    return np.flatnonzero(keep)
+    bits = 1
+    while (1 << bits) < 2 * n:  # load factor at most 1/2
+        bits += 1
+    mask = (1 << bits) - 1
+    used = np.zeros(1 << bits, np.bool_)
+    slot_key = np.empty(1 << bits, np.int64)
+    keep = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        h = _voxel_hash(flat[i], bits)
+        while used[h] and slot_key[h] != flat[i]:
+            h = (h + 1) & mask
+        if not used[h]:
+            used[h] = True
+            slot_key[h] = flat[i]
+            keep[m] = i
+            m += 1
+    return keep[:m]
+
+
+@njit(cache=True)
+def _voxel_hash(key, bits):
+    """Slot of ``key`` in a table of ``2^bits``: Fibonacci hashing (Knuth), the top ``bits`` of
+    ``key * 2^64 / phi`` modulo 2^64, so that neighbouring voxels spread over the table."""
+    return np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
 
 
 def subsample_reference(points: np.ndarray, cell: float) -> np.ndarray:
