@@ -13,9 +13,11 @@ otherwise), and passes the chi-square gate. Precision before recall.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .. import se2
 from ..matching.search import window_from_covariance
@@ -96,13 +98,27 @@ def query_cloud(recent, T_submap_laser_now, cfg: LoopConfig, max_range: float = 
 
 def relative_cloud(recent, T_submap_laser_now) -> np.ndarray:
     """Stack recent ``(T_submap_laser, hits)`` into one cloud in the current laser frame
-    (one vectorised transform: each point carries its scan's pose)."""
+    (one vectorised ``between`` for the scans' poses, then one pass over the points)."""
     recent = [(T, h) for T, h in recent if h.shape[0]]
     if not recent:
         return np.zeros((0, 2))
     rel = se2.between(T_submap_laser_now, np.array([T for T, _ in recent]))
     counts = np.array([h.shape[0] for _, h in recent])
-    pose = np.repeat(rel, counts, axis=0)
     pts = np.concatenate([h for _, h in recent], axis=0)
-    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
-    return np.stack([pose[:, 0] + c * pts[:, 0] - s * pts[:, 1], pose[:, 1] + s * pts[:, 0] + c * pts[:, 1]], axis=1)
+    return _transform_runs(np.ascontiguousarray(rel), counts, np.ascontiguousarray(pts, dtype=np.float64))
+
+
+@njit(cache=True)
+def _transform_runs(poses, counts, pts):
+    """``pts`` moved by ``poses[k]`` for its run ``k`` (``counts[k]`` points each, in order): per point
+    ``x + c px - s py``, ``y + s px + c py`` as the NumPy form, with one ``cos, sin`` per scan, not per point."""
+    out = np.empty((pts.shape[0], 2))
+    i = 0
+    for k in range(poses.shape[0]):
+        c = math.cos(poses[k, 2])
+        s = math.sin(poses[k, 2])
+        for _ in range(counts[k]):
+            out[i, 0] = poses[k, 0] + c * pts[i, 0] - s * pts[i, 1]
+            out[i, 1] = poses[k, 1] + s * pts[i, 0] + c * pts[i, 1]
+            i += 1
+    return out
