@@ -91,25 +91,28 @@ def _refine(values, x0, y0, res, pts, start, step, levels, prior, inv_var, weigh
     Objective: bilinear mean likelihood ``- weight / 2 * sum(inv_var * (pose - prior)^2)``
     (heading difference wrapped), the continuous form of the lattice total.
     """
-    pose = start.copy()
-    st = step.copy()
+    px, py, pt = start[0], start[1], start[2]
+    sx, sy, st = step[0], step[1], step[2]
     for _ in range(levels):
-        best = pose.copy()
+        bx, by, bt = px, py, pt
         best_f = -np.inf
         for k in range(27):
-            # Move 0 is "stay" (wins ties); the rest enumerate {-1, 0, 1}^3.
+            # Move 0 is "stay" (wins ties); the rest enumerate {-1, 0, 1}^3. Scalars, not a
+            # 3-vector per candidate: the same products and sums without an allocation each.
             m = (k + 13) % 27
-            cand = pose + np.array([m // 9 - 1, (m // 3) % 3 - 1, m % 3 - 1]) * st
-            f = _score_pose_bilinear(values, x0, y0, res, pts, cand[0], cand[1], cand[2])
+            cx = px + (m // 9 - 1) * sx
+            cy = py + ((m // 3) % 3 - 1) * sy
+            ct = pt + (m % 3 - 1) * st
+            f = _score_pose_bilinear(values, x0, y0, res, pts, cx, cy, ct)
             if weight > 0.0:
-                dt = (cand[2] - prior[2] + math.pi) % (2.0 * math.pi) - math.pi
-                f -= 0.5 * weight * (inv_var[0] * (cand[0] - prior[0]) ** 2
-                                     + inv_var[1] * (cand[1] - prior[1]) ** 2 + inv_var[2] * dt * dt)
+                dt = (ct - prior[2] + math.pi) % (2.0 * math.pi) - math.pi
+                f -= 0.5 * weight * (inv_var[0] * (cx - prior[0]) ** 2
+                                     + inv_var[1] * (cy - prior[1]) ** 2 + inv_var[2] * dt * dt)
             if f > best_f:
-                best, best_f = cand, f
-        pose = best
-        st = st * 0.5
-    return pose
+                bx, by, bt, best_f = cx, cy, ct, f
+        px, py, pt = bx, by, bt
+        sx, sy, st = sx * 0.5, sy * 0.5, st * 0.5
+    return np.array([px, py, pt])
 
 
 @njit(cache=True)
