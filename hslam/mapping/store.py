@@ -101,8 +101,9 @@ class SubmapMeta:
         x0, x1, y0, y1 = max(cx - r, 0), min(cx + r + 1, nx), max(cy - r, 0), min(cy + r + 1, ny)
         if x0 >= x1 or y0 >= y1:
             return False
-        rows = np.unpackbits(self.packed[y0:y1], axis=1, count=nx)
-        return bool(rows[:, x0:x1].any())
+        # unpack only the bytes holding columns x0 .. x1 - 1 (bit x0 & 7 of the first is column x0)
+        rows = np.unpackbits(self.packed[y0:y1, x0 >> 3:((x1 - 1) >> 3) + 1], axis=1)
+        return bool(rows[:, x0 & 7:(x0 & 7) + (x1 - x0)].any())
 
 
 class SubmapStore:
