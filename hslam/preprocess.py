@@ -75,14 +75,56 @@ def classify(scan: Scan, cfg: PreprocessConfig) -> tuple[np.ndarray, np.ndarray]
 
 
 def scan_points(scan: Scan, cfg: PreprocessConfig) -> ScanPoints:
-    """Laser-frame hit endpoints and miss cap points of one scan."""
+    """Laser-frame hit endpoints and miss cap points of one scan: ``r (cos a, sin a)`` of the hits,
+    ``miss_cap (cos a, sin a)`` of the misses."""
     hit, miss = classify(scan, cfg)
-    r = np.asarray(scan.ranges, dtype=float)
-    a = np.asarray(scan.angles, dtype=float)
-    hits = np.stack([r[hit] * np.cos(a[hit]), r[hit] * np.sin(a[hit])], axis=1)
-    cap = cfg.miss_cap
-    misses = np.stack([cap * np.cos(a[miss]), cap * np.sin(a[miss])], axis=1)
+    cos_a, sin_a = _beam_directions(np.asarray(scan.angles, dtype=float))
+    hits, misses = _endpoints(np.asarray(scan.ranges, dtype=float), cos_a, sin_a, hit, miss, float(cfg.miss_cap))
     return ScanPoints(hits=hits, misses=misses)
+
+
+_DIRECTIONS: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # id(angles) -> (angles, cos, sin)
+
+
+def _beam_directions(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``cos, sin`` of a scan's beam angles. A read-only array (the readers share one per beam layout,
+    ``io.base.AngleCache``) is looked up by identity, the array itself kept so its id stays its own;
+    any other is computed afresh. The same values either way: NumPy's cos of the whole array, of which
+    each beam's entry is the cos of that beam's angle."""
+    if angles.flags.writeable:
+        return np.cos(angles), np.sin(angles)
+    kept = _DIRECTIONS.get(id(angles))
+    if kept is not None and kept[0] is angles:
+        return kept[1], kept[2]
+    if len(_DIRECTIONS) >= 64:  # a log has a few layouts; bound it all the same
+        _DIRECTIONS.clear()
+    kept = _DIRECTIONS[id(angles)] = (angles, np.cos(angles), np.sin(angles))
+    return kept[1], kept[2]
+
+
+@njit(cache=True)
+def _endpoints(r, cos_a, sin_a, hit, miss, cap):
+    """``(hits, misses)``, ``(n, 2)`` each in beam order: ``r * (cos, sin)`` of the ``hit`` beams and
+    ``cap * (cos, sin)`` of the ``miss`` beams (one product per coordinate, as the NumPy form)."""
+    n_hit = 0
+    n_miss = 0
+    for i in range(r.shape[0]):
+        n_hit += hit[i]
+        n_miss += miss[i]
+    hits = np.empty((n_hit, 2))
+    misses = np.empty((n_miss, 2))
+    j = 0
+    k = 0
+    for i in range(r.shape[0]):
+        if hit[i]:
+            hits[j, 0] = r[i] * cos_a[i]
+            hits[j, 1] = r[i] * sin_a[i]
+            j += 1
+        if miss[i]:
+            misses[k, 0] = cap * cos_a[i]
+            misses[k, 1] = cap * sin_a[i]
+            k += 1
+    return hits, misses
 
 
 def subsample(points: np.ndarray, cell: float) -> np.ndarray:
