@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import math
 import os
 import tempfile
 import zipfile
@@ -50,6 +51,16 @@ class SubmapMeta:
 
     def _cells(self, xy) -> np.ndarray:
         return np.floor((np.asarray(xy, float).reshape(-1, 2) - self.origin) / self.resolution).astype(np.int64)
+
+    def _cell(self, xy) -> tuple[int, int]:
+        """``_cells(xy)[0]`` in Python floats for a point of ordinary size (the same subtraction, division and
+        floor; loop screening asks this of every candidate submap on every try), else through ``_cells``."""
+        x, y = np.asarray(xy, float).reshape(-1, 2)[0].tolist()
+        if not (abs(x) < 1e12 and abs(y) < 1e12):  # inf, nan, or beyond any grid: the array form's answer
+            cx, cy = self._cells(xy)[0]
+            return int(cx), int(cy)
+        x0, y0 = self.origin.tolist()
+        return math.floor((x - x0) / self.resolution), math.floor((y - y0) / self.resolution)
 
     def observed_at(self, xy) -> np.ndarray:
         """Whether the cell under each point ``(n, 2)`` (submap frame) was observed."""
@@ -96,7 +107,7 @@ class SubmapMeta:
 
     def observed_near(self, xy, reach: float) -> bool:
         """Whether any cell within ``reach`` (a square) of point ``xy`` was observed."""
-        (cx, cy), r = self._cells(xy)[0], int(np.ceil(reach / self.resolution))
+        (cx, cy), r = self._cell(xy), int(np.ceil(reach / self.resolution))
         ny, nx = self.shape
         x0, x1, y0, y1 = max(cx - r, 0), min(cx + r + 1, nx), max(cy - r, 0), min(cy + r + 1, ny)
         if x0 >= x1 or y0 >= y1:
