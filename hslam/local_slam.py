@@ -183,8 +183,9 @@ class Disagreement:
         self._items: collections.deque = collections.deque(maxlen=self.CAP)  # (path at, |theta| / std)
 
     def add(self, path: float, correction, cov) -> None:
-        """A match turned the prior, of covariance ``cov``, by ``correction[2]``, after ``path`` metres."""
-        self._items.append((path, abs(float(se2.wrap(correction[2]))) / math.sqrt(float(cov[2][2]))))
+        """A match turned the prior, of covariance ``cov``, by ``correction[2]`` (wrapped, as ``se2.between``
+        gives it), after ``path`` metres."""
+        self._items.append((path, abs(float(correction[2])) / math.sqrt(float(cov[2][2]))))
         while self._items and path - self._items[0][0] > self.keep:
             self._items.popleft()
 

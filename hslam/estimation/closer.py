@@ -160,8 +160,7 @@ class LoopCloser:
     def _verify(self, scan, i, j, T_i_laser, window, cloud, T_j_laser, ekf, drift, pending, path) -> LoopAttempt:
         cfg = self.cfg
         wide = window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg)
-        need = cfg.min_score
-        res = self._matcher(i).match(cloud, T_i_laser, window=window, min_score=need)
+        res = self._matcher(i).match(cloud, T_i_laser, window=window, min_score=cfg.min_score)
         nothing = np.zeros(3)
         if res is None:
             return LoopAttempt(scan, i, j, nothing, np.eye(3), 0.0, 0.0, np.nan, False, "no match", window)
@@ -174,7 +173,7 @@ class LoopCloser:
         def attempt(m2, ok, reason):
             return LoopAttempt(scan, i, j, z, R, res.score, saliency, m2, ok, reason, window)
 
-        if res.score < need:  # branch and bound may report a score at its threshold
+        if res.score < cfg.min_score:  # branch and bound may report a score at its threshold
             return attempt(np.nan, False, "low score")
         if saliency < cfg.min_saliency:
             return attempt(np.nan, False, "ambiguous")
@@ -291,7 +290,7 @@ class _Pending:
     R: np.ndarray
     j: int          # the active submap when it was found
     path: float     # local.travelled path when it was found or last confirmed (m)
-    left: int = 1   # confirmations still wanted
+    left: int       # confirmations still wanted
 
 
 def _agree(z1, R1, z2, R2, probability: float) -> bool:
