@@ -469,7 +469,7 @@ class LocalSLAM:
         self._lik = None
         return SubmapStart(parent.index, self.submap.index, T_parent_new, cov, parent)
 
-    # --- checkpoints (hslam.checkpoint) ---------------------------------------------------
+    # --- checkpoints (hslam.runner.checkpoint) ---------------------------------------------------
     def to_state(self) -> dict:
         lik = self._lik
         return {"submap": self.submap.to_state(), "pose": self.pose, "motion": self._motion,
@@ -484,7 +484,7 @@ class LocalSLAM:
                                                  "n_edge")}}
 
     def restore(self, f) -> None:
-        """Take back the state of :meth:`to_state` (``f``: a ``hslam.checkpoint.Fields``)."""
+        """Take back the state of :meth:`to_state` (``f``: a ``hslam.runner.checkpoint.Fields``)."""
         self.submap = Submap.from_state(self.submap_cfg, self.grid_cfg, f.section("submap"))
         self.pose = f.array("pose", np.float64, (3,))
         self._motion = f.optional_array("motion", np.float64, (3,))

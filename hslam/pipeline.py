@@ -1,22 +1,24 @@
 """The run loop: reader -> local SLAM -> global EKF (+ loop closing) -> results.
 
 ``Pipeline.run`` streams a log through the stages and returns a
-``RunResult``; ``hslam.outputs`` writes it. No file I/O happens here.
+``RunResult``; :mod:`hslam.runner` runs the pre-passes before it (the odometry
+time offset), writes its results and its checkpoints. The pipeline opens and
+writes no file itself: it reads the reader it is given, hands its state to the
+checkpoint sink it is given, and the submap store spills grids only into the
+folder named in the config (``store.spill_dir``) or by that sink.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import logging
 import resource
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint, se2
+from . import se2
 from .config import Config
 from .errors import HslamError
 from .estimation.closer import LoopCloser
@@ -82,7 +84,7 @@ class _State:
 
 
     def to_state(self) -> dict:
-        """The run's state as a tree of arrays and scalars (:mod:`hslam.checkpoint`)."""
+        """The run's state as a tree of arrays and scalars (what :mod:`hslam.runner.checkpoint` stores)."""
         i, j, z, R = zip(*self.edges) if self.edges else ((), (), (), ())
         return {"local": self.local.to_state(), "odometry_source": self.local.odometry.name,
                 "ekf": self.ekf.to_state(), "store": self.store.to_state(),
@@ -98,7 +100,7 @@ class _State:
                                 "mb": np.array(list(self.peak_rss_mb.values()), dtype=np.float64)}}
 
     def restore(self, f, scans: int) -> None:
-        """Take back :meth:`to_state`'s tree, every value checked (``f``: a ``hslam.checkpoint.Fields``)."""
+        """Take back :meth:`to_state`'s tree, every value checked (``f``: a ``hslam.runner.checkpoint.Fields``)."""
         self.local.restore(f.section("local"))
         self.ekf.restore(f.section("ekf"))
         self.store.restore(f.section("store"))
@@ -138,18 +140,18 @@ def _peak_rss_mb() -> float:
 class Pipeline:
     """Hierarchical submap SLAM over one log.
 
-    With ``checkpoint_dir`` and ``checkpoint_every > 0`` the run writes its state
-    there atomically every ``checkpoint_every`` scans (finished submaps are
-    written once, into ``checkpoint_dir/submaps``); ``run(..., resume=True)``
-    continues from the last checkpoint and ends exactly as a run left alone.
+    With a checkpoint sink ``checkpoints`` (:class:`hslam.runner.checkpoint.Checkpoints`:
+    ``every``, ``submap_dir`` and ``write(tree, scans)``) the run hands it its state every
+    ``checkpoints.every`` scans, and its finished submaps live in ``checkpoints.submap_dir``;
+    ``run(..., resume=(scans, fields))`` continues from such a state and ends exactly as a
+    run left alone.
     """
 
-    def __init__(self, cfg: Config, loops: bool = True, checkpoint_dir: Path | None = None,
-                 checkpoint_every: int = 0):
+    def __init__(self, cfg: Config, loops: bool = True, checkpoints=None):
         self.cfg = cfg
         self.loops_enabled = loops and cfg.loops.enabled
-        self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
-        self.checkpoint_every = checkpoint_every if checkpoint_dir is not None else 0
+        self.checkpoints = checkpoints
+        self.checkpoint_every = checkpoints.every if checkpoints is not None else 0
 
     def _start(self, first: Scan, path) -> _State:
         cfg = self.cfg
@@ -166,39 +168,36 @@ class Pipeline:
                           loop_cloud_path=cfg.loops.cloud_path if self.loops_enabled else 0.0)
         ekf = SubmapEKF(origin_sigma=(cfg.loops.origin_sigma,) * 3)
         if self.checkpoint_every:
-            store = SubmapStore(cfg.grid, cfg.store.budget_mb, directory=self.checkpoint_dir / "submaps")
+            store = SubmapStore(cfg.grid, cfg.store.budget_mb, directory=self.checkpoints.submap_dir)
         else:
             store = SubmapStore(cfg.grid, cfg.store.budget_mb, spill_dir=cfg.store.spill_dir)
         closer = (LoopCloser(cfg.loops, cfg.matcher, cfg.preprocess, store, cfg.local.match_range)
                   if self.loops_enabled else None)
         return _State(local, ekf, store, closer)
 
-    def _checkpoint(self, state: _State) -> None:
-        checkpoint.write(self.checkpoint_dir, state.to_state(), len(state.stamps))
-
-    def _resume(self) -> _State:
-        """The state of the last checkpoint: data only (``hslam.checkpoint``), every value checked."""
-        scans, f = checkpoint.read(self.checkpoint_dir)
+    def _resume(self, scans: int, f) -> _State:
+        """The state a checkpoint's ``Fields`` ``f`` hold (after ``scans`` scans), every value checked."""
         name = f.text("odometry_source", [k for k, v in SOURCES.items() if getattr(v, "checkpointable", True)])
         state = self._build(SOURCES[name](self.cfg.odometry))
         # the spilled submaps live beside the checkpoint: found from wherever the run is resumed
         state.restore(f, scans)
         return state
 
-    def run(self, reader, progress=None, resume: bool = False) -> RunResult:
+    def run(self, reader, progress=None, resume=None) -> RunResult:
+        """Stream ``reader``'s scans through the stages. ``resume``: ``(scans, fields)`` of a checkpoint
+        (:func:`hslam.runner.checkpoint.read`) to continue from; the reader must then be opened with
+        the odometry time offset that checkpoint's run used."""
         t0 = time.perf_counter()
-        if resume:
-            state = self._resume()
-            reader = self._with_offset(reader, state.odom_time_offset)
+        if resume is not None:
+            state = self._resume(*resume)
             scans = itertools.islice(reader.scans(), len(state.stamps), None)
         else:
-            reader, offset = self._calibrated(reader)
             scans = iter(reader.scans())
             first = next(scans, None)
             if first is None:
                 raise HslamError(f"{reader.path}: the log has no scans")
             state = self._start(first, reader.path)
-            state.odom_time_offset = offset
+            state.odom_time_offset = reader.config.odom_time_offset
             state.T_base_laser = np.asarray(first.T_base_laser, dtype=float).copy()
             scans = itertools.chain([first], scans)
         if progress is not None and state.stamps:
@@ -208,7 +207,7 @@ class Pipeline:
             self._step(state, scan)
             if self.checkpoint_every and len(state.stamps) % self.checkpoint_every == 0:
                 state.slam_s = slam_before + time.perf_counter() - t0
-                self._checkpoint(state)
+                self.checkpoints.write(state.to_state(), len(state.stamps))
             if len(state.stamps) % PROFILE_EVERY == 0:
                 state.peak_rss_mb[len(state.stamps)] = _peak_rss_mb()
             if progress is not None:
@@ -219,26 +218,6 @@ class Pipeline:
             raise HslamError(f"{reader.path}: none of its {len(state.stamps)} scans has a usable reading "
                              "(every range is zero, invalid or a no-return): there is nothing to map")
         return self._result(state, reader)
-
-    def _calibrated(self, reader):
-        """The reader with the estimated odometry time offset (wheel odometry only), and the offset."""
-        cfg = self.cfg.odometry
-        if not cfg.estimate_time_offset or cfg.source not in ("auto", "wheel"):
-            return reader, reader.config.odom_time_offset
-        from .calibration import estimate_time_offset
-
-        found = estimate_time_offset(reader, self.cfg, cfg.calibration_s, cfg.max_time_offset)
-        if found is None:
-            return reader, reader.config.odom_time_offset
-        return self._with_offset(reader, found[0]), found[0]
-
-    @staticmethod
-    def _with_offset(reader, offset):
-        if offset is None or offset == reader.config.odom_time_offset:
-            return reader
-        from .io import open_log
-
-        return open_log(reader.path, dataclasses.replace(reader.config, odom_time_offset=offset))
 
     @staticmethod
     def _step(state: _State, scan: Scan) -> None:

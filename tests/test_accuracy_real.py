@@ -14,7 +14,7 @@ from hslam.config import Config
 from hslam.eval.metrics import relations_error
 from hslam.io import open_log
 from hslam.io.relations import read_relations
-from hslam.pipeline import Pipeline
+from hslam.runner.slam import run_slam
 from hslam.types import Trajectory
 
 # dataset: (all relations after loop closing, local <= 10 s: trans m, rot deg)
@@ -37,7 +37,7 @@ FRAME = {"fr079": "laser"}
 def test_relations_accuracy(datasets, name):
     cfg = Config()
     folder = datasets / "freiburg"
-    result = Pipeline(cfg).run(open_log(folder / f"{name}.bag", cfg.reader))
+    result = run_slam(open_log(folder / f"{name}.bag", cfg.reader), cfg)
     relations = read_relations(folder / f"{name}.relations")
     frame = FRAME.get(name, "base")
     closed = relations_error(Trajectory(result.stamps, result.world_poses(frame=frame)), relations)

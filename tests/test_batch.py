@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from hslam.batch import finished_report, job_dir, job_id, load_manifest, result_row
+from hslam.runner.batch import finished_report, job_dir, job_id, load_manifest, result_row
 from hslam.cli import main
 from hslam.config import load_config
 from hslam.errors import ConfigError
@@ -124,7 +124,7 @@ def test_job_config_loads_as_the_jobs_config_and_finished_needs_the_same_one(tmp
 def test_summary_plot_prefers_relations_and_marks_failures(tmp_path):
     from matplotlib.figure import Figure
 
-    from hslam.batch_plot import plot_batch_summary
+    from hslam.plotting import plot_batch_summary
 
     m = load_manifest(_manifest(tmp_path, {"logs": [{"path": "a.log"}, {"path": "b.log"}],
                                            "configs": [{"name": "x"}, {"name": "y"}]}))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hslam.calibration import best_offset, estimate_time_offset
+from hslam.runner.calibration import best_offset, estimate_time_offset
 from hslam.config import Config
 from hslam.io import open_log
 

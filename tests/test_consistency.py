@@ -17,7 +17,8 @@ from hslam.eval.consistency import (ground_truth_report, loop_precision_recall, 
                                     submap_truth)
 from hslam.io import open_log
 from hslam.io.trajectory import read_tum
-from hslam.pipeline import Pipeline, RunResult
+from hslam.pipeline import RunResult
+from hslam.runner.slam import run_slam
 from hslam.types import Trajectory
 
 # ---------------------------------------------------------------- planted runs
@@ -197,7 +198,7 @@ def _run(tmp_path_factory, scenario: str, scans: int):
     assert main(["sim", scenario, "-o", str(d), "--seed", "0", "--scans", str(scans),
                  "--format", "carmen", "--no-progress"]) == 0
     cfg = load_config(None)
-    result = Pipeline(cfg).run(open_log(d / "log.clf.gz", cfg.reader))
+    result = run_slam(open_log(d / "log.clf.gz", cfg.reader), cfg)
     gt = read_tum(d / "ground_truth.tum")
     truth = submap_truth(result, gt)
     return result, gt, truth

@@ -19,7 +19,7 @@ from hslam.config import Config, OutputConfig, load_config
 from hslam.errors import ConfigError
 from hslam.mapping.grid import GridConfig, OccupancyGrid
 from hslam.mapping.render import nice_length, render_png
-from hslam.outputs import OUTPUT_FILES, write_figures
+from hslam.runner.outputs import OUTPUT_FILES, write_figures
 
 
 @dataclass
@@ -100,7 +100,7 @@ def test_ground_truth_overlaid_on_both_panels_and_within_the_limits():
 
 
 def test_truth_in_world_anchors_at_the_first_scan():
-    from hslam.outputs import truth_in_world
+    from hslam.runner.outputs import truth_in_world
     from hslam.types import Trajectory
 
     result = _Result()

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from hslam.checkpoint import VERSION
+from hslam.runner.checkpoint import VERSION
 from hslam.errors import ConfigError, HslamError
 
 LOG_LINE = "FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 h 1.0\n"
@@ -506,7 +506,7 @@ def test_a_failure_before_any_output_leaves_no_trace(sim_log, tmp_path):
 def test_batch_does_not_skip_a_job_marked_incomplete(tmp_path):
     import yaml
 
-    from hslam.batch import finished_report, job_dir, load_manifest, run_job_task  # noqa: F401
+    from hslam.runner.batch import finished_report, job_dir, load_manifest, run_job_task  # noqa: F401
 
     m = tmp_path / "m.yaml"
     m.write_text(yaml.safe_dump({"logs": [{"path": "x.clf"}]}))
@@ -736,8 +736,8 @@ def test_every_key_of_every_section_with_a_run(tiny_log, tmp_path):
     from hslam.config import Config
     from hslam.io import open_log
     from hslam.options import from_dict
-    from hslam.outputs import write_all
-    from hslam.pipeline import Pipeline
+    from hslam.runner.outputs import write_all
+    from hslam.runner.slam import run_slam
 
     counter = itertools.count()
     values = st.one_of(st.sampled_from(HOSTILE), st.floats(-1e6, 1e6), st.integers(-100, 10**6))
@@ -759,7 +759,7 @@ def test_every_key_of_every_section_with_a_run(tiny_log, tmp_path):
             return  # a separate optional dependency, run by its own tests
         out = tmp_path / str(next(counter))
         try:
-            result = Pipeline(cfg).run(open_log(tiny_log, cfg.reader))
+            result = run_slam(open_log(tiny_log, cfg.reader), cfg)
             write_all(out, result, cfg)
         except HslamError as e:  # a config the log cannot satisfy: still one line that names the key
             assert key in str(e) or name in str(e), (key, value, str(e))

@@ -17,7 +17,7 @@ from hslam.mapping.grid import GridConfig
 from hslam.mapping.submaps import SubmapConfig
 from hslam.matching.search import MatcherConfig
 from hslam.odometry import ConstantVelocity, OdometryConfig, make_odometry
-from hslam.pipeline import Pipeline
+from hslam.runner.slam import run_slam
 from hslam.preprocess import PreprocessConfig
 from hslam.se2 import wrap
 from hslam.types import Scan, Trajectory
@@ -81,7 +81,7 @@ def test_lidar_only_mit_csail(datasets):
     cfg = Config()
     cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source="constant_velocity"))
     folder = datasets / "freiburg"
-    result = Pipeline(cfg).run(open_log(folder / "mit-csail.bag", cfg.reader))
+    result = run_slam(open_log(folder / "mit-csail.bag", cfg.reader), cfg)
     relations = read_relations(folder / "mit-csail.relations")
     traj = Trajectory(result.stamps, result.world_poses())
     local = relations_error(traj, relations, max_span=10.0)

@@ -16,8 +16,8 @@ from hslam import __version__
 from hslam.cli import main
 from hslam.config import Config
 from hslam.errors import HslamError
-from hslam.job import run_job
-from hslam.outputs import OUTPUT_FILES, check_output_dir, clear_outputs
+from hslam.runner.job import run_job
+from hslam.runner.outputs import OUTPUT_FILES, check_output_dir, clear_outputs
 
 SCANS = 120
 
@@ -43,7 +43,7 @@ def test_output_is_a_file_fails_before_any_work(log, tmp_path, capsys, monkeypat
     def no_work(*a, **k):
         raise AssertionError("the log was opened although -o is a file")
 
-    monkeypatch.setattr("hslam.job.open_log", no_work)
+    monkeypatch.setattr("hslam.runner.job.open_log", no_work)
     t0 = time.perf_counter()
     assert main(["run", str(log), "-o", str(target), "--quiet"]) == 2
     assert time.perf_counter() - t0 < 5.0
@@ -163,7 +163,7 @@ def test_demo_refuses_a_non_empty_folder_and_overwrites(tmp_path, capsys):
 
 
 def test_batch_jobs_overwrite_their_own_folder():
-    from hslam.batch import Job, LogSpec
+    from hslam.runner.batch import Job, LogSpec
 
     job = Job("j", LogSpec("a", Path("a.log")), "default", (), Config(), True)
     assert "--overwrite" in job.run_args(Path("out/runs/j"))

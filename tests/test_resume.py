@@ -69,7 +69,7 @@ def test_an_old_pickle_checkpoint_is_never_opened(tmp_path):
 
     from hslam.config import Config
     from hslam.errors import HslamError
-    from hslam.pipeline import Pipeline
+    from hslam.runner.slam import run_slam
 
     marker = tmp_path / "pwned"
 
@@ -79,7 +79,7 @@ def test_an_old_pickle_checkpoint_is_never_opened(tmp_path):
 
     (tmp_path / "state.pkl").write_bytes(pickle.dumps({"version": 1, "scans": 0, "state": Evil()}))
     with pytest.raises(HslamError, match="written by an older hslam.*rerun without --resume"):
-        Pipeline(Config(), checkpoint_dir=tmp_path, checkpoint_every=10)._resume()
+        run_slam(None, Config(), checkpoint_dir=tmp_path, checkpoint_every=10, resume=True)
     assert not marker.exists()
 
 
@@ -145,6 +145,7 @@ def _stopped_at(cfg, log, folder, at: int, monkeypatch):
     """Run with a checkpoint every 25 scans, stopped (as by a kill) ``at`` scans in."""
     from hslam.io import open_log
     from hslam.pipeline import Pipeline
+    from hslam.runner.slam import run_slam
 
     real = Pipeline._step
 
@@ -156,7 +157,7 @@ def _stopped_at(cfg, log, folder, at: int, monkeypatch):
     with monkeypatch.context() as m:
         m.setattr(Pipeline, "_step", staticmethod(step))
         with pytest.raises(_Stop):
-            Pipeline(cfg, checkpoint_dir=folder, checkpoint_every=25).run(open_log(log, cfg.reader))
+            run_slam(open_log(log, cfg.reader), cfg, checkpoint_dir=folder, checkpoint_every=25)
 
 
 def _same_result(a, b):
@@ -186,20 +187,20 @@ def test_resume_at_any_checkpoint_is_the_uninterrupted_run(sim_log, tmp_path, mo
 
     from hslam.config import Config
     from hslam.io import open_log
-    from hslam.pipeline import Pipeline
+    from hslam.runner.slam import run_slam
 
     cfg = Config()
     if variant != "default":
         cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source="constant_velocity"),
                                   dynamic=dataclasses.replace(cfg.dynamic, enabled=True))
-    whole = Pipeline(cfg).run(open_log(sim_log, cfg.reader))
+    whole = run_slam(open_log(sim_log, cfg.reader), cfg)
     assert whole.counts["loops_accepted"] > 0 and any(t.reason == "pending" for t in whole.loops) \
         or variant != "default", "the log closes no loops: the test would not cover the loop closer's state"
     for at in (60, 260, 530):
         folder = tmp_path / f"{variant}-{at}"
         _stopped_at(cfg, sim_log, folder, at, monkeypatch)
-        resumed = Pipeline(cfg, checkpoint_dir=folder, checkpoint_every=25).run(open_log(sim_log, cfg.reader),
-                                                                                resume=True)
+        resumed = run_slam(open_log(sim_log, cfg.reader), cfg, checkpoint_dir=folder, checkpoint_every=25,
+                           resume=True)
         _same_result(resumed, whole)
 
 
@@ -207,7 +208,7 @@ def test_checkpoint_round_trip_keeps_every_value(sim_log, tmp_path, monkeypatch)
     """to_state -> npz + JSON -> restore -> to_state gives the same tree, array for array."""
     import numpy as np
 
-    from hslam import checkpoint
+    from hslam.runner import checkpoint
     from hslam.config import Config
     from hslam.pipeline import Pipeline
 
@@ -215,7 +216,7 @@ def test_checkpoint_round_trip_keeps_every_value(sim_log, tmp_path, monkeypatch)
     _stopped_at(cfg, sim_log, tmp_path, 400, monkeypatch)
     scans, fields = checkpoint.read(tmp_path)
     assert scans == 400
-    state = Pipeline(cfg, checkpoint_dir=tmp_path, checkpoint_every=25)._resume()
+    state = Pipeline(cfg, checkpoints=checkpoint.Checkpoints(tmp_path, 25))._resume(scans, fields)
     again = tmp_path / "again"
     again.mkdir()
     checkpoint.write(again, state.to_state(), scans)

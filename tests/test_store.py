@@ -8,7 +8,7 @@ from hslam.config import Config
 from hslam.io import open_log
 from hslam.mapping.grid import GridConfig, OccupancyGrid
 from hslam.mapping.store import SubmapStore
-from hslam.pipeline import Pipeline
+from hslam.runner.slam import run_slam
 
 
 def _grid(seed: int) -> OccupancyGrid:
@@ -56,8 +56,8 @@ def test_memory_budget_does_not_change_the_result(datasets):
     base = Config()
     tight = dataclasses.replace(base, store=dataclasses.replace(base.store, budget_mb=1.0))
     log = datasets / "freiburg" / "mit-csail.bag"
-    a = Pipeline(base).run(open_log(log, base.reader))
-    b = Pipeline(tight).run(open_log(log, tight.reader))
+    a = run_slam(open_log(log, base.reader), base)
+    b = run_slam(open_log(log, tight.reader), tight)
     assert b.counts["submaps_spilled"] > 0 and a.counts["submaps_spilled"] == 0
     np.testing.assert_array_equal(a.world_poses(), b.world_poses())
 

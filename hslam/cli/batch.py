@@ -15,7 +15,7 @@ from pathlib import Path
 
 def register(sub) -> None:
     p = sub.add_parser("batch", help="run logs x configs (x parameter sweep) from a manifest on Dask",
-                       description="Run every job of MANIFEST (see hslam.batch for its keys) with hslam run in a "
+                       description="Run every job of MANIFEST (see hslam.runner.batch for its keys) with hslam run in a "
                                    "subprocess on a Dask cluster; write DIR/runs/<job id>/, DIR/results.csv, "
                                    "DIR/results.json and DIR/summary.png. Jobs finished by an earlier batch "
                                    "into DIR are skipped. Exit 0: all ok; 1: some job failed; 2: bad manifest.")
@@ -133,7 +133,7 @@ def main(args: argparse.Namespace) -> int:
     import sys
     import time
 
-    from ..batch import finished_report, job_dir, load_manifest, run_batch
+    from ..runner.batch import finished_report, job_dir, load_manifest, run_batch
     from ..errors import ConfigError
 
     if args.workers < 1:

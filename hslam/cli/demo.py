@@ -4,7 +4,7 @@ Simulates the shipped ``office`` scenario with its moving people (a robot
 driving loops around two blocks of rooms; wheel odometry that drifts) into
 ``DIR/sim/`` (``log.clf.gz``, ``ground_truth.tum``, ``moving_objects.csv``,
 ``world_segments.csv``), runs SLAM over it with ``hslam run``'s job
-(:func:`hslam.job.run_job`, the moving-object layer on) into ``DIR`` -- every
+(:func:`hslam.runner.job.run_job`, the moving-object layer on) into ``DIR`` -- every
 output of ``hslam run``, the before/after loop-closing figure
 ``loop_closing.png`` included -- and prints the accuracy against the
 simulator's truth.
@@ -75,8 +75,8 @@ def main(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
     from ..io.atomic import check_unlocked, held_output
     from ..eval.metrics import ate
-    from ..job import run_job
-    from ..outputs import check_output_dir
+    from ..runner.job import run_job
+    from ..runner.outputs import check_output_dir
     from .progress import LogProgress, wanted
     from .run import _print_table
 

@@ -121,13 +121,6 @@ def _finite(d):
 
 
 def _plot(path, label, traj, gt, stamps, errors, what, connect) -> None:
-    from matplotlib.figure import Figure
-
     from .. import plotting
 
-    fig = Figure(figsize=(15, 4.5), layout="constrained")
-    ax_path, ax_time, ax_hist = fig.subplots(1, 3)
-    plotting.plot_trajectories(ax_path, {label: traj}, ground_truth=gt)
-    plotting.plot_error_over_time(ax_time, stamps, errors, what, connect=connect)
-    plotting.plot_error_histogram(ax_hist, errors, what)
-    plotting.save_figure(fig, path)
+    plotting.save_figure(plotting.error_figure(label, traj, gt, stamps, errors, what, connect), path)

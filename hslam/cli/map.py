@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from ..mapping.known_poses import INITIAL_SIZE_M, build_map
     from ..mapping.render import render_png
     from ..options import from_dict
-    from ..outputs import check_output_dir
+    from ..runner.outputs import check_output_dir
     from ..preprocess import PreprocessConfig
     from .progress import LogProgress, wanted
 

@@ -53,10 +53,10 @@ def _configure(args):
 def main(args: argparse.Namespace) -> int:
     from ..config import Config
     from ..errors import HslamError
-    from ..job import checkpointed_job, resume_job, run_job
+    from ..runner.job import checkpointed_job, resume_job, run_job
     from ..options import from_dict
     from ..io.atomic import check_unlocked
-    from ..outputs import check_output_dir
+    from ..runner.outputs import check_output_dir
     from .progress import LogProgress, wanted
 
     if (args.log is None) == (args.resume is None):

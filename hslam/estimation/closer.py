@@ -202,7 +202,7 @@ class LoopCloser:
         return attempt(g.mahalanobis2, g.accepted, "accepted" if g.accepted else "gate")
 
 
-    # --- checkpoints (hslam.checkpoint); the matchers are a cache, rebuilt from the store on demand ---
+    # --- checkpoints (hslam.runner.checkpoint); the matchers are a cache, rebuilt from the store on demand ---
     def to_state(self) -> dict:
         a = self.attempts
         return {"last_try": self._last_try,

@@ -347,7 +347,7 @@ class SubmapEKF:
     def _wrap_headings(self) -> None:
         self._kf.x[2:self._n:3, 0] = se2.wrap(self._kf.x[2:self._n:3, 0])
 
-    # --- checkpoints (hslam.checkpoint) ---------------------------------------------------
+    # --- checkpoints (hslam.runner.checkpoint) ---------------------------------------------------
     def to_state(self) -> dict:
         """The state and covariance, spare capacity included (so a resumed filter grows as this one would)."""
         return {"n": self._n, "x": self._kf.x, "P": self._kf.P}

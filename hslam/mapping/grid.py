@@ -226,14 +226,14 @@ class OccupancyGrid:
         out.scans_inserted = self.scans_inserted
         return out
 
-    # --- checkpoints (hslam.checkpoint) ---------------------------------------------------
+    # --- checkpoints (hslam.runner.checkpoint) ---------------------------------------------------
     def to_state(self) -> dict:
         return {"origin": self.origin, "logodds": self.logodds, "last_scan": self.last_scan, "moving": self.moving,
                 "growable": self.growable, "scans_inserted": self.scans_inserted}
 
     @classmethod
     def from_state(cls, cfg: GridConfig, f) -> "OccupancyGrid":
-        """The grid a :meth:`to_state` tree describes (``f``: a ``hslam.checkpoint.Fields``)."""
+        """The grid a :meth:`to_state` tree describes (``f``: a ``hslam.runner.checkpoint.Fields``)."""
         logodds = f.array("logodds", np.float32, (None, None))
         f.check(logodds.size > 0, "logodds", "an empty grid")
         grid = cls(cfg, f.array("origin", np.float64, (2,)), logodds.shape, f.flag("growable"))

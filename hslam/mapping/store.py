@@ -246,7 +246,7 @@ class SubmapStore:
             raise HslamError(f"{path}: not submap {k} as this run stored it (arrays, dtypes or shape {m.shape})")
         return arrays
 
-    # --- checkpoints (hslam.checkpoint) -------------------------------------------------------
+    # --- checkpoints (hslam.runner.checkpoint) -------------------------------------------------------
     def to_state(self) -> dict:
         """What the store keeps per submap (their grids are on disk already: only a store with a
         persistent directory can be checkpointed)."""

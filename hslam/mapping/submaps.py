@@ -97,7 +97,7 @@ class Submap:
         sr = max(sr, np.radians(0.05))
         return np.diag([st * st, st * st, sr * sr])
 
-    # --- checkpoints (hslam.checkpoint) ---------------------------------------------------
+    # --- checkpoints (hslam.runner.checkpoint) ---------------------------------------------------
     def to_state(self) -> dict:
         return {"index": self.index, "grid": self.grid.to_state(), "n_scans": self.n_scans,
                 "distance": self.distance, "rotation": self.rotation, "first_scan": self.first_scan,

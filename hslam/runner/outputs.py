@@ -15,17 +15,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Config, dump_config
-from .errors import HslamError
-from .io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_open, atomic_write_text, held_here
-from .io.g2o import write_g2o
-from .io.mapfile import write_map_server
-from .io.trajectory import write_kitti, write_tum
-from .mapping.dynamic import filtered_mosaic
-from .mapping.mosaic import mosaic, mosaics
-from .mapping.render import render_png
-from .pipeline import RunResult
-from .types import Trajectory
+from ..config import Config, dump_config
+from ..errors import HslamError
+from ..io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_open, atomic_write_text, held_here
+from ..io.g2o import write_g2o
+from ..io.mapfile import write_map_server
+from ..io.trajectory import write_kitti, write_tum
+from ..mapping.dynamic import filtered_mosaic
+from ..mapping.mosaic import mosaic, mosaics
+from ..mapping.render import render_png
+from ..pipeline import RunResult
+from ..types import Trajectory
 
 # Every file a run writes into its output folder (besides submaps/NNNN.npz and checkpoint/):
 # what ``--overwrite`` removes, and nothing else.
@@ -145,7 +145,7 @@ def config_hash(cfg: Config) -> str:
 
 def run_info(log: Path, cfg: Config, command: list[str] | None) -> dict:
     """``run.json``: what the outputs were made from (log fingerprint, config hash, version, command line)."""
-    from . import __version__
+    from .. import __version__
 
     return {"log": log_fingerprint(log), "config_sha256": config_hash(cfg), "hslam_version": __version__,
             "command": command}
@@ -283,8 +283,8 @@ def truth_in_world(result: RunResult, truth: Trajectory | None) -> np.ndarray | 
     covers the first scan."""
     if truth is None:
         return None
-    from . import se2
-    from .eval.consistency import anchor
+    from .. import se2
+    from ..eval.consistency import anchor
 
     try:
         T = anchor(result, truth)
@@ -297,7 +297,7 @@ def write_figures(out: Path, result: RunResult, figure_format: str = "png",
                   truth: Trajectory | None = None) -> list[str]:
     """``submaps.FMT`` and ``loop_closing.FMT`` (ground truth overlaid when given), sized for a
     paper's column; returns the file names."""
-    from . import plotting
+    from .. import plotting
 
     names = [f"{name}.{figure_format}" for name in FIGURES]
     with plotting.paper_style():

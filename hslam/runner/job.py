@@ -16,32 +16,32 @@ import resource
 import time
 from pathlib import Path
 
+from ..config import Config
+from ..errors import HslamError
+from ..io import open_log
+from ..io.atomic import INCOMPLETE_NAME, atomic_write_text, check_unlocked, held_output
+from ..options import from_dict, to_dict
 from .checkpoint import remove as remove_checkpoint
-from .config import Config
-from .io.atomic import INCOMPLETE_NAME, atomic_write_text, check_unlocked, held_output
-from .options import from_dict, to_dict
-from .errors import HslamError
-from .io import open_log
 from .outputs import CHECKPOINT_DIR, check_output_dir, clear_outputs, config_hash, log_fingerprint, run_info, \
     write_all, write_report, write_run_info
-from .pipeline import Pipeline
+from .slam import run_slam
 
 
 def _read_references(ground_truth, relations):
     """Read the reference files before the run, so a bad one fails at once."""
     truth = rel = None
     if ground_truth is not None:
-        from .io.trajectory import read_tum
+        from ..io.trajectory import read_tum
         truth = read_tum(ground_truth)
     if relations is not None:
-        from .io.relations import read_relations
+        from ..io.relations import read_relations
         rel = read_relations(relations)
     return truth, rel
 
 
 def _accuracy(result, relations) -> dict:
-    from .eval.metrics import relations_error
-    from .types import Trajectory
+    from ..eval.metrics import relations_error
+    from ..types import Trajectory
 
     traj = Trajectory(result.stamps, result.world_poses())
     out = {"all": relations_error(traj, relations).to_json(),
@@ -54,7 +54,7 @@ def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth:
             keep=(), command: list[str] | None = None) -> dict:
     """Run SLAM over ``log`` into ``out``; returns the report (also written as ``out/report.json``).
 
-    ``out`` is checked first (:func:`hslam.outputs.check_output_dir`): it must be
+    ``out`` is checked first (:func:`hslam.runner.outputs.check_output_dir`): it must be
     a new or empty folder -- the run's inputs and the paths in ``keep`` do not
     count -- unless ``overwrite``, which removes an earlier run's outputs from it
     (and nothing else) once the log and references have been read.
@@ -143,9 +143,8 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
     if job.get("resume_command") is not None:
         info["resume_command"] = job["resume_command"]
     t0 = time.perf_counter()
-    pipeline = Pipeline(cfg, loops=loops, checkpoint_dir=out / CHECKPOINT_DIR if every else None,
-                        checkpoint_every=every)
-    result = pipeline.run(reader, progress=progress, resume=resume)
+    result = run_slam(reader, cfg, loops=loops, progress=progress, checkpoint_dir=out / CHECKPOINT_DIR,
+                      checkpoint_every=every, resume=resume)
     t_slam = time.perf_counter() - t0
     with contextlib.closing(result.grids):  # the run's own spill folder goes at the end
         try:
@@ -161,7 +160,7 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, **files,
         }
         if truth is not None:
-            from .eval.consistency import ground_truth_report
+            from ..eval.consistency import ground_truth_report
             try:
                 report["ground_truth"] = ground_truth_report(result, truth)
             except ValueError as e:

@@ -37,10 +37,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 
-from .config import Config, dump_config, load_config
-from .errors import ConfigError
-from .io.atomic import INCOMPLETE_NAME, atomic_write_text
-from .options import from_dict, read_yaml, short, to_dict
+from ..config import Config, dump_config, load_config
+from ..errors import ConfigError
+from ..io.atomic import INCOMPLETE_NAME, atomic_write_text
+from ..options import from_dict, read_yaml, short, to_dict
 
 _TOP_KEYS = {"logs": True, "configs": False, "sweep": False, "loops": False, "retries": False}
 _LOG_KEYS = {"path": True, "relations": False, "ground_truth": False, "name": False}
@@ -297,10 +297,7 @@ def write_results(out: Path, rows: list[dict]) -> None:
     import csv
     import io
 
-    from matplotlib.figure import Figure
-
-    from .batch_plot import plot_batch_summary
-    from .plotting import save_figure
+    from ..plotting import batch_summary_figure, save_figure
 
     out = Path(out)
     atomic_write_text(out / "results.json", json.dumps(rows, indent=2) + "\n")
@@ -314,9 +311,7 @@ def write_results(out: Path, rows: list[dict]) -> None:
     writer.writeheader()
     writer.writerows(flat)
     atomic_write_text(out / "results.csv", buf.getvalue())
-    fig = Figure(figsize=(max(6.0, 0.6 * len(rows) + 2.0), 4.5), layout="constrained")
-    plot_batch_summary(fig.add_subplot(), rows)
-    save_figure(fig, out / "summary.png")
+    save_figure(batch_summary_figure(rows), out / "summary.png")
 
 
 def run_batch(manifest: Manifest, out: Path, connect, on_done=None) -> list[dict]:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import HslamError
+from ..errors import HslamError
 
 FORMAT = "hslam-checkpoint"
 VERSION = 4
@@ -66,7 +66,7 @@ def _split(tree, prefix: str, arrays: dict):
 
 def write(directory: Path, state: dict, scans: int) -> None:
     """Write ``state`` (a tree of dicts, lists, arrays and scalars) as the checkpoint in ``directory``."""
-    from .io.atomic import atomic_open, atomic_write_text
+    from ..io.atomic import atomic_open, atomic_write_text
 
     directory = Path(directory)
     arrays: dict[str, np.ndarray] = {}
@@ -256,3 +256,26 @@ class Fields:
         """Fail with ``what`` about ``key`` unless ``ok`` (a consistency check across keys)."""
         if not ok:
             self._fail(key, what)
+
+
+class Checkpoints:
+    """Where a run checkpoints: the sink :class:`hslam.pipeline.Pipeline` hands its state to.
+
+    Every ``every`` scans the state goes to ``directory`` (:func:`write`); the finished
+    submaps are written once, into ``directory/submaps`` (:attr:`submap_dir`).
+    """
+
+    def __init__(self, directory: Path, every: int):
+        if every <= 0:
+            raise ValueError(f"checkpoint every must be positive, got {every}")
+        self.directory, self.every = Path(directory), int(every)
+
+    @property
+    def submap_dir(self) -> Path:
+        return self.directory / "submaps"
+
+    def write(self, state: dict, scans: int) -> None:
+        write(self.directory, state, scans)
+
+    def read(self) -> tuple[int, "Fields"]:
+        return read(self.directory)

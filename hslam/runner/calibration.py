@@ -102,8 +102,8 @@ def estimate_time_offset(reader, cfg, seconds: float, max_offset: float) -> tupl
     Returns ``(tau, cost ratio)``, or None when the log has no interpolated odometry
     (the offset would change nothing) or too few scans.
     """
-    from .io import open_log
-    from .pipeline import Pipeline
+    from ..io import open_log
+    from ..pipeline import Pipeline
 
     probe = open_log(reader.path, dataclasses.replace(reader.config, odom_time_offset=0.0))
     scans = iter(probe.scans())

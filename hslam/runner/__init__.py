@@ -1,0 +1,4 @@
+"""What runs above the pipeline: the job (:mod:`.job`: open the log, run, write every
+output and the report), its pre-pass (:mod:`.calibration`, the odometry time offset;
+:mod:`.slam` runs it before the pipeline), the outputs (:mod:`.outputs`), checkpoints
+(:mod:`.checkpoint`) and batches of runs (:mod:`.batch`)."""
