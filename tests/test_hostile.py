@@ -428,7 +428,7 @@ def test_second_run_into_a_locked_folder_is_refused(sim_log, tmp_path):
 def test_unwritable_output_folder_is_one_line_before_any_work(sim_log, tmp_path, monkeypatch, capsys):
     import errno
 
-    from hslam import job
+    from hslam.runner import job
     from hslam.cli import main
     from hslam.io import atomic
 
@@ -459,7 +459,7 @@ def test_unwritable_output_folder_is_one_line_before_any_work(sim_log, tmp_path,
 def test_failed_output_write_is_one_line_and_stays_marked_incomplete(sim_log, tmp_path, monkeypatch, capsys):
     import errno
 
-    from hslam import job
+    from hslam.runner import job
     from hslam.cli import main
 
     def full(out, *a, **k):
@@ -477,7 +477,7 @@ def test_failed_output_write_is_one_line_and_stays_marked_incomplete(sim_log, tm
 
 
 def test_marker_goes_only_after_the_report(sim_log, tmp_path, monkeypatch):
-    from hslam import job
+    from hslam.runner import job
 
     seen = []
     real = job.write_report
@@ -546,7 +546,7 @@ class _Stop(BaseException):
 
 def _checkpointed(sim_log, out: Path, monkeypatch, at: int = 25, every: int = 10) -> Path:
     """``hslam run --checkpoint-every 10`` into ``out``, stopped ``at`` scans in as by a kill."""
-    from hslam import job
+    from hslam.runner import job
     from hslam.pipeline import Pipeline
 
     real = Pipeline._step
@@ -799,7 +799,7 @@ def test_a_grid_larger_than_the_machine_is_refused_before_allocating(tmp_path, l
 
 
 def test_map_and_demo_hold_their_folder_as_run_does(tmp_path, monkeypatch, capsys):
-    from hslam import job
+    from hslam.runner import job
     from hslam.cli import main
     from hslam.io.atomic import FolderLock
 

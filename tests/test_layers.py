@@ -1,0 +1,160 @@
+"""The package's layout: every import of hslam's (module-level or inside a function)
+points down the layer order or within its layer, the modules import each other in no
+cycle, and nothing in ``tools/`` is imported by a test or another tool."""
+
+from __future__ import annotations
+
+import ast
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "hslam"
+
+# Lowest first. A module may import its own layer and the layers below it.
+LAYERS = [
+    ("base", ["hslam", "hslam.types", "hslam.se2", "hslam.errors", "hslam.options"]),
+    ("io, preprocess", ["hslam.io", "hslam.preprocess"]),
+    ("matching", ["hslam.matching"]),
+    ("mapping", ["hslam.mapping"]),
+    ("odometry, local SLAM, estimation", ["hslam.odometry", "hslam.local_slam", "hslam.estimation"]),
+    ("config", ["hslam.config"]),
+    ("pipeline", ["hslam.pipeline"]),
+    ("eval, plotting, sim (never runner or cli)", ["hslam.eval", "hslam.plotting", "hslam.sim"]),
+    ("runner", ["hslam.runner"]),
+    ("cli", ["hslam.cli", "hslam.__main__"]),
+]
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _layer(module: str) -> int:
+    """The layer of ``module``: the longest listed prefix wins (``hslam`` itself is the package face)."""
+    best, depth = None, -1
+    for k, (_, prefixes) in enumerate(LAYERS):
+        for p in prefixes:
+            if (module == p or module.startswith(p + ".")) and p.count(".") > depth:
+                best, depth = k, p.count(".")
+    assert best is not None, f"{module} is in no layer of tests/test_layers.py: place it"
+    return best
+
+
+def _imports(path: Path) -> set[str]:
+    """Every hslam module ``path`` imports, resolved to the deepest module that exists."""
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(base)
+                stem = f"{base}.{node.module}" if node.module else base
+            else:
+                stem = node.module or ""
+            targets = [f"{stem}.{a.name}" for a in node.names]  # a module, or a name of ``stem``
+        else:
+            continue
+        for t in targets:
+            if t == "hslam" or t.startswith("hslam."):
+                found.add(_existing(t))
+    # a module's own packages run before it whatever it imports: not an edge
+    return {m for m in found if m != name and not name.startswith(m + ".")}
+
+
+def _existing(module: str) -> str:
+    """``module`` cut back to a module file or package that exists (``from x import name``)."""
+    parts = module.split(".")
+    while parts:
+        p = ROOT.joinpath(*parts)
+        if p.with_suffix(".py").is_file() or (p / "__init__.py").is_file():
+            return ".".join(parts)
+        parts.pop()
+    raise AssertionError(f"import of {module}: no such module")
+
+
+def _graph() -> dict[str, set[str]]:
+    return {_module_name(p): _imports(p) for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def test_every_import_points_down_the_layers():
+    wrong = []
+    for module, deps in _graph().items():
+        for dep in sorted(deps):
+            if dep == "hslam":
+                continue  # the package face (its __version__): below everything
+            if _layer(dep) > _layer(module):
+                wrong.append(f"{module} ({LAYERS[_layer(module)][0]}) imports {dep} ({LAYERS[_layer(dep)][0]})")
+    assert not wrong, "imports up the layer order:\n" + "\n".join(wrong)
+
+
+def test_no_import_cycles():
+    graph = _graph()
+    cycles, state = [], {}
+
+    def visit(m, stack):
+        state[m] = "open"
+        stack.append(m)
+        for d in sorted(graph.get(m, ())):
+            if d == "hslam" or d not in graph:
+                continue
+            if state.get(d) == "open":
+                cycles.append(" -> ".join(stack[stack.index(d):] + [d]))
+            elif d not in state:
+                visit(d, stack)
+        stack.pop()
+        state[m] = "done"
+
+    for m in graph:
+        if m not in state:
+            visit(m, [])
+    assert not cycles, "import cycles:\n" + "\n".join(cycles)
+
+
+def test_the_layer_check_can_fail(tmp_path, monkeypatch):
+    """The walker sees a function-local relative import up the order (what a cycle hides in)."""
+    fake = tmp_path / "hslam" / "io"
+    fake.mkdir(parents=True)
+    (tmp_path / "hslam" / "__init__.py").write_text("")
+    (tmp_path / "hslam" / "pipeline.py").write_text("")
+    (fake / "__init__.py").write_text("")
+    (fake / "bad.py").write_text("def f():\n    from ..pipeline import Pipeline\n")
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    assert _imports(fake / "bad.py") == {"hslam.pipeline"}
+    assert _layer("hslam.pipeline") > _layer("hslam.io.bad")
+
+
+def test_matplotlib_only_in_plotting():
+    users = [str(p.relative_to(ROOT)) for p in PACKAGE.rglob("*.py")
+             if any(isinstance(n, (ast.Import, ast.ImportFrom)) and
+                    any((a.name if isinstance(n, ast.Import) else (n.module or "")).startswith("matplotlib")
+                        for a in (n.names if isinstance(n, ast.Import) else [n]))
+                    for n in ast.walk(ast.parse(p.read_text(encoding="utf-8"))))]
+    assert users == ["hslam/plotting.py"]
+
+
+@pytest.mark.parametrize("where", ["tests", "tools"])
+def test_no_tool_is_imported(where):
+    """Tools are thin command lines over hslam: no test and no other tool imports one."""
+    tools = {p.stem for p in (ROOT / "tools").glob("*.py")}
+    offenders = []
+    for p in sorted((ROOT / where).glob("*.py")):
+        if p.resolve() == Path(__file__).resolve():
+            continue
+        text = p.read_text(encoding="utf-8")
+        for n in ast.walk(ast.parse(text)):
+            names = [a.name for a in n.names] if isinstance(n, ast.Import) else \
+                [n.module or ""] if isinstance(n, ast.ImportFrom) and not n.level else []
+            offenders += [f"{p.name} imports {m}" for m in names if m.split(".")[0] in tools | {"tools"}]
+        if "spec_from_file_location" in text and '"tools"' in text:
+            offenders.append(f"{p.name} loads a file of tools/ by path")
+    assert not offenders, offenders
