@@ -1,11 +1,14 @@
 """EKF over submap poses: augmentation Jacobians, gated relative updates."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from conftest import run_without_jit
 from hslam import se2
-from hslam.estimation.ekf import SubmapEKF
+from hslam.estimation.ekf import SubmapEKF, _gain_terms
+from hslam.runner.checkpoint import Fields
 
 
 def _numeric_jac(f, x, eps=1e-6):
@@ -109,7 +112,7 @@ def test_block_update_equals_filterpys_dense_joseph_update():
 
 
 def _joseph_numpy(P, KPHt, KSKt):
-    """The covariance update as whole-matrix NumPy operations (the reference of ``_joseph_symmetric``)."""
+    """The covariance update as whole-matrix NumPy operations (the reference of ``_joseph_fused``)."""
     P -= KPHt
     P -= KPHt.T
     P += KSKt
@@ -218,11 +221,11 @@ def test_the_posterior_preview_equals_the_written_posterior():
     rng, ekf = _random_chain(5, 8)
     i, j = rng.integers(0, 4, 30), rng.integers(4, 9, 30)
     loop = se2.compose(ekf.predict_relative(2, 7)[0], [0.3, -0.2, 0.05])
-    blocks, hx = ekf._linearise(ekf._kf.x, 2, 7)
-    U, S = ekf._kf._gain_terms(blocks, np.eye(3) * 1e-3, ekf._n)
+    blocks, hx = ekf._linearise(ekf._x, 2, 7)
+    U, S = _gain_terms(ekf._P[:ekf._n, :ekf._n], blocks, np.eye(3) * 1e-3)
     y = (loop - hx[:, 0])
     y[2] = se2.wrap(y[2])
-    xp = ekf._kf.x[:, 0].copy()
+    xp = ekf._x[:, 0].copy()
     xp[:ekf._n] += U @ np.linalg.solve(S, y)
     zp, Sp = ekf._predict_pairs(i, j, x=xp, minus=(U, np.linalg.inv(S)))
     ekf.update_relative(2, 7, loop, np.eye(3) * 1e-3, iterations=1, probability=1 - 1e-12)
@@ -241,3 +244,20 @@ def test_gate_many_equals_gate_one_by_one():
     one = np.array([ekf.gate(a, b, zz, rr).accepted for a, b, zz, rr in zip(i, j, z, R)])
     np.testing.assert_array_equal(many, one)
     assert 0 < many.sum() < many.size  # both outcomes are exercised
+
+
+def test_a_restored_filter_goes_on_as_the_original():
+    rng, ekf = _random_chain(6, 4)  # 5 submaps in a capacity of 16: spare state is saved too
+    state = ekf.to_state()
+    assert sorted(state) == ["P", "n", "x"] and state["x"].shape == (48, 1) and state["P"].shape == (48, 48)
+    back = SubmapEKF()
+    back.restore(Fields(state, Path("checkpoint")))
+    for f in (ekf, back):  # the same steps, past the capacity, and a loop
+        steps = np.random.default_rng(7)
+        for k in range(4, 20):
+            f.add_submap(k, steps.normal(size=3) * [3, 3, 0.5], np.diag(steps.uniform(0.01, 0.3, 3)) ** 2)
+        z = se2.compose(f.predict_relative(3, 20)[0], [0.2, -0.1, 0.03])
+        assert f.update_relative(3, 20, z, np.eye(3) * 1e-3).accepted
+    assert back.covariance_nbytes == ekf.covariance_nbytes
+    np.testing.assert_array_equal(back.x, ekf.x)
+    np.testing.assert_array_equal(back.P, ekf.P)

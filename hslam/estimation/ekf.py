@@ -2,10 +2,11 @@
 "each grid map as a 3-DoF feature").
 
 State ``X = [m_1, ..., m_k]``, ``m_i = T_world_submap_i = (x, y, theta)``,
-with full covariance ``P`` (3k x 3k). Built on filterpy's
-``ExtendedKalmanFilter``; that filter fixes its size when built, so the state
-grows by building a new filter with the old ``x`` and ``P`` copied in (once per
-submap, cheap next to the scan matching).
+with full covariance ``P`` (3k x 3k). The filter is hslam's own: filterpy's
+``ExtendedKalmanFilter.update`` forms the dense Joseph form (O(n^3)) and its
+state has a fixed size; here ``x`` and ``P`` keep spare capacity to grow into,
+and an update touches only the blocks of the two submaps it relates (the tests
+check it against filterpy's dense update).
 
 * Augmentation: ``m_new = m_parent (+) r`` with ``r = T_parent_new`` measured
   by the local matcher with covariance ``R_r``;
@@ -22,7 +23,6 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 from numba import njit
 from scipy.stats import chi2
 
@@ -40,69 +40,20 @@ class GateResult:
     broken: int = 0       # earlier measurements it would have pushed out of their gates (then not applied)
 
 
-class _RelativePoseEKF(ExtendedKalmanFilter):
-    """filterpy's EKF plus an update for measurements whose Jacobian touches only a
-    few 3x3 blocks of the state (a relative pose between two submaps).
+def _blank(dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """A state of ``dim`` unused dimensions: zero, unit variance, no correlation."""
+    return np.zeros((dim, 1)), np.eye(dim)
 
-    filterpy's ``update`` forms the dense Joseph form ``(I - KH) P (I - KH)^T + K R K^T``:
-    O(n^3) for an n-dimensional state. Expanded with ``PHt = P H^T`` and ``S = H P H^T + R``
-    the same expression is ``P - K PHt^T - PHt K^T + K S K^T``, which costs O(n^2) when
-    ``PHt`` is built from the touched block columns only, in one pass over ``P`` (``_joseph_fused``).
-    Same algebra, the same numbers up to rounding.
-    """
 
-    def __init__(self, dim_x: int, dim_z: int):
-        # Only update_blocks changes this filter (no motion model: submaps do not move on their
-        # own), so the n x n matrices filterpy allocates for predict() and the dense update()
-        # (F, Q, the identity, the prior/posterior copies) are never needed: at city scale they
-        # would be five more copies of P. The filter is built at size 1 and given its real state.
-        super().__init__(dim_x=1, dim_z=dim_z)
-        self.dim_x = dim_x
-        self.x = np.zeros((dim_x, 1))
-        self.P = np.eye(dim_x)
-        self.K = np.zeros((dim_x, dim_z))
-        self.x_prior = self.x_post = self.x
-        self.F = self.Q = self._I = self.P_prior = self.P_post = None
+def _jacobian_times(blocks, v) -> np.ndarray:
+    """``H v`` for ``H`` given by its touched blocks ``[(first state index, 3x3 block), ...]``."""
+    return sum(J @ v[k:k + 3] for k, J in blocks)
 
-    def predict(self, u=0):
-        raise NotImplementedError("submap poses have no motion model; the state grows by augmentation")
 
-    def update(self, *args, **kwargs):
-        raise NotImplementedError("use update_blocks: the dense update costs O(n^3)")
-
-    def update_blocks(self, z, hx, blocks, R, residual, n: int | None = None, dx=None) -> None:
-        """``blocks``: ``[(first state index, 3x3 Jacobian block), ...]``; ``hx`` = h(x); only the
-        first ``n`` state dimensions are in use (the rest is spare capacity, left untouched).
-        ``dx``: for an iterated update (IEKF), ``x_prior - x_i`` of the linearisation point ``x_i``
-        (``hx`` and the blocks are then taken at ``x_i``); the state becomes
-        ``x_prior + K (y - H dx)`` and ``P`` the posterior of that linearisation."""
-        n = self.x.shape[0] if n is None else n
-        P = self.P[:n, :n]
-        PHt, S = self._gain_terms(blocks, R, n)
-        self.S = S
-        self.SI = np.linalg.inv(S)
-        self.K = PHt @ self.SI
-        self.y = residual(z, hx)
-        if dx is not None:
-            self.y = self.y - sum(J @ dx[k:k + 3] for k, J in blocks)
-        self.x[:n] += self.K @ self.y
-        _joseph_fused(P, self.K, PHt, self.K @ S)
-        self.z = z.copy()
-        self.x_post = self.x
-        self._log_likelihood = self._likelihood = self._mahalanobis = None
-
-    def gain_step(self, z, hx, blocks, R, residual, dx, n: int) -> np.ndarray:
-        """One Gauss-Newton step of the iterated update: ``K_i (y_i - H_i dx)`` at the iterate
-        (``P`` is not changed). O(n) for the few touched blocks."""
-        PHt, S = self._gain_terms(blocks, R, n)
-        y = residual(z, hx) - sum(J @ dx[k:k + 3] for k, J in blocks)
-        return PHt @ np.linalg.solve(S, y)
-
-    def _gain_terms(self, blocks, R, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """``P H^T`` and ``S = H P H^T + R`` from the touched block columns only (O(n))."""
-        P = self.P[:n, :n]
-        PHt = sum(P[:, k:k + 3] @ J.T for k, J in blocks)
-        return PHt, sum(J @ PHt[k:k + 3, :] for k, J in blocks) + R
+def _gain_terms(P, blocks, R) -> tuple[np.ndarray, np.ndarray]:
+    """``P H^T`` and ``S = H P H^T + R`` from the touched block columns of ``P`` only (O(n))."""
+    PHt = sum(P[:, k:k + 3] @ J.T for k, J in blocks)
+    return PHt, sum(J @ PHt[k:k + 3, :] for k, J in blocks) + R
 
 
 @njit(cache=True)
@@ -145,28 +96,23 @@ def _residual(z, hx):
 class SubmapEKF:
     """EKF over submap world poses. Submap 0 is anchored at ``origin``.
 
-    The filterpy filter is built with room for more submaps than there are
-    (the capacity grows by half when full), so a new submap usually costs one block
-    write instead of a new filter: filterpy allocates several n x n matrices
-    per filter, which dominates at city scale. Unused state is zero with unit
-    variance and no correlation, so no update ever touches it.
+    ``x`` and ``P`` are held with room for more submaps than there are (the capacity
+    grows by half when full), so a new submap usually costs one block write instead of a
+    copy of ``P``, which dominates at city scale. Unused state is zero with unit variance
+    and no correlation, so no update ever touches it.
     """
 
     def __init__(self, origin=(0.0, 0.0, 0.0), origin_sigma=(1e-3, 1e-3, 1e-4), capacity: int = 16):
-        self._n = 3
-        self._kf = self._filter(3 * max(capacity, 1))
-        self._kf.x[:3, 0] = np.asarray(origin, float)
-        self._kf.P[:3, :3] = np.diag(np.square(np.asarray(origin_sigma, float)))
-
-    @staticmethod
-    def _filter(dim: int) -> _RelativePoseEKF:
-        return _RelativePoseEKF(dim_x=dim, dim_z=3)
+        self._n = 3  # state dimensions in use; the rest of _x, _P is spare capacity
+        self._x, self._P = _blank(3 * max(capacity, 1))  # (N, 1) and (N, N)
+        self._x[:3, 0] = np.asarray(origin, float)
+        self._P[:3, :3] = np.diag(np.square(np.asarray(origin_sigma, float)))
 
     def _grow(self) -> None:
-        old, n = self._kf, self._n
-        self._kf = self._filter(3 * ((old.x.shape[0] // 3) * 3 // 2 + 1))
-        self._kf.x[:n] = old.x[:n]
-        self._kf.P[:n, :n] = old.P[:n, :n]
+        x, P, n = self._x, self._P, self._n
+        self._x, self._P = _blank(3 * ((x.shape[0] // 3) * 3 // 2 + 1))
+        self._x[:n] = x[:n]
+        self._P[:n, :n] = P[:n, :n]
 
     # --- state access -------------------------------------------------
     @property
@@ -175,26 +121,26 @@ class SubmapEKF:
 
     @property
     def x(self) -> np.ndarray:
-        return self._kf.x[:self._n, 0].copy()
+        return self._x[:self._n, 0].copy()
 
     @property
     def P(self) -> np.ndarray:
-        return self._kf.P[:self._n, :self._n].copy()
+        return self._P[:self._n, :self._n].copy()
 
     @property
     def covariance_nbytes(self) -> int:
         """Memory held by the covariance, spare capacity included."""
-        return int(self._kf.P.nbytes)
+        return int(self._P.nbytes)
 
     def pose(self, i: int) -> np.ndarray:
-        return self._kf.x[3 * i:3 * i + 3, 0].copy()
+        return self._x[3 * i:3 * i + 3, 0].copy()
 
     def poses(self) -> np.ndarray:
-        return self._kf.x[:self._n, 0].reshape(-1, 3).copy()
+        return self._x[:self._n, 0].reshape(-1, 3).copy()
 
     def covariance(self, i: int, j: int | None = None) -> np.ndarray:
         j = i if j is None else j
-        return self._kf.P[3 * i:3 * i + 3, 3 * j:3 * j + 3].copy()
+        return self._P[3 * i:3 * i + 3, 3 * j:3 * j + 3].copy()
 
     # --- augmentation ---------------------------------------------------
     def add_submap(self, parent: int, T_parent_new, R) -> int:
@@ -204,15 +150,15 @@ class SubmapEKF:
         m_p = self.pose(parent)
         J1, J2 = se2.compose_jacobians(m_p, r)
         n = self._n
-        if n + 3 > self._kf.x.shape[0]:
+        if n + 3 > self._x.shape[0]:
             self._grow()
-        P = self._kf.P
+        P = self._P
         cross = J1 @ P[3 * parent:3 * parent + 3, :n]
         P[n:n + 3, :n] = cross
         P[:n, n:n + 3] = cross.T
         new = J1 @ self.covariance(parent) @ J1.T + J2 @ R @ J2.T
         P[n:n + 3, n:n + 3] = 0.5 * (new + new.T)
-        self._kf.x[n:n + 3, 0] = se2.compose(m_p, r)
+        self._x[n:n + 3, 0] = se2.compose(m_p, r)
         self._n = n + 3
         return self.n_submaps - 1
 
@@ -238,8 +184,8 @@ class SubmapEKF:
         from the four 3x3 blocks of ``P`` each pair touches (vectorised :meth:`predict_relative`).
         ``x`` (flat) and ``minus = (U, SI)`` evaluate them at a posterior not written yet: the state
         ``x`` with covariance ``P - U SI U^T`` (a Kalman update's, ``U = P H^T``, ``SI = S^-1``)."""
-        P = self._kf.P
-        x = self._kf.x[:, 0] if x is None else x
+        P = self._P
+        x = self._x[:, 0] if x is None else x
         mi, mj = x.reshape(-1, 3)[i], x.reshape(-1, 3)[j]
         c, s = np.cos(mi[:, 2]), np.sin(mi[:, 2])
         dx, dy = mj[:, 0] - mi[:, 0], mj[:, 1] - mi[:, 1]
@@ -305,14 +251,14 @@ class SubmapEKF:
         g = self.gate(i, j, z, R, probability)
         if not g.accepted:
             return g
-        n, kf = self._n, self._kf
+        n = self._n
         zc = np.asarray(z, float).reshape(3, 1)
         R = np.asarray(R, float)
-        x0 = kf.x[:n].copy()
+        x0 = self._x[:n].copy()
         xi = x0.copy()  # the linearisation point; the update below is taken at the last one
         for _ in range(max(iterations, 1) - 1):
             blocks, hx = self._linearise(xi, i, j)
-            new = x0 + kf.gain_step(zc, hx, blocks, R, _residual, x0 - xi, n)
+            new = x0 + self._gain_step(zc, hx, blocks, R, x0 - xi)
             if float(np.max(np.abs(new - xi))) < tolerance:
                 break
             xi = new
@@ -321,17 +267,40 @@ class SubmapEKF:
             broken = self._broken(keep, probability, zc, hx, blocks, R, x0 - xi)
             if broken:
                 return dataclasses.replace(g, accepted=False, broken=broken)
-        kf.update_blocks(zc, hx, blocks, R, _residual, n=n, dx=x0 - xi)
+        self._update(zc, hx, blocks, R, x0 - xi)
         self._wrap_headings()
         return g
 
+    def _gain_step(self, z, hx, blocks, R, dx) -> np.ndarray:
+        """One Gauss-Newton step of the iterated update: ``K_i (y_i - H_i dx)`` at the iterate
+        ``x_i`` (``hx`` and ``blocks`` taken there, ``dx = x_prior - x_i``); ``P`` is not changed."""
+        n = self._n
+        PHt, S = _gain_terms(self._P[:n, :n], blocks, R)
+        y = _residual(z, hx) - _jacobian_times(blocks, dx)
+        return PHt @ np.linalg.solve(S, y)
+
+    def _update(self, z, hx, blocks, R, dx) -> None:
+        """The update linearised at ``x_i`` (``hx``, ``blocks`` and ``dx`` as in :meth:`_gain_step`):
+        ``x <- x_prior + K (y - H dx)`` and the Joseph form ``(I - KH) P (I - KH)^T + K R K^T``.
+
+        Expanded with ``PHt = P H^T`` and ``S = H P H^T + R`` the Joseph form is
+        ``P - K PHt^T - PHt K^T + K S K^T``, O(n^2) with ``PHt`` built from the touched block
+        columns only, in one pass over ``P`` (:func:`_joseph_fused`); the dense form is O(n^3)."""
+        n = self._n
+        P = self._P[:n, :n]
+        PHt, S = _gain_terms(P, blocks, R)
+        K = PHt @ np.linalg.inv(S)
+        y = _residual(z, hx) - _jacobian_times(blocks, dx)
+        self._x[:n] += K @ y
+        _joseph_fused(P, K, PHt, K @ S)
+
     def _broken(self, keep, probability, zc, hx, blocks, R, dx) -> int:
         """How many of ``keep`` pass their gates now and would fail them after this update."""
-        n, kf = self._n, self._kf
-        U, S = kf._gain_terms(blocks, R, n)
+        n = self._n
+        U, S = _gain_terms(self._P[:n, :n], blocks, R)
         SI = np.linalg.inv(S)
-        y = _residual(zc, hx) - sum(J @ dx[k:k + 3] for k, J in blocks)
-        x = kf.x[:, 0].copy()
+        y = _residual(zc, hx) - _jacobian_times(blocks, dx)
+        x = self._x[:, 0].copy()
         x[:n] += (U @ SI @ y)[:, 0]
         x[2:n:3] = se2.wrap(x[2:n:3])
         before = self.gate_many(*keep, probability)
@@ -345,12 +314,12 @@ class SubmapEKF:
         return [(3 * i, Ji), (3 * j, Jj)], se2.between(mi, mj).reshape(3, 1)
 
     def _wrap_headings(self) -> None:
-        self._kf.x[2:self._n:3, 0] = se2.wrap(self._kf.x[2:self._n:3, 0])
+        self._x[2:self._n:3, 0] = se2.wrap(self._x[2:self._n:3, 0])
 
     # --- checkpoints (hslam.runner.checkpoint) ---------------------------------------------------
     def to_state(self) -> dict:
         """The state and covariance, spare capacity included (so a resumed filter grows as this one would)."""
-        return {"n": self._n, "x": self._kf.x, "P": self._kf.P}
+        return {"n": self._n, "x": self._x, "P": self._P}
 
     def restore(self, f) -> None:
         x = f.array("x", np.float64, (None, 1))
@@ -358,7 +327,6 @@ class SubmapEKF:
         f.check(n % 3 == 0 and n <= x.shape[0] and x.shape[0] % 3 == 0, "n", f"{n} does not fit a state of {x.shape[0]}")
         P = f.array("P", np.float64, (x.shape[0], x.shape[0]))
         f.check(np.allclose(P, P.T) and (np.diag(P) > 0).all(), "P", "not a symmetric covariance")
-        self._kf = self._filter(x.shape[0])
-        self._kf.x[:], self._kf.P[:] = x, P
+        self._x, self._P = x, P  # copies of the checkpoint's arrays
         self._n = n
 
