@@ -21,9 +21,8 @@ import numpy as np
 from . import se2
 from .config import Config
 from .errors import HslamError
-from .estimation.closer import LoopCloser
 from .estimation.ekf import SubmapEKF
-from .estimation.loops import LoopAttempt
+from .estimation.loops import LoopAttempt, LoopCloser
 from .local_slam import LocalSLAM
 from .mapping.store import SubmapStore
 from .odometry import SOURCES, make_odometry

@@ -6,9 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hslam.estimation.closer import LoopCloser
 from hslam.estimation.ekf import SubmapEKF
-from hslam.estimation.loops import LoopConfig, query_cloud
+from hslam.estimation.loops import LoopCloser, LoopConfig, query_cloud
 from hslam.mapping.grid import GridConfig
 from hslam.mapping.store import SubmapStore
 from hslam.matching.branch_bound import SearchResult

@@ -9,10 +9,17 @@ branch-and-bound matcher over a window of a few sigmas of the predicted pose
 update only if it scores high enough, is salient (best peak clearly above the
 best distinct other peak: repetitive corridors give confident wrong answers
 otherwise), and passes the chi-square gate. Precision before recall.
+
+:class:`LoopCloser` does it: it proposes the candidates, verifies them and
+applies the accepted ones; :class:`LoopConfig` holds the rules,
+:class:`LoopAttempt` records each verified candidate (a row of loops.csv).
 """
 
 from __future__ import annotations
 
+import collections
+import dataclasses
+import logging
 import math
 from dataclasses import dataclass
 
@@ -20,10 +27,15 @@ import numpy as np
 from numba import njit
 
 from .. import se2
-from ..matching.search import window_from_covariance
+from ..mapping.store import SubmapMeta, SubmapStore
+from ..matching.branch_bound import BranchBoundMatcher
+from ..matching.likelihood import LikelihoodGrid
+from ..matching.search import MatcherConfig, window_from_covariance
 from ..options import opt
-from ..preprocess import subsample
+from ..preprocess import PreprocessConfig, subsample
+from .ekf import SubmapEKF, chi2_bound
 
+log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class LoopConfig:
@@ -79,8 +91,9 @@ class LoopAttempt:
     window: tuple = (0.0, 0.0, 0.0)  # search half-widths (x m, y m, theta rad)
 
 
-def search_window(cov: np.ndarray, cfg: LoopConfig, max_xy: float) -> tuple[float, float, float]:
-    """Half-widths ``(x, y, theta rad)``: ``window_sigmas`` of the predicted covariance, at least the
+def candidate_window(cov: np.ndarray, cfg: LoopConfig, max_xy: float) -> tuple[float, float, float]:
+    """The branch-and-bound search window around a candidate's predicted pose, of covariance ``cov``:
+    half-widths ``(x m, y m, theta rad)``, ``window_sigmas`` of it, at least the
     configured minimum, never clipped below the uncertainty; ``max_xy`` (the candidate's extent) and
     180 deg bound it, since beyond them the whole region is searched already."""
     return window_from_covariance(cov, cfg.window_sigmas, cfg.min_window_xy, max(max_xy, cfg.min_window_xy),
@@ -122,3 +135,279 @@ def _transform_runs(poses, counts, pts):
             out[i, 1] = poses[k, 1] + s * pts[i, 0] + c * pts[i, 1]
             i += 1
     return out
+
+
+class LoopCloser:
+    """Loop detection and closing against the finished submaps."""
+
+    def __init__(self, cfg: LoopConfig, matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig,
+                 store: SubmapStore, match_range: float = np.inf):
+        self.cfg = cfg
+        self.match_range = match_range  # the query cloud keeps the returns within this distance of the robot
+        # _verify gives branch and bound the window's own score threshold, so it prunes every node that
+        # cannot reach acceptance
+        self.matcher_cfg = dataclasses.replace(matcher_cfg, angular_step_deg=cfg.angular_step_deg)
+        self.prep_cfg = prep_cfg
+        self.store = store
+        self._matchers: collections.OrderedDict[int, BranchBoundMatcher] = collections.OrderedDict()
+        self._last_accepted: dict[tuple[int, int], float] = {}  # pair -> path (m) at its last accepted loop
+        self.attempts: list[LoopAttempt] = []
+        self._last_try = np.zeros(2)  # local.travelled at the last try
+        self._last_tried: dict[tuple[int, int], float] = {}  # pair -> path (m) at its last verification
+        self._pending: dict[int, _Pending] = {}  # old submap -> a wide-window match awaiting confirmation
+        self._applied: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # loops in the EKF: (i, j, z, R)
+        self._drift: dict[int, np.ndarray] = {}
+
+    def add_submap(self, index: int, drift: np.ndarray) -> None:
+        """Submap ``index`` (already in the store) finished: it becomes a loop candidate. ``drift`` is
+        the covariance of its internal drift (a rigid submap cannot correct it; loops against it inherit it)."""
+        self._drift[index] = drift
+
+    def _matcher(self, i: int) -> BranchBoundMatcher:
+        m = self._matchers.pop(i, None)
+        if m is None:
+            g = self.store[i]
+            lik = LikelihoodGrid.from_log_odds(g.logodds, g.origin, g.resolution, self.matcher_cfg.smoothing_sigma)
+            m = BranchBoundMatcher(lik, self.matcher_cfg)
+        self._matchers[i] = m
+        while len(self._matchers) > self.cfg.max_cached:
+            self._matchers.popitem(last=False)
+        return m
+
+    def _candidates(self, j: int, T_j_laser, ekf: SubmapEKF) -> list[tuple[float, int, np.ndarray, np.ndarray]]:
+        """``(distance, i, predicted T_i_laser, its covariance)`` of the submaps the robot may be in,
+        nearest to their centre first. The prediction is vectorised over all finished submaps."""
+        idx = np.arange(min(len(self._drift), j - self.cfg.min_submap_gap + 1))
+        if idx.size == 0:
+            return []
+        z, S = ekf.predict_relative_many(idx, j)
+        T = se2.compose(z, T_j_laser)
+        box = np.array([self.store.meta[i].extent for i in idx])
+        slack = self.cfg.reach + self.cfg.window_sigmas * np.sqrt(np.maximum(S[:, 0, 0], S[:, 1, 1]))
+        near = ((box[:, 0] - slack <= T[:, 0]) & (T[:, 0] <= box[:, 2] + slack)
+                & (box[:, 1] - slack <= T[:, 1]) & (T[:, 1] <= box[:, 3] + slack))
+        out = []
+        for k in np.flatnonzero(near):
+            meta = self.store.meta[idx[k]]
+            if not meta.observed_near(T[k, :2], self.cfg.reach):
+                continue
+            Ja, _ = se2.compose_jacobians(z[k], T_j_laser)
+            centre = 0.5 * (box[k, :2] + box[k, 2:])
+            out.append((float(np.hypot(*(T[k, :2] - centre))), int(idx[k]), T[k], Ja @ S[k] @ Ja.T))
+        out.sort(key=lambda c: c[0])
+        return out[: self.cfg.max_candidates]
+
+    @staticmethod
+    def _overlap(meta: SubmapMeta, T_i_laser, cloud, slack: float) -> float:
+        """Fraction of the cloud that falls within ``slack`` (the search window's reach) of cells the
+        submap observed, at the predicted pose: an uncertain prediction is not screened out on a guess."""
+        hits = meta.observed_within(se2.transform_points(T_i_laser, cloud), slack)
+        return float(np.count_nonzero(hits)) / cloud.shape[0]
+
+    def step(self, rec, local, ekf: SubmapEKF) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
+        """Try to close loops after scan ``rec``; returns the accepted ``(i, j, z, R)``."""
+        cfg = self.cfg
+        path = float(local.travelled[0])
+        j, T_j_laser = rec.submap, rec.T_submap_laser
+        for i in [i for i, p in self._pending.items() if path - p.path > cfg.confirm_within * cfg.cloud_path]:
+            del self._pending[i]  # too old to confirm: forget it
+        # wide-window matches are verified again, narrowly, as soon as an independent cloud is there
+        queue = [(i, *self._hypothesis(p, j, T_j_laser, ekf), p) for i, p in self._pending.items()
+                 if path - p.path >= cfg.cloud_path]
+        moved = local.travelled - self._last_try
+        if self._drift and (moved[0] >= cfg.every_path or moved[1] >= np.radians(cfg.every_angle_deg)):
+            self._last_try = local.travelled.copy()
+            queue += [(i, T, candidate_window(cov, cfg, self._extent_radius(i)), None)
+                      for _, i, T, cov in self._candidates(j, T_j_laser, ekf) if i not in self._pending]
+        if not queue:
+            return []
+        cloud = query_cloud(local.recent_hits(cfg.cloud_path), T_j_laser, cfg, self.match_range)
+        if cloud.shape[0] < 20:
+            return []
+        r_max = float(np.sqrt((cloud ** 2).sum(axis=1).max()))
+        accepted = []
+        for i, T_i_laser, window, pending in queue:
+            last = self._last_accepted.get((i, j))
+            if last is not None and path - last < cfg.pair_cooldown_path:
+                continue
+            tried = self._last_tried.get((i, j))
+            if pending is None and tried is not None and path - tried < cfg.cloud_path:
+                continue  # the cloud still shares most scans with the last one tried here: same answer
+            self._last_tried[(i, j)] = path
+            # how far the cloud may move beyond what the narrowest window allows: no slack for a
+            # confident prediction (the screen is exact there), more as the prediction gets uncertain
+            extra_xy = max(window[0] - cfg.min_window_xy, 0.0)
+            extra_th = min(max(window[2] - np.radians(cfg.min_window_deg), 0.0), np.pi / 2)
+            slack = extra_xy + r_max * np.sin(extra_th)
+            if self._overlap(self.store.meta[i], T_i_laser, cloud, slack) < cfg.min_overlap:
+                continue
+            drift = self._drift[i] + local.submap.successor_covariance()
+            attempt = self._verify(rec.index, i, j, T_i_laser, window, cloud, T_j_laser, ekf, drift, pending, path)
+            self.attempts.append(attempt)
+            if attempt.accepted:
+                self._last_accepted[(i, j)] = path
+                self._applied.append((i, j, attempt.z, attempt.covariance))
+                accepted.append((i, j, attempt.z, attempt.covariance))
+                log.info("loop %d -> %d accepted at scan %d (score %.2f, saliency %.2f)",
+                         i, j, rec.index, attempt.score, attempt.saliency)
+        return accepted
+
+    def _hypothesis(self, p: "_Pending", j: int, T_j_laser, ekf: SubmapEKF):
+        """Where a pending match puts the robot in submap ``i`` now (carried along the chain when the
+        active submap changed since), and the narrow window that verifies it."""
+        z = p.z if p.j == j else se2.compose(p.z, ekf.predict_relative(p.j, j)[0])
+        cfg = self.cfg
+        return se2.compose(z, T_j_laser), (cfg.min_window_xy, cfg.min_window_xy, np.radians(cfg.min_window_deg))
+
+    def _applied_arrays(self):
+        """The loops in the EKF as arrays ``(i, j, z, R)``."""
+        if not self._applied:
+            return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3))
+        i, j, z, R = zip(*self._applied)
+        return np.array(i), np.array(j), np.array(z), np.array(R)
+
+    def _extent_radius(self, i: int) -> float:
+        x0, y0, x1, y1 = self.store.meta[i].extent
+        return 0.5 * float(np.hypot(x1 - x0, y1 - y0)) + self.cfg.reach
+
+    def _verify(self, scan, i, j, T_i_laser, window, cloud, T_j_laser, ekf, drift, pending, path) -> LoopAttempt:
+        cfg = self.cfg
+        wide = window[0] > cfg.confirm_xy or window[2] > np.radians(cfg.confirm_deg)
+        res = self._matcher(i).match(cloud, T_i_laser, window=window, min_score=cfg.min_score)
+        nothing = np.zeros(3)
+        if res is None:
+            return LoopAttempt(scan, i, j, nothing, np.eye(3), 0.0, 0.0, np.nan, False, "no match", window)
+        z = se2.compose(res.pose, se2.inverse(T_j_laser))
+        Ja, _ = se2.compose_jacobians(res.pose, se2.inverse(T_j_laser))
+        floor = np.diag([cfg.sigma_xy ** 2, cfg.sigma_xy ** 2, np.radians(cfg.sigma_deg) ** 2])
+        R = Ja @ res.covariance @ Ja.T + floor + self.cfg.drift_weight * drift
+        saliency = res.saliency / max(res.score, 1e-9)
+
+        def attempt(m2, ok, reason):
+            return LoopAttempt(scan, i, j, z, R, res.score, saliency, m2, ok, reason, window)
+
+        if res.score < cfg.min_score:  # branch and bound may report a score at its threshold
+            return attempt(np.nan, False, "low score")
+        if saliency < cfg.min_saliency:
+            return attempt(np.nan, False, "ambiguous")
+        if pending is not None:
+            del self._pending[i]
+            z_then, R_then = pending.z, pending.R
+            if pending.j != j:  # carried along the chain, with its uncertainty
+                z_chain, S_chain = ekf.predict_relative(pending.j, j)
+                J1, J2 = se2.compose_jacobians(pending.z, z_chain)
+                z_then, R_then = se2.compose(pending.z, z_chain), J1 @ pending.R @ J1.T + J2 @ S_chain @ J2.T
+            if not _agree(z, R, z_then, R_then, cfg.gate_probability):
+                return attempt(np.nan, False, "unconfirmed")
+            if pending.left > 1:  # confirmed once more, and more confirmations are wanted
+                self._pending[i] = _Pending(z, R, j, path, pending.left - 1)
+                return attempt(np.nan, False, "pending")
+        elif wide:
+            # a wide window holds more wrong peaks: its match waits for independent clouds to confirm
+            # it, one when it scored min_score_wide, more when it scored less
+            left = 1 if res.score >= cfg.min_score_wide else cfg.wide_confirmations
+            self._pending[i] = _Pending(z, R, j, path, left)
+            return attempt(np.nan, False, "pending")
+        g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays())
+        if g.broken:  # the loops accepted before would no longer fit: the new one is the suspect
+            log.info("loop %d -> %d refused: it breaks %d earlier loops", i, j, g.broken)
+            return attempt(g.mahalanobis2, False, "inconsistent")
+        return attempt(g.mahalanobis2, g.accepted, "accepted" if g.accepted else "gate")
+
+
+    # --- checkpoints (hslam.runner.checkpoint); the matchers are a cache, rebuilt from the store on demand ---
+    def to_state(self) -> dict:
+        a = self.attempts
+        return {"last_try": self._last_try,
+                "last_accepted": _pair_table(self._last_accepted), "last_tried": _pair_table(self._last_tried),
+                "pending": {"i": np.array(list(self._pending), dtype=np.int64),
+                            "z": np.array([p.z for p in self._pending.values()], dtype=np.float64).reshape(-1, 3),
+                            "R": np.array([p.R for p in self._pending.values()], dtype=np.float64).reshape(-1, 3, 3),
+                            "j": np.array([p.j for p in self._pending.values()], dtype=np.int64),
+                            "path": np.array([p.path for p in self._pending.values()], dtype=np.float64),
+                            "left": np.array([p.left for p in self._pending.values()], dtype=np.int64)},
+                "applied": dict(zip("ijzR", self._applied_arrays())),
+                "drift": {"i": np.array(list(self._drift), dtype=np.int64),
+                          "R": np.array(list(self._drift.values()), dtype=np.float64).reshape(-1, 3, 3)},
+                "attempts": {"scan": np.array([t.scan for t in a], dtype=np.int64),
+                             "i": np.array([t.i for t in a], dtype=np.int64),
+                             "j": np.array([t.j for t in a], dtype=np.int64),
+                             "z": np.array([t.z for t in a], dtype=np.float64).reshape(-1, 3),
+                             "covariance": np.array([t.covariance for t in a], dtype=np.float64).reshape(-1, 3, 3),
+                             "score": np.array([t.score for t in a], dtype=np.float64),
+                             "saliency": np.array([t.saliency for t in a], dtype=np.float64),
+                             "mahalanobis2": np.array([t.mahalanobis2 for t in a], dtype=np.float64),
+                             "accepted": np.array([t.accepted for t in a], dtype=bool),
+                             "window": np.array([t.window for t in a], dtype=np.float64).reshape(-1, 3),
+                             "reason": [t.reason for t in a]}}
+
+    def restore(self, f, n_submaps: int) -> None:
+        """Take back :meth:`to_state`'s tree; ``n_submaps``: how many submaps the EKF holds."""
+        self._last_try = f.array("last_try", np.float64, (2,))
+        self._last_accepted = _read_pairs(f.section("last_accepted"), n_submaps)
+        self._last_tried = _read_pairs(f.section("last_tried"), n_submaps)
+        p = f.section("pending")
+        i = _indices(p, "i", None, n_submaps)
+        z, R = p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
+        j, path = _indices(p, "j", len(i), n_submaps), p.array("path", np.float64, (len(i),))
+        left = p.array("left", np.int64, (len(i),))
+        p.check((left >= 1).all(), "left", "a pending match wanting fewer than 1 confirmation")
+        self._pending = {int(i[k]): _Pending(z[k], R[k], int(j[k]), float(path[k]), int(left[k]))
+                         for k in range(len(i))}
+        p = f.section("applied")
+        i = _indices(p, "i", None, n_submaps)
+        j, z, R = _indices(p, "j", len(i), n_submaps), p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
+        self._applied = [(int(i[k]), int(j[k]), z[k], R[k]) for k in range(len(i))]
+        p = f.section("drift")
+        i = _indices(p, "i", None, n_submaps)
+        R = p.array("R", np.float64, (len(i), 3, 3))
+        self._drift = {int(i[k]): R[k] for k in range(len(i))}
+        p = f.section("attempts")
+        scan = p.array("scan", np.int64, (None,))
+        n = len(scan)
+        i, j = _indices(p, "i", n, n_submaps), _indices(p, "j", n, n_submaps)
+        z, cov = p.array("z", np.float64, (n, 3)), p.array("covariance", np.float64, (n, 3, 3))
+        score, saliency = p.array("score", np.float64, (n,)), p.array("saliency", np.float64, (n,))
+        m2 = p.array("mahalanobis2", np.float64, (n,), finite=False)  # NaN: the gate was not reached
+        ok, window = p.array("accepted", bool, (n,)), p.array("window", np.float64, (n, 3))
+        reason = p.texts("reason", n)
+        self.attempts = [LoopAttempt(int(scan[k]), int(i[k]), int(j[k]), z[k], cov[k], float(score[k]),
+                                     float(saliency[k]), float(m2[k]), bool(ok[k]), reason[k], tuple(map(float, window[k])))
+                         for k in range(n)]
+        self._matchers.clear()
+
+
+def _pair_table(table: dict) -> dict:
+    return {"pairs": np.array(list(table), dtype=np.int64).reshape(-1, 2),
+            "path": np.array(list(table.values()), dtype=np.float64)}
+
+
+def _indices(f, key, n, n_submaps: int) -> np.ndarray:
+    a = f.array(key, np.int64, (n,))
+    f.check(((a >= 0) & (a < n_submaps)).all(), key, f"a submap index outside 0..{n_submaps - 1}")
+    return a
+
+
+def _read_pairs(f, n_submaps: int) -> dict:
+    pairs = f.array("pairs", np.int64, (None, 2))
+    f.check(((pairs >= 0) & (pairs < n_submaps)).all(), "pairs", f"a submap index outside 0..{n_submaps - 1}")
+    path = f.array("path", np.float64, (len(pairs),))
+    return {(int(a), int(b)): float(p) for (a, b), p in zip(pairs, path)}
+
+
+@dataclass(frozen=True, eq=False)
+class _Pending:
+    """A wide-window match waiting for an independent confirmation."""
+
+    z: np.ndarray   # T_i_j
+    R: np.ndarray
+    j: int          # the active submap when it was found
+    path: float     # local.travelled path when it was found or last confirmed (m)
+    left: int       # confirmations still wanted
+
+
+def _agree(z1, R1, z2, R2, probability: float) -> bool:
+    """Whether two measurements of one relative pose agree (chi-square, 3 dof)."""
+    d = np.asarray(z1, float) - np.asarray(z2, float)
+    d[2] = se2.wrap(d[2])
+    return float(d @ np.linalg.solve(R1 + R2, d)) <= chi2_bound(probability)
