@@ -5,7 +5,7 @@ reader:  # log readers
   on_error: skip  # bad records: skip = warn, count in stats and go on; strict = raise at the first one
   beam_angles: log  # beam angles: log = from the message (FLASER has none: means carmen); carmen = 180/181 beams 1 deg apart, 360/361 beams 0.5 deg apart, from -90 deg; spread = evenly over fov_deg
   fov_deg: 180.0  # field of view in degrees for beam_angles=spread (and carmen with other beam counts)
-  no_return_range: 80.0  # readings at or above this (or at/above the message's range_max) are no-return misses, metres
+  no_return_range: 80.0  # readings at or above this (or at/above the message's range_max) are no-return misses: free space up to preprocess.free_cap, no hit; it sets each scan's range_max, metres
   scan_topic: null  # bags: LaserScan topic; null = the only one (an error lists them if several)
   laser: front  # CARMEN: which laser to yield; front = FLASER/ROBOTLASER1/RAWLASER1, rear = RLASER/ROBOTLASER2/RAWLASER2
   odom_source: auto  # bags: odometry from nav_msgs/Odometry (odom), from /tf odom->base (tf), or auto = odom if present
@@ -18,7 +18,6 @@ reader:  # log readers
 preprocess:  # ranges to points
   max_range: null  # crop returns beyond this (m) to misses; null = keep every return
   free_cap: 10.0  # how far free space is marked along no-return beams (m)
-  no_return: null  # readings >= this are no-returns even below the scan's range_max (m); null = range_max
   matcher_subsample: 0.05  # voxel size for thinning the matcher's points (m); 0 = keep all
 grid:  # log-odds occupancy grids (seed 001, eqs. 3.12-3.13)
   resolution: 0.05  # cell size (m)
@@ -30,8 +29,8 @@ grid:  # log-odds occupancy grids (seed 001, eqs. 3.12-3.13)
   hit_margin: 0.1  # a return frees no cell within this distance before its end (m): the near half of the obstacle's thickness in the inverse sensor model, so range noise does not erode surfaces from the viewer's side
   grow_chunk: 10.0  # a growing grid (mapping with known poses) extends by at least this much (m)
 matcher:  # correlative scan matcher
-  linear_window: 0.15  # half-width of the x and y search window around the prior, metres
-  angular_window_deg: 5.0  # half-width of the heading search window around the prior, degrees
+  covariance_window_xy: 0.15  # branch and bound takes a match's covariance from the score surface within this x, y half-width of its best pose, metres (and a match asked for without a window searches this one)
+  covariance_window_deg: 5.0  # ... and within this heading half-width, degrees
   angular_step_deg: 0.0  # heading step in degrees; 0 = automatic, arccos(1 - r^2 / (2 d_max^2))
   min_angular_step_deg: 0.1  # lower bound on the automatic heading step, degrees
   smoothing_sigma: 0.05  # std of the likelihood blur around obstacles, metres
@@ -44,7 +43,6 @@ matcher:  # correlative scan matcher
   refine: true  # refine the best lattice pose off-lattice on the bilinear likelihood
   refine_levels: 4  # halvings of the refinement pattern search (first step half a cell)
   bnb_depth: 7  # branch-and-bound levels; the coarsest block is 2^(depth-1) cells wide
-  min_score: 0.0  # branch and bound reports no match unless the best score exceeds this
   saliency_distance: 0.5  # a distinct other peak is at least this far from the best, metres ...
   saliency_angle_deg: 10.0  # ... or at least this many degrees from the best heading
   saliency_margin: 0.2  # the distinct-peak search stops this far below the best score (caps saliency)

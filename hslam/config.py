@@ -86,14 +86,14 @@ BOUNDS: dict[str, tuple] = {
     "odometry.max_time_offset": _NONNEG, "odometry.kiss_voxel_size": _POS, "odometry.kiss_max_range": _POS,
     "preprocess.free_cap": (0, 1000, False, True),  # a beam traced this far, cell by cell
     # the matcher's search volume and numerics: windows a robot can move in one scan, sigmas above a micrometre
-    "matcher.linear_window": (0, 50, False, True), "matcher.angular_window_deg": _DEG,
+    "matcher.covariance_window_xy": (0, 50, False, True), "matcher.covariance_window_deg": _DEG,
     "matcher.angular_step_deg": (0, 90, True, True),  # and 0 or >= 1e-3 (below)
     "matcher.min_angular_step_deg": (1e-3, 90, True, True),
     "matcher.smoothing_sigma": (1e-6, 100, True, True), "matcher.prior_sigma_xy": (1e-6, BIG, True, True),
     "matcher.prior_sigma_theta_deg": (1e-6, BIG, True, True), "matcher.temperature": (1e-6, BIG, True, True),
     "matcher.covariance_floor": (1e-6, BIG, True, True), "matcher.refine_levels": (0, 30, True, True),
     "matcher.saliency_distance": _POS, "matcher.saliency_angle_deg": (0, 180, False, True),
-    "matcher.saliency_margin": (0, 1, False, True), "matcher.min_score": _UNIT,
+    "matcher.saliency_margin": (0, 1, False, True),
     "store.budget_mb": _NONNEG, "output.mosaic_resolution": (1e-6, BIG, True, True),
     "grid.resolution": (1e-6, BIG, True, True), "grid.grow_chunk": _POS,
     "submaps.width": _POS, "submaps.height": _POS,

@@ -3,7 +3,8 @@
 Every section is a frozen dataclass whose fields are made with :func:`opt`,
 which carries a one-line doc string. :func:`from_dict` builds a section from
 a mapping and rejects unknown keys and wrong types at every level, naming the
-offending key path; NaN never passes for a number, nor does an infinity unless
+offending key path (a key of an earlier version, listed in the section's
+``RENAMED`` table, is named with its replacement); NaN never passes for a number, nor does an infinity unless
 the option accepts one (:func:`accepts_inf`). :func:`read_yaml` refuses
 duplicate keys, nesting deeper than ``MAX_YAML_DEPTH`` and aliases expanding to
 more than ``MAX_YAML_NODES`` values.
@@ -112,6 +113,10 @@ def from_dict(cls, data, where: str = ""):
     unknown = sorted((k for k in data if not isinstance(k, str) or k not in known), key=str)
     if unknown:
         prefix = f"{where}." if where else ""
+        renamed = getattr(cls, "RENAMED", {})
+        old = next((k for k in unknown if k in renamed), None)
+        if old is not None:
+            raise ConfigError(f"config key {prefix}{old} was {renamed[old]}")
         raise ConfigError(f"unknown config key {prefix}{short(unknown[0]).strip(chr(39))} "
                           f"(known: {', '.join(sorted(known))})")
     kwargs = {}

@@ -2,23 +2,24 @@
 
 A reading is sorted into one of three kinds (seed 001: "max-range = miss"):
 
-* **hit** -- ``range_min < r < no_return`` and finite: a real return, whose
+* **hit** -- ``range_min < r < range_max`` and finite: a real return, whose
   endpoint the map marks occupied and the matcher scores;
-* **miss** -- ``r >= no_return`` or ``r == +inf`` (no return, REP 117): the
+* **miss** -- ``r >= range_max`` or ``r == +inf`` (no return, REP 117): the
   beam saw free space, so the map marks it free up to ``free_cap`` and no hit;
 * **dropped** -- ``r <= range_min``, negative, ``NaN`` or ``-inf``: the
   reading says nothing trustworthy (REP 117 uses NaN for an erroneous reading).
 
-``no_return`` is ``scan.range_max``, lowered to ``PreprocessConfig.no_return``
-when that is set. With ``max_range`` set, returns beyond it are treated as
-misses too, and no free space is marked beyond ``max_range`` either, so the
-cap of every miss is ``min(free_cap, max_range)``.
+``range_max`` is the scan's: the log's, at most ``reader.no_return_range`` (the
+one key that says where no-returns begin). With ``max_range`` set, returns
+beyond it are treated as misses too, and no free space is marked beyond
+``max_range`` either, so the cap of every miss is ``min(free_cap, max_range)``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numba import njit
@@ -35,16 +36,18 @@ class PreprocessConfig:
 
     max_range: float | None = opt(None, "crop returns beyond this (m) to misses; null = keep every return")
     free_cap: float = opt(10.0, "how far free space is marked along no-return beams (m)")
-    no_return: float | None = opt(None, "readings >= this are no-returns even below the scan's range_max (m); null = range_max")
     matcher_subsample: float = opt(0.05, "voxel size for thinning the matcher's points (m); 0 = keep all")
+
+    # keys of earlier versions: a config giving one gets this instead of "unknown key"
+    RENAMED: ClassVar[dict[str, str]] = {
+        "no_return": "merged into reader.no_return_range (readings at or above it are no-return misses)",
+    }
 
     def validate(self) -> None:
         if self.free_cap <= 0:
             raise ConfigError(f"preprocess.free_cap must be > 0, got {self.free_cap}")
         if self.max_range is not None and self.max_range <= 0:
             raise ConfigError(f"preprocess.max_range must be > 0, got {self.max_range}")
-        if self.no_return is not None and self.no_return <= 0:
-            raise ConfigError(f"preprocess.no_return must be > 0, got {self.no_return}")
         if self.matcher_subsample < 0:
             raise ConfigError(f"preprocess.matcher_subsample must be >= 0, got {self.matcher_subsample}")
 
@@ -65,10 +68,9 @@ class ScanPoints:
 def classify(scan: Scan, cfg: PreprocessConfig) -> tuple[np.ndarray, np.ndarray]:
     """Boolean masks ``(hit, miss)`` over the scan's beams (see the module docstring)."""
     r = np.asarray(scan.ranges, dtype=float)
-    no_return = scan.range_max if cfg.no_return is None else min(scan.range_max, cfg.no_return)
     with np.errstate(invalid="ignore"):
         valid = (r > max(scan.range_min, 0.0)) & ~np.isnan(r)
-        miss = valid & (r >= no_return)
+        miss = valid & (r >= scan.range_max)
         if cfg.max_range is not None:
             miss |= valid & (r > cfg.max_range)
     return valid & ~miss, miss

@@ -111,8 +111,8 @@ def test_min_score_gives_no_match(room):
     segs, grid = room
     truth = np.array([3.3, 3.1, 0.4])
     pts = np.vstack([ray_cast(segs, truth), np.full((60, 2), 50.0)])  # 60 endpoints off the grid
-    assert BranchBoundMatcher(grid, MatcherConfig(min_score=0.9)).match(pts, truth) is None
-    assert BranchBoundMatcher(grid, MatcherConfig(min_score=0.8)).match(pts, truth).score > 0.8
+    assert BranchBoundMatcher(grid, MatcherConfig()).match(pts, truth, min_score=0.9) is None
+    assert BranchBoundMatcher(grid, MatcherConfig()).match(pts, truth, min_score=0.8).score > 0.8
 
 
 def test_plant_and_recover_in_a_wide_window(room):
@@ -177,7 +177,7 @@ _NO_JIT_SCRIPT = textwrap.dedent("""
     grid = grid_of(segs, (130, 170))[1]
     truth = np.array([3.3, 3.1, 0.4])
     pts = ray_cast(segs, truth, n_beams=40)
-    cfg = MatcherConfig(linear_window=0.1, angular_window_deg=2.0, angular_step_deg=1.0, refine_levels=2)
+    cfg = MatcherConfig(covariance_window_xy=0.1, covariance_window_deg=2.0, angular_step_deg=1.0, refine_levels=2)
     a = match(grid, pts, truth + [0.03, -0.04, 0.01], cfg)
     b = BranchBoundMatcher(grid, cfg).match(pts, truth + [0.03, -0.04, 0.01], (0.3, 0.3, math.radians(3)))
     print(json.dumps([a.pose.tolist(), a.score, b.pose.tolist(), b.score, b.second_score]))
@@ -206,7 +206,7 @@ def test_best_is_the_first_search_of_match():
         assert score == vol.max() == BranchBoundMatcher(grid, cfg).match(pts, center, window).score
         found = _exhaustive(grid, pts, pose, search_window(pts, RES, cfg, (0.0, 0.0, 0.0)))
         assert found[0, 0, 0] == score  # the pose returned is the candidate that scored it
-    assert BranchBoundMatcher(grid, MatcherConfig(min_score=1.0)).best(pts, center, window) is None
+    assert BranchBoundMatcher(grid, MatcherConfig()).best(pts, center, window, min_score=1.0) is None
 
 
 def test_a_crop_to_what_the_points_reach_finds_the_same_best():

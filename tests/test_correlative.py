@@ -157,9 +157,9 @@ def test_angular_step_follows_olson():
 
 def test_config_is_documented_and_strict():
     assert all(doc for _, _, doc in describe(MatcherConfig))
-    assert from_dict(MatcherConfig, {"linear_window": 0.3}).linear_window == 0.3
+    assert from_dict(MatcherConfig, {"covariance_window_xy": 0.3}).covariance_window_xy == 0.3
     with pytest.raises(ConfigError, match="unknown config key"):
-        from_dict(MatcherConfig, {"linear_widow": 0.3})
+        from_dict(MatcherConfig, {"covariance_widow_xy": 0.3})
     with pytest.raises(ConfigError):
         MatcherConfig(temperature=0.0)
 

@@ -32,10 +32,24 @@ def test_hit_endpoints_and_miss_caps_in_laser_frame():
     np.testing.assert_allclose(pts.misses, [[0.0, 7.0]], atol=1e-12)
 
 
-def test_no_return_threshold_below_range_max():
-    s = _scan([5.0, 20.0, 25.0], range_max=30.0)
-    hit, miss = classify(s, PreprocessConfig(no_return=20.0))
+def test_reader_no_return_range_sets_where_misses_begin(tmp_path):
+    """One key says where no-returns begin: reader.no_return_range lowers the scans' range_max, and the
+    readings at or above it are misses."""
+    import io
+
+    from hslam.io import ReaderConfig, open_log
+    from hslam.io.carmen import write_carmen_flaser
+
+    buf = io.StringIO()
+    write_carmen_flaser(buf, [Scan(index=0, stamp=1.0, ranges=np.array([5.0, 20.0, 25.0]), angles=np.zeros(3),
+                                   range_max=80.0, odom=np.zeros(3), pose=np.zeros(3))])
+    (tmp_path / "log.clf").write_text(buf.getvalue())
+    (s,) = open_log(tmp_path / "log.clf", ReaderConfig(no_return_range=20.0)).scans()
+    assert s.range_max == 20.0
+    hit, miss = classify(s, PreprocessConfig())
     assert hit.tolist() == [True, False, False] and miss.tolist() == [False, True, True]
+    with pytest.raises(ConfigError, match=r"^config key preprocess\.no_return was merged into reader\.no_return_range"):
+        from_dict(PreprocessConfig, {"no_return": 20.0}, "preprocess")
 
 
 def test_max_range_crops_returns_to_misses_capped_at_max_range():

@@ -195,6 +195,42 @@ def test_unknown_nested_key_names_its_path(tmp_path):
         load_config(p)
 
 
+def test_a_renamed_key_names_its_replacement(tmp_path):
+    """A config written for an earlier version gets one ConfigError naming the old key and what replaced it."""
+    p = tmp_path / "old.yaml"
+    p.write_text("matcher:\n  smoothing_sigma: 0.05\n  linear_window: 0.3\n")
+    with pytest.raises(ConfigError, match=r"old\.yaml: config key matcher\.linear_window was renamed "
+                                          r"matcher\.covariance_window_xy"):
+        load_config(p)
+    p.write_text("preprocess:\n  no_return: 20.0\n")
+    with pytest.raises(ConfigError, match=r"config key preprocess\.no_return was merged into reader\.no_return_range"):
+        load_config(p)
+    p.write_text("matcher:\n  min_score: 0.5\n")
+    with pytest.raises(ConfigError, match=r"config key matcher\.min_score was removed: .*loops\.min_score"):
+        load_config(p)
+
+
+def test_every_renamed_key_is_gone_and_names_keys_that_exist():
+    """Each section's RENAMED table: its old keys are no longer fields, every key its messages name is one."""
+    import dataclasses
+    import re
+
+    from hslam.config import Config
+    from hslam.options import describe, from_dict
+
+    keys = {k for k, _, _ in describe(Config)}
+    sections = {f.name: type(getattr(Config(), f.name)) for f in dataclasses.fields(Config)}
+    tables = {name: cls.RENAMED for name, cls in sections.items() if getattr(cls, "RENAMED", None)}
+    assert {"matcher", "preprocess"} <= set(tables)
+    for section, table in tables.items():
+        for old, why in table.items():
+            assert f"{section}.{old}" not in keys
+            named = [k for k in re.findall(r"\b[a-z_]+\.[a-z_]+\b", why) if k.split(".")[0] in sections]
+            assert named and set(named) <= keys, (section, old, named)
+            with pytest.raises(ConfigError, match=rf"^config key {section}\.{old} was "):
+                from_dict(Config, {section: {old: 1.0}})
+
+
 def test_default_config_documents_every_key():
     """configs/default.yaml is the documented default: every key, every value the code's own."""
     from hslam.config import documented_yaml

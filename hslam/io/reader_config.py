@@ -22,7 +22,8 @@ class ReaderConfig:
                "1 deg apart, 360/361 beams 0.5 deg apart, from -90 deg; spread = evenly over fov_deg")
     fov_deg: float = opt(180.0, "field of view in degrees for beam_angles=spread (and carmen with other beam counts)")
     no_return_range: float = opt(
-        80.0, "readings at or above this (or at/above the message's range_max) are no-return misses, metres")
+        80.0, "readings at or above this (or at/above the message's range_max) are no-return misses: free space "
+              "up to preprocess.free_cap, no hit; it sets each scan's range_max, metres")
     scan_topic: str | None = opt(None, "bags: LaserScan topic; null = the only one (an error lists them if several)")
     laser: Literal["front", "rear"] = opt(
         "front", "CARMEN: which laser to yield; front = FLASER/ROBOTLASER1/RAWLASER1, rear = RLASER/ROBOTLASER2/RAWLASER2")

@@ -16,8 +16,10 @@ That search prunes at ``score - saliency_margin`` (a low second peak is costly
 to find exactly under loose coarse bounds and does not matter), so
 ``second_score = max(best distinct score, score - saliency_margin, 0)`` and
 the saliency ``score - second_score`` is exact up to ``saliency_margin``.
-The pose is refined and the covariance taken exhaustively over the config's
-real-time window around the best, both without the prior.
+The pose is then refined off the lattice and the covariance taken from the
+score surface over ``covariance_window_xy`` / ``covariance_window_deg`` around
+the best, both without the prior. The caller gives the score threshold
+(``min_score``): the loop closer its ``loops.min_score``.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import numpy as np
 from . import _kernels
 from .correlative import lattice_pose, refine, score_surface, surface_covariance
 from .likelihood import LikelihoodGrid
-from .search import MatcherConfig, as_points, scan_cells, search_window
+from .search import MatcherConfig, as_points, covariance_window, scan_cells, search_window
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,29 +100,29 @@ class BranchBoundMatcher:
             self._built += 1
         return self._pooled
 
-    def match(self, points, prior, window=None, min_score: float | None = None) -> SearchResult | None:
+    def match(self, points, prior, window=None, min_score: float = 0.0) -> SearchResult | None:
         """Best pose of scan ``points`` (scan frame) within ``window`` = half-widths
-        ``(x m, y m, theta rad)`` around ``prior`` (default: the config's window);
-        ``None`` when no candidate scores above ``min_score`` (default ``cfg.min_score``)."""
+        ``(x m, y m, theta rad)`` around ``prior`` (default: the config's covariance window);
+        ``None`` when no candidate scores above ``min_score`` (default 0: any that scores)."""
         cfg, grid = self.cfg, self.grid
         pts = as_points(points)
         prior = np.asarray(prior, dtype=float).reshape(3)
         win = search_window(pts, grid.resolution, cfg, window)
-        found = self._search(scan_cells(pts, prior, win, grid.origin, grid.resolution), win,
-                             cfg.min_score if min_score is None else min_score)
+        found = self._search(scan_cells(pts, prior, win, grid.origin, grid.resolution), win, min_score)
         if found is None:
             return None
         score, second, (a, ox, oy) = found
         best = lattice_pose(prior, win, (a, oy + win.ny, ox + win.nx))
-        local = search_window(pts, grid.resolution, cfg)
+        local = search_window(pts, grid.resolution, cfg, covariance_window(cfg))
         _, total = score_surface(grid, pts, best, local, cfg, with_prior=False)
         covariance = surface_covariance(total, local, (local.shape[0] // 2, local.ny, local.nx), cfg)
         pose = refine(grid, pts, best, local, cfg) if cfg.refine else best
         return SearchResult(pose, score, second, covariance, pts.shape[0])
 
-    def best(self, points, center, window, cfg: MatcherConfig | None = None) -> tuple[np.ndarray, float] | None:
+    def best(self, points, center, window, cfg: MatcherConfig | None = None,
+             min_score: float = 0.0) -> tuple[np.ndarray, float] | None:
         """The best lattice pose of scan ``points`` within ``window`` = half-widths ``(x m, y m, theta rad)``
-        around ``center`` and its score, or ``None`` when nothing scores above ``cfg.min_score``: the first
+        around ``center`` and its score, or ``None`` when nothing scores above ``min_score``: the first
         search of :meth:`match` alone (no distinct-peak search, no refinement, no covariance), for a caller
         that refines the pose itself. ``cfg`` (default: the matcher's) may set another heading step or fewer
         levels (``bnb_depth`` at most the matcher's)."""
@@ -131,7 +133,7 @@ class BranchBoundMatcher:
         center = np.asarray(center, dtype=float).reshape(3)
         win = search_window(pts, self.grid.resolution, cfg, window)
         search = self._top(scan_cells(pts, center, win, self.grid.origin, self.grid.resolution), win, cfg.bnb_depth)
-        score, a, ox, oy = _kernels._bnb(*search, cfg.min_score, np.zeros(5))
+        score, a, ox, oy = _kernels._bnb(*search, min_score, np.zeros(5))
         if a < 0:
             return None
         return lattice_pose(center, win, (int(a), int(oy) + win.ny, int(ox) + win.nx)), float(score)

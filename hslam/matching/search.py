@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -23,8 +24,10 @@ from . import _kernels
 class MatcherConfig:
     """Correlative scan matching (Olson 2009; Hess et al. 2016)."""
 
-    linear_window: float = opt(0.15, "half-width of the x and y search window around the prior, metres")
-    angular_window_deg: float = opt(5.0, "half-width of the heading search window around the prior, degrees")
+    covariance_window_xy: float = opt(0.15, "branch and bound takes a match's covariance from the score surface within "
+                                            "this x, y half-width of its best pose, metres (and a match asked for "
+                                            "without a window searches this one)")
+    covariance_window_deg: float = opt(5.0, "... and within this heading half-width, degrees")
     angular_step_deg: float = opt(0.0, "heading step in degrees; 0 = automatic, arccos(1 - r^2 / (2 d_max^2))")
     min_angular_step_deg: float = opt(0.1, "lower bound on the automatic heading step, degrees")
     smoothing_sigma: float = opt(0.05, "std of the likelihood blur around obstacles, metres")
@@ -37,22 +40,30 @@ class MatcherConfig:
     refine: bool = opt(True, "refine the best lattice pose off-lattice on the bilinear likelihood")
     refine_levels: int = opt(4, "halvings of the refinement pattern search (first step half a cell)")
     bnb_depth: int = opt(7, "branch-and-bound levels; the coarsest block is 2^(depth-1) cells wide")
-    min_score: float = opt(0.0, "branch and bound reports no match unless the best score exceeds this")
     saliency_distance: float = opt(0.5, "a distinct other peak is at least this far from the best, metres ...")
     saliency_angle_deg: float = opt(10.0, "... or at least this many degrees from the best heading")
     saliency_margin: float = opt(0.2, "the distinct-peak search stops this far below the best score (caps saliency)")
+
+    # keys of earlier versions: a config giving one gets this instead of "unknown key"
+    RENAMED: ClassVar[dict[str, str]] = {
+        "linear_window": "renamed matcher.covariance_window_xy (it sizes branch and bound's covariance window; "
+                         "local SLAM's window is local.min_window_xy .. max_window_xy)",
+        "angular_window_deg": "renamed matcher.covariance_window_deg (it sizes branch and bound's covariance "
+                              "window; local SLAM's window is local.min_window_deg .. max_window_deg)",
+        "min_score": "removed: branch and bound's threshold is its caller's, loops.min_score for the loop closer",
+    }
 
     def __post_init__(self):
         self.validate()
 
     def validate(self):
-        positive = ["linear_window", "smoothing_sigma", "prior_sigma_xy", "prior_sigma_theta_deg",
+        positive = ["covariance_window_xy", "smoothing_sigma", "prior_sigma_xy", "prior_sigma_theta_deg",
                     "temperature", "min_angular_step_deg", "saliency_distance", "saliency_angle_deg",
                     "saliency_margin"]
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"matcher.{name} must be positive, got {getattr(self, name)}")
-        for name in ["angular_window_deg", "angular_step_deg", "covariance_floor", "refine_levels"]:
+        for name in ["covariance_window_deg", "angular_step_deg", "covariance_floor", "refine_levels"]:
             if getattr(self, name) < 0:
                 raise ConfigError(f"matcher.{name} must not be negative, got {getattr(self, name)}")
         if not 1 <= self.bnb_depth <= 12:
@@ -106,10 +117,16 @@ def step_moving_farthest(points: np.ndarray, distance: float) -> float:
     return math.acos(max(cos_step, -1.0))
 
 
+def covariance_window(cfg: MatcherConfig) -> tuple[float, float, float]:
+    """The config's covariance window as half-widths ``(x m, y m, theta rad)``."""
+    return cfg.covariance_window_xy, cfg.covariance_window_xy, math.radians(cfg.covariance_window_deg)
+
+
 def search_window(points: np.ndarray, resolution: float, cfg: MatcherConfig, window=None) -> SearchWindow:
-    """Discretise the window ``(x m, y m, theta rad)`` half-widths (default: the config's) into cells and steps."""
+    """Discretise the window ``(x m, y m, theta rad)`` half-widths (default: :func:`covariance_window`) into
+    cells and steps."""
     if window is None:
-        window = (cfg.linear_window, cfg.linear_window, math.radians(cfg.angular_window_deg))
+        window = covariance_window(cfg)
     wx, wy, wt = (float(v) for v in window)
     if min(wx, wy, wt) < 0:
         raise ValueError(f"search window half-widths must not be negative, got {window}")
