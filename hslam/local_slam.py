@@ -26,7 +26,7 @@ from .matching.branch_bound import BranchBoundMatcher
 from .matching.correlative import match
 from .matching.likelihood import LikelihoodGrid
 from .matching.search import MatcherConfig, step_moving_farthest, window_from_covariance
-from .odometry import ConstantVelocity, velocity_covariance
+from .odometry import OdometrySource, velocity_covariance
 from .options import opt
 from .preprocess import PreprocessConfig, ScanPoints, scan_points, subsample
 from .types import Scan
@@ -216,7 +216,7 @@ class LocalSLAM:
     """The front end: one active submap, the scan matcher, the motion prior."""
 
     def __init__(self, cfg: LocalConfig, submap_cfg: SubmapConfig, grid_cfg: GridConfig,
-                 matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig, odometry, dynamic: DynamicConfig | None = None,
+                 matcher_cfg: MatcherConfig, prep_cfg: PreprocessConfig, odometry: OdometrySource, dynamic: DynamicConfig | None = None,
                  loop_cloud_path: float = 0.0):
         self.cfg, self.submap_cfg, self.grid_cfg = cfg, submap_cfg, grid_cfg
         self.dynamic = dynamic if dynamic is not None and dynamic.enabled else None  # moving-object layer
@@ -241,13 +241,13 @@ class LocalSLAM:
         self.n_velocity = 0  # scans whose accepted match came from the constant-velocity candidate
         self.n_edge = 0  # searches again around a match at its window's edge that were kept
         self._velocity_mode = self._resolve_velocity_mode()
-        self._wide_heading = getattr(odometry, "lidar_only", False) and cfg.lidar_heading_window_deg > 0
+        self._wide_heading = odometry.lidar_only and cfg.lidar_heading_window_deg > 0
 
     def _resolve_velocity_mode(self) -> str:
-        if isinstance(self.odometry, ConstantVelocity):
+        if self.odometry.repeats_last_motion:
             return "never"  # its prior already is the candidate
         mode = self.cfg.velocity_candidate
-        return getattr(self.odometry, "velocity_candidate", "never") if mode == "auto" else mode
+        return self.odometry.velocity_candidate if mode == "auto" else mode
 
     # --- the likelihood grid the matcher scores against -----------------
     def _likelihood(self) -> LikelihoodGrid:
@@ -284,7 +284,7 @@ class LocalSLAM:
     # --- one scan ---------------------------------------------------------
     def process(self, scan: Scan) -> tuple[ScanRecord, SubmapStart | None]:
         delta, cov = self.odometry.step(scan, self._motion)
-        if self.n_scans and getattr(self.odometry, "measures_standstill", False) and self._still(delta):
+        if self.n_scans and self.odometry.measures_standstill and self._still(delta):
             return self._keep(scan)
         prior = se2.compose(self.pose, delta)
         pts = scan_points(scan, self.prep_cfg)

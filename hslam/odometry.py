@@ -9,13 +9,16 @@ noise model. Sources:
 * ``constant_velocity``: the last corrected motion, scaled to the time gap.
 * ``kiss_icp``: lidar-only odometry from kiss-icp on the 2D points (z = 0),
   for logs without wheel odometry.
+
+Every source is an :class:`OdometrySource`: local SLAM and the pipeline read
+its declared flags, never a guessed default.
 """
 
 from __future__ import annotations
 
 import collections
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -47,6 +50,29 @@ class OdometryConfig:
     kiss_max_range: float = opt(30.0, "kiss-icp max range (m)")
 
 
+@runtime_checkable
+class OdometrySource(Protocol):
+    """What local SLAM and the pipeline ask of a motion source (one of :data:`SOURCES`)."""
+
+    name: str                  # its odometry.source value
+    cfg: OdometryConfig        # its noise model (local SLAM's velocity candidate uses it too)
+    lidar_only: bool           # the prior says little about heading: local SLAM searches a wide heading window
+    measures_standstill: bool  # a zero step means the robot stood still: local SLAM keeps the pose, inserts nothing
+    repeats_last_motion: bool  # the prior is the last corrected motion: a velocity candidate would only repeat it
+    velocity_candidate: Literal["never", "on_failure", "always"]  # what local.velocity_candidate auto means for it
+    checkpointable: bool       # to_state / restore carry its whole state (else checkpoints are refused)
+
+    def step(self, scan: Scan, last_motion: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(T_prev_cur, covariance)``: the laser's motion since the previous scan; ``last_motion`` is
+        local SLAM's last corrected step (None after a rejected match)."""
+
+    def to_state(self) -> dict:
+        """Its state for a checkpoint (``hslam.runner.checkpoint``)."""
+
+    def restore(self, f) -> None:
+        """Take back :meth:`to_state`'s tree (``f``: a ``hslam.runner.checkpoint.Fields``)."""
+
+
 def motion_covariance(delta: np.ndarray, cfg: OdometryConfig) -> np.ndarray:
     """Diagonal covariance of a motion step ``delta = (dx, dy, dtheta)``."""
     d = float(np.hypot(delta[0], delta[1]))
@@ -69,9 +95,11 @@ class WheelOdometry:
     """Laser motion from the log's odometry: ``T_odom_laser = odom (+) T_base_laser``."""
 
     name = "wheel"
-    lidar_only = False  # local SLAM searches a wide heading window only for lidar-only sources
+    lidar_only = False
     measures_standstill = True  # zero odometry means the robot stood still
+    repeats_last_motion = False
     velocity_candidate = "never"  # local.velocity_candidate: auto (measured: helps fr079, hurts intel)
+    checkpointable = True
 
     def __init__(self, cfg: OdometryConfig):
         self.cfg = cfg
@@ -99,6 +127,10 @@ class ConstantVelocity:
 
     name = "constant_velocity"
     lidar_only = True
+    measures_standstill = False  # a zero step is a guess, not a measurement
+    repeats_last_motion = True
+    velocity_candidate = "never"  # its prior already is the candidate
+    checkpointable = True
     REGULAR = 0.2  # stamps are regular when 90 % of the recent intervals are within this fraction of their median
 
     def __init__(self, cfg: OdometryConfig):
@@ -141,8 +173,10 @@ class KissIcpOdometry:
 
     name = "kiss_icp"
     lidar_only = True
-    checkpointable = False  # kiss-icp's voxel map lives in C++: no to_state()
+    measures_standstill = False
+    repeats_last_motion = False
     velocity_candidate = "always"  # local.velocity_candidate: auto (kiss-icp loses track on 2D scans)
+    checkpointable = False  # kiss-icp's voxel map lives in C++: to_state cannot carry it
 
     def __init__(self, cfg: OdometryConfig):
         from kiss_icp.config import KISSConfig
@@ -170,11 +204,17 @@ class KissIcpOdometry:
         delta = np.zeros(3) if prev is None else se2.between(prev, cur)
         return delta, motion_covariance(delta, self.cfg)
 
+    def to_state(self) -> dict:
+        raise HslamError("checkpoints are not supported with odometry.source kiss_icp")
 
-SOURCES = {"wheel": WheelOdometry, "constant_velocity": ConstantVelocity, "kiss_icp": KissIcpOdometry}
+    def restore(self, f) -> None:
+        raise HslamError("checkpoints are not supported with odometry.source kiss_icp")
 
 
-def make_odometry(cfg: OdometryConfig, has_odometry: bool):
+SOURCES: dict[str, type[OdometrySource]] = {"wheel": WheelOdometry, "constant_velocity": ConstantVelocity, "kiss_icp": KissIcpOdometry}
+
+
+def make_odometry(cfg: OdometryConfig, has_odometry: bool) -> OdometrySource:
     """The configured motion source; ``auto`` picks wheel odometry when the log has it."""
     name = cfg.source
     if name == "auto":

@@ -157,7 +157,7 @@ class Pipeline:
         odometry = make_odometry(cfg.odometry, has_odometry=first.odom is not None)
         if cfg.odometry.source == "auto" and first.odom is None:
             log.warning("%s has no wheel odometry: lidar-only (odometry.source auto -> %s)", path, odometry.name)
-        if self.checkpoint_every and not getattr(odometry, "checkpointable", True):
+        if self.checkpoint_every and not odometry.checkpointable:
             raise HslamError(f"checkpoints are not supported with odometry.source {odometry.name}")
         return self._build(odometry)
 
@@ -176,7 +176,7 @@ class Pipeline:
 
     def _resume(self, scans: int, f) -> _State:
         """The state a checkpoint's ``Fields`` ``f`` hold (after ``scans`` scans), every value checked."""
-        name = f.text("odometry_source", [k for k, v in SOURCES.items() if getattr(v, "checkpointable", True)])
+        name = f.text("odometry_source", [k for k, v in SOURCES.items() if v.checkpointable])
         state = self._build(SOURCES[name](self.cfg.odometry))
         # the spilled submaps live beside the checkpoint: found from wherever the run is resumed
         state.restore(f, scans)

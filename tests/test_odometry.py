@@ -61,6 +61,33 @@ def test_jittering_stamps_repeat_the_step_per_scan():
     assert not all(np.allclose(d, STEP) for d in scaled[6:])
 
 
+@pytest.mark.parametrize("name", ["wheel", "constant_velocity", "kiss_icp"])
+def test_every_source_declares_the_interface(name):
+    """Every source in SOURCES is an OdometrySource and declares each of its flags itself (local SLAM and the
+    pipeline read them without a default); the flags have the declared types."""
+    import typing
+
+    from hslam.odometry import SOURCES, OdometrySource
+
+    assert set(SOURCES) == {"wheel", "constant_velocity", "kiss_icp"}  # a new source: add it above
+    if name == "kiss_icp":
+        pytest.importorskip("kiss_icp")
+    cls = SOURCES[name]
+    source = cls(OdometryConfig())
+    assert isinstance(source, OdometrySource)
+    flags = {k: v for k, v in typing.get_type_hints(OdometrySource).items() if k != "cfg"}
+    assert {"name", "lidar_only", "measures_standstill", "repeats_last_motion", "velocity_candidate",
+            "checkpointable"} <= set(flags)
+    for flag in flags:
+        assert flag in vars(cls), f"{cls.__name__} does not declare {flag}"
+    assert source.name == name and isinstance(source.cfg, OdometryConfig)
+    for flag in ("lidar_only", "measures_standstill", "repeats_last_motion", "checkpointable"):
+        assert isinstance(getattr(source, flag), bool), flag
+    assert source.velocity_candidate in typing.get_args(flags["velocity_candidate"])
+    for method in ("step", "to_state", "restore"):
+        assert callable(getattr(source, method))
+
+
 @pytest.mark.parametrize("source, mode", [("kiss_icp", "always"), ("wheel", "never"),
                                           ("constant_velocity", "never")])
 def test_velocity_candidate_auto(source, mode):
