@@ -1,4 +1,4 @@
-# City-scale outdoor driving (the seed's Navlab11 values): 160 m x 200 m
+# City-scale outdoor driving (Wang 2004's Navlab11 values): 160 m x 200 m
 # submaps at 0.2 m, a new one 40 m from the boundary; a 50-80 m laser.
 grid:
   resolution: 0.2
@@ -8,7 +8,7 @@ submaps:
   height: 200.0
   margin: 40.0
   seed_path: 24.0       # 3 s of street driving
-  max_path: 0.0          # the seed's rule alone: a new submap only near the boundary
+  max_path: 0.0          # Wang 2004's rule alone: a new submap only near the boundary
 preprocess:
   max_range: 75.0
   free_cap: 40.0

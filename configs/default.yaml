@@ -19,7 +19,7 @@ preprocess:  # ranges to points
   max_range: null  # crop returns beyond this (m) to misses; null = keep every return
   free_cap: 10.0  # how far free space is marked along no-return beams (m)
   matcher_subsample: 0.05  # voxel size for thinning the matcher's points (m); 0 = keep all
-grid:  # log-odds occupancy grids (seed 001, eqs. 3.12-3.13)
+grid:  # log-odds occupancy grids (Wang 2004, eqs. 3.12-3.13, after Elfes)
   resolution: 0.05  # cell size (m)
   p_hit: 0.7  # p(occupied | a return ends in the cell)
   p_miss: 0.4  # p(occupied | a beam passes through the cell)
@@ -72,7 +72,7 @@ local:  # local SLAM: search windows, match acceptance
   still_trans: 0.002  # odometry steps shorter than this (m) and ...
   still_rot_deg: 0.05  # ... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing
 submaps:  # submap extent and lifecycle
-  policy: boundary  # when a new submap starts: near the grid's boundary (seed 001), after a path length, or a scan count
+  policy: boundary  # when a new submap starts: near the grid's boundary (Wang 2004), after a path length, or a scan count
   width: 40.0  # submap extent along its x axis (m)
   height: 40.0  # submap extent along its y axis (m)
   margin: 12.0  # boundary policy: start a new submap when the robot is this close to the boundary (m)
@@ -84,7 +84,7 @@ submaps:  # submap extent and lifecycle
   drift_rot_deg_per_sqrt_m: 0.15  # rotation std between consecutive submaps per square root of the metres travelled (deg/sqrt(m))
   drift_rot_deg_per_rad: 0.25  # rotation std between consecutive submaps per radian turned (deg/rad)
   drift_floor: 0.01  # floor of the translation std between consecutive submaps (m)
-dynamic:  # moving-object layer (seed 001, Figure 3.25)
+dynamic:  # moving-object layer (Wang 2004, sec. 3.5, Figure 3.25)
   enabled: false  # keep a moving-object layer per submap; the matcher and map.png leave moving cells out (off by default: it made intel, fr079 and mit-csail worse)
   free_below: -1.0  # a cell whose log-odds is below this is confidently free: a hit there moved in
   occupied_above: 1.5  # a cell whose log-odds is above this is confidently occupied: a beam through it moved out

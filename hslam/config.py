@@ -42,11 +42,11 @@ class OutputConfig:
 class Config:
     reader: ReaderConfig = opt(ReaderConfig(), "log readers")
     preprocess: PreprocessConfig = opt(PreprocessConfig(), "ranges to points")
-    grid: GridConfig = opt(GridConfig(), "log-odds occupancy grids (seed 001, eqs. 3.12-3.13)")
+    grid: GridConfig = opt(GridConfig(), "log-odds occupancy grids (Wang 2004, eqs. 3.12-3.13, after Elfes)")
     matcher: MatcherConfig = opt(MatcherConfig(), "correlative scan matcher")
     local: LocalConfig = opt(LocalConfig(), "local SLAM: search windows, match acceptance")
     submaps: SubmapConfig = opt(SubmapConfig(), "submap extent and lifecycle")
-    dynamic: DynamicConfig = opt(DynamicConfig(), "moving-object layer (seed 001, Figure 3.25)")
+    dynamic: DynamicConfig = opt(DynamicConfig(), "moving-object layer (Wang 2004, sec. 3.5, Figure 3.25)")
     odometry: OdometryConfig = opt(OdometryConfig(), "motion prior")
     loops: LoopConfig = opt(LoopConfig(), "loop detection and the global EKF")
     store: StoreConfig = opt(StoreConfig(), "finished submaps: memory budget and spilling")

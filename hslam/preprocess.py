@@ -1,6 +1,6 @@
 """Scan preprocessing: ranges -> laser-frame hit and miss points.
 
-A reading is sorted into one of three kinds (seed 001: "max-range = miss"):
+A reading is sorted into one of three kinds (a no-return is a miss, as in Wang 2004, sec. 3.5):
 
 * **hit** -- ``range_min < r < range_max`` and finite: a real return, whose
   endpoint the map marks occupied and the matcher scores;

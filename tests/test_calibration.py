@@ -37,4 +37,4 @@ def test_real_logs(datasets, name, expected):
     cfg = Config()
     reader = open_log(datasets / "freiburg" / f"{name}.bag", cfg.reader)
     tau, _ = estimate_time_offset(reader, cfg, seconds=120.0, max_offset=0.3)
-    assert tau == pytest.approx(expected, abs=0.02)  # BENCHMARKS.md: odometry lags ~0.12 s in fr079
+    assert tau == pytest.approx(expected, abs=0.02)  # measured: fr079's odometry lags ~0.12 s

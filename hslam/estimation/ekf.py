@@ -1,4 +1,4 @@
-"""Global EKF whose state is the world poses of the submaps (seed 001,
+"""Global EKF whose state is the world poses of the submaps (Wang 2004, sec. 3.5:
 "each grid map as a 3-DoF feature").
 
 State ``X = [m_1, ..., m_k]``, ``m_i = T_world_submap_i = (x, y, theta)``,

@@ -1,4 +1,4 @@
-"""Loop detection and closing ("data association in the large", seed 001).
+"""Loop detection and closing ("data association in the large", Wang 2004, sec. 3.5).
 
 Every ``every_path`` metres (or ``every_angle_deg`` of turning), the old submaps whose predicted pose relative to
 the active one (from the EKF, with its covariance) puts the robot inside what

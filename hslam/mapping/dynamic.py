@@ -1,4 +1,4 @@
-"""The moving-object layer of a submap (seed 001, sec. 3.5, Figure 3.25).
+"""The moving-object layer of a submap (Wang 2004, sec. 3.5, Figure 3.25).
 
 Seed 001's grid maps "contain information from both stationary objects and
 moving objects": gray is neither, darker than gray is "likely to be occupied
@@ -25,7 +25,7 @@ values before the scan:
 ``m >= mark_min`` and it is not confidently occupied (``l <= occupied_above``):
 moving evidence dominates. The matcher and the filtered mosaic use the
 *stationary view*, in which moving cells hold at most ``l0`` (never an
-obstacle); the moving mosaic keeps their evidence for the seed's rendering.
+obstacle); the moving mosaic keeps their evidence for Wang 2004's rendering.
 Inside one scan a hit wins over free (as for ``l``), so a beam grazing a
 wall cell that another beam hits does not count as a move out.
 """

@@ -1,4 +1,4 @@
-"""Insert a scan into a log-odds grid by integer ray casting (seed 001, eqs. 3.12-3.13).
+"""Insert a scan into a log-odds grid by integer ray casting (Wang 2004, eqs. 3.12-3.13, after Elfes).
 
 Each beam runs from the laser's cell to its end cell along the cells of
 Bresenham's line (Bresenham 1965), in its closed form: with major axis ``u``

@@ -1,4 +1,4 @@
-"""Occupancy grid mapping with known poses (seed 000; seed 001, eqs. 3.12-3.13).
+"""Occupancy grid mapping with known poses (Thrun, Burgard and Fox 2005, ch. 9; Wang 2004, eqs. 3.12-3.13).
 
 Every scan is inserted at the log's given (corrected) laser pose into one
 growing grid. Scans stream through: none is kept after its insertion.

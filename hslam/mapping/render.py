@@ -5,7 +5,7 @@ over the clamp range ``[p(l_min), p(l_max)]`` so free is white and walls are
 black; unobserved cells are a flat mid-gray. Moving objects are not drawn
 (pass the filtered mosaic, ``hslam.mapping.dynamic``).
 
-``legend="seed"`` is seed 001's Figure 3.25: gray is neither stationary nor
+``legend="seed"`` is Wang 2004's Figure 3.25: gray is neither stationary nor
 moving (free or unknown), darker than gray is stationary occupancy (by
 probability, black at ``p(l_max)``), whiter than gray is moving evidence
 (``grid.moving``; white from ``MOVING_FULL`` events on).
@@ -56,7 +56,7 @@ def grayscale(grid: OccupancyGrid) -> np.ndarray:
 
 
 def seed_legend(grid: OccupancyGrid) -> np.ndarray:
-    """uint8 image in the seed's legend (gray neither, darker stationary, whiter moving), grid order."""
+    """uint8 image in Wang 2004's legend (gray neither, darker stationary, whiter moving), grid order."""
     cfg = grid.cfg
     p_hi = 1.0 / (1.0 + np.exp(-cfg.l_max))
     p0 = 1.0 / (1.0 + np.exp(-cfg.l0))

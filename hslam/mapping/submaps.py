@@ -1,6 +1,6 @@
 """Submaps: fixed-extent local log-odds grids and the rule that starts the next one.
 
-The seed's rule (seed 001, section 3.5: 160 m x 200 m grids at 0.2 m outdoors,
+Wang 2004's rule (section 3.5: 160 m x 200 m grids at 0.2 m outdoors,
 a new grid when the robot comes within 40 m of the boundary) is the
 ``boundary`` policy; ``distance`` (path length) and ``scan_count`` are the
 usual alternatives. A submap's frame is the laser pose at which it started;
@@ -22,7 +22,7 @@ from .grid import GridConfig, OccupancyGrid
 @dataclass(frozen=True)
 class SubmapConfig:
     policy: Literal["boundary", "distance", "scan_count"] = opt(
-        "boundary", "when a new submap starts: near the grid's boundary (seed 001), after a path length, or a scan count")
+        "boundary", "when a new submap starts: near the grid's boundary (Wang 2004), after a path length, or a scan count")
     width: float = opt(40.0, "submap extent along its x axis (m)")
     height: float = opt(40.0, "submap extent along its y axis (m)")
     margin: float = opt(12.0, "boundary policy: start a new submap when the robot is this close to the boundary (m)")

@@ -11,7 +11,7 @@ best score equals the exhaustive maximum on the same discretisation.
 
 After the best, a second search skips every candidate within
 ``saliency_distance`` *and* ``saliency_angle_deg`` of it; its best is the
-``second_score`` of a distinct other peak (saliency, DESIGN.md "Loop detection").
+``second_score`` of a distinct other peak (its saliency).
 That search prunes at ``score - saliency_margin`` (a low second peak is costly
 to find exactly under loose coarse bounds and does not matter), so
 ``second_score = max(best distinct score, score - saliency_margin, 0)`` and

@@ -10,7 +10,7 @@ Score of a candidate pose ``x`` (exact form)::
 
 ``T`` is ``cfg.temperature``: ``s / T`` is the scan's log-likelihood in nats,
 so ``total / T`` is the log posterior (up to a constant) and the covariance
-weights are ``w_i = exp((total_i - total_max) / T)`` (DESIGN.md, Olson 2009
+weights are ``w_i = exp((total_i - total_max) / T)`` (Olson 2009
 sec. IV-C). The best lattice candidate maximises ``total``; ``MatchResult.score``
 is its ``s`` (without the prior); with ``cfg.refine`` the pose is then
 refined off-lattice on the bilinear likelihood.
@@ -59,7 +59,7 @@ def lattice_pose(center, win: SearchWindow, index) -> np.ndarray:
 
 
 def surface_covariance(total: np.ndarray, win: SearchWindow, best, cfg: MatcherConfig) -> np.ndarray:
-    """Covariance of the score surface (Olson 2009, sec. IV-C; DESIGN.md).
+    """Covariance of the score surface (Olson 2009, sec. IV-C).
 
     ``w_i = exp((total_i - max total) / T)``, ``mu = sum w_i x_i / sum w_i``,
     ``Sigma = sum w_i x_i x_i^T / sum w_i - mu mu^T`` with ``x_i`` the offsets

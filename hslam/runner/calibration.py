@@ -1,6 +1,6 @@
 """Odometry time-offset estimation from the first scans of a log.
 
-Odometry often lags or leads the laser stamps (BENCHMARKS.md: about 0.12 s in
+Odometry often lags or leads the laser stamps (measured: about 0.12 s in
 fr079), which biases the motion prior exactly when the robot turns. Local SLAM
 over the first scans gives heading increments that do not depend on the
 odometry's clock; the offset ``tau`` that best explains them by the odometry's
