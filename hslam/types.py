@@ -88,3 +88,16 @@ class Trajectory:
 
     def __len__(self) -> int:
         return int(self.stamps.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class Relations:
+    """Reference relative poses (Freiburg relations files, ``hslam.io.relations``): ``delta[k]`` is the
+    pose at ``t2[k]`` in the frame of the pose at ``t1[k]``."""
+
+    t1: np.ndarray     # (n,) seconds
+    t2: np.ndarray     # (n,) seconds
+    delta: np.ndarray  # (n, 3) (x, y, theta)
+
+    def __len__(self) -> int:
+        return int(self.t1.shape[0])

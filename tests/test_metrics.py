@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from hslam import se2
-from hslam.eval.metrics import Relations, align_se2, ate, nearest_index, relations_error, rpe
-from hslam.types import Trajectory
+from hslam.eval.metrics import align_se2, ate, nearest_index, pair_relations, relations_error, rpe
+from hslam.types import Relations, Trajectory
 
 
 def _path(n=400, seed=0):
@@ -139,3 +139,17 @@ def test_rpe_planted_scale_error():
     assert rpe(moved, gt, 1.0).trans_rmse == pytest.approx(0.1)  # RPE ignores the global frame
     with pytest.raises(ValueError):
         rpe(est, gt, 0.0)
+
+
+def test_pair_relations_keeps_spans_and_pairs_the_nearest_poses():
+    gt = _path()
+    rel = _relations(gt, _random_pairs(len(gt), 200))
+    span = rel.t2 - rel.t1
+    shift = np.where(np.arange(len(rel)) % 5 == 0, 1e4, 0.0)  # 1 in 5 long after the trajectory: unmatched
+    far = Relations(rel.t1 + shift, rel.t2 + shift, rel.delta)
+    kept, ok, est = pair_relations(gt, far, tolerance=0.1, max_span=3.0)
+    assert len(kept) == int((np.abs(far.t2 - far.t1) <= 3.0).sum()) < len(rel)
+    assert est.shape == (ok.sum(), 3) and 0 < ok.sum() < len(kept)
+    np.testing.assert_allclose(est, kept.delta[ok], atol=1e-9)  # the planted relations are exact
+    kept, ok, _ = pair_relations(gt, rel)
+    assert kept is rel and ok.all() and span.max() > 3.0

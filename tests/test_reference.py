@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from hslam import se2
-from hslam.eval.metrics import Relations, relations_error
+from hslam.eval.metrics import relations_error
 from hslam.eval.reference import lattice_lengths, lattice_report, odometry_residuals, rounding_walk
-from hslam.types import Trajectory
+from hslam.types import Relations, Trajectory
 
 REPO = Path(__file__).resolve().parents[1]
 

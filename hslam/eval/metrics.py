@@ -13,19 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import se2
-from ..types import Trajectory
-
-
-@dataclass(frozen=True, eq=False)
-class Relations:
-    """Reference relative poses: ``delta[k]`` is the pose at ``t2[k]`` in the frame of the pose at ``t1[k]``."""
-
-    t1: np.ndarray     # (n,) seconds
-    t2: np.ndarray     # (n,) seconds
-    delta: np.ndarray  # (n, 3) (x, y, theta)
-
-    def __len__(self) -> int:
-        return int(self.t1.shape[0])
+from ..types import Relations, Trajectory
 
 
 def nearest_index(stamps: np.ndarray, query, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
@@ -76,6 +64,21 @@ class RelationsResult:
         return {k: getattr(self, k) for k in keys}
 
 
+def pair_relations(traj: Trajectory, relations: Relations, tolerance: float = 0.1,
+                   max_span: float | None = None) -> tuple[Relations, np.ndarray, np.ndarray]:
+    """``(kept, ok, estimate)``: the relations with ``|t2 - t1| <= max_span`` (all without it), which of
+    them have a trajectory pose within ``tolerance`` s of both stamps (``ok``), and for those the
+    trajectory's relative pose ``between(T1, T2) = inv(T1) T2`` of the nearest poses ``(ok.sum(), 3)``."""
+    kept = relations
+    if max_span is not None:
+        keep = np.abs(relations.t2 - relations.t1) <= max_span
+        kept = Relations(relations.t1[keep], relations.t2[keep], relations.delta[keep])
+    i1, ok1 = nearest_index(traj.stamps, kept.t1, tolerance)
+    i2, ok2 = nearest_index(traj.stamps, kept.t2, tolerance)
+    ok = ok1 & ok2
+    return kept, ok, se2.between(traj.poses[i1[ok]], traj.poses[i2[ok]]).reshape(-1, 3)
+
+
 def relations_error(traj: Trajectory, relations: Relations, tolerance: float = 0.1,
                     max_span: float | None = None) -> RelationsResult:
     """The relations metric of Kuemmerle et al. 2009, "On measuring the accuracy of SLAM algorithms".
@@ -86,15 +89,8 @@ def relations_error(traj: Trajectory, relations: Relations, tolerance: float = 0
     translational error ``hypot(e_x, e_y)``, rotational ``|wrap(e_theta)|``.
     ``max_span`` keeps only relations with ``|t2 - t1| <= max_span``.
     """
-    t1, t2, delta = relations.t1, relations.t2, relations.delta
-    if max_span is not None:
-        keep = np.abs(t2 - t1) <= max_span
-        t1, t2, delta = t1[keep], t2[keep], delta[keep]
-    i1, ok1 = nearest_index(traj.stamps, t1, tolerance)
-    i2, ok2 = nearest_index(traj.stamps, t2, tolerance)
-    ok = ok1 & ok2
-    est = se2.between(traj.poses[i1[ok]], traj.poses[i2[ok]]).reshape(-1, 3)
-    err = est - delta[ok]
+    kept, ok, est = pair_relations(traj, relations, tolerance, max_span)
+    err = est - kept.delta[ok]
     trans = np.hypot(err[:, 0], err[:, 1])
     rot = np.degrees(np.abs(se2.wrap(err[:, 2]))).reshape(-1)
     ta, ts = _stats(trans)
@@ -102,7 +98,7 @@ def relations_error(traj: Trajectory, relations: Relations, tolerance: float = 0
     tqa, tqs = _stats(trans**2)
     rqa, rqs = _stats(rot**2)
     return RelationsResult(ta, ts, ra, rs, tqa, tqs, rqa, rqs, n=int(ok.sum()), missing=int((~ok).sum()),
-                           t1=t1[ok], t2=t2[ok], trans_errors=trans, rot_errors_deg=rot)
+                           t1=kept.t1[ok], t2=kept.t2[ok], trans_errors=trans, rot_errors_deg=rot)
 
 
 def associate(est: Trajectory, gt: Trajectory, tolerance: float = 0.1) -> tuple[np.ndarray, np.ndarray]:

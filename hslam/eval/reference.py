@@ -28,9 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import se2
-from ..types import Trajectory
-from .metrics import Relations, nearest_index
+from ..types import Relations, Trajectory
+from .metrics import pair_relations
 
 
 @dataclass(frozen=True)
@@ -58,15 +57,8 @@ def lattice_lengths(cell: float, max_cells: int = 6) -> np.ndarray:
 def odometry_residuals(odometry: Trajectory, relations: Relations, max_span: float | None = None,
                        tolerance: float = 0.1) -> np.ndarray:
     """``|t_odom - t_ref|`` per relation (``max_span`` as in the relations metric), in metres."""
-    t1, t2, delta = relations.t1, relations.t2, relations.delta
-    if max_span is not None:
-        keep = np.abs(t2 - t1) <= max_span
-        t1, t2, delta = t1[keep], t2[keep], delta[keep]
-    i1, ok1 = nearest_index(odometry.stamps, t1, tolerance)
-    i2, ok2 = nearest_index(odometry.stamps, t2, tolerance)
-    ok = ok1 & ok2
-    est = se2.between(odometry.poses[i1[ok]], odometry.poses[i2[ok]]).reshape(-1, 3)
-    return np.hypot(*(est[:, :2] - delta[ok, :2]).T)
+    kept, ok, est = pair_relations(odometry, relations, tolerance, max_span)
+    return np.hypot(*(est[:, :2] - kept.delta[ok, :2]).T)
 
 
 def rounding_walk(step_sigma: float, cell: float, steps: int = 100_000, seed: int = 0) -> tuple[float, float]:

@@ -7,7 +7,7 @@ The benchmark is planar, so ``z``, ``roll`` and ``pitch`` are read and dropped.
 from __future__ import annotations
 
 from ..errors import FormatError
-from ..eval.metrics import Relations
+from ..types import Relations
 from .trajectory import read_rows, stream_name
 
 RELATIONS_REQUIRES = "relations rows are 8 numbers 't1 t2 x y z roll pitch yaw'"
