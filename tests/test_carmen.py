@@ -12,7 +12,7 @@ import pytest
 from hslam.errors import LogFormatError
 from hslam.io import ReaderConfig, guess_format, open_log
 from hslam.io.base import OdomSync
-from hslam.io.carmen import write_carmen_flaser
+from hslam.io.carmen import carmen_stamps, flaser_line, odom_line, write_carmen_flaser
 from hslam.types import Scan
 
 
@@ -203,3 +203,12 @@ def test_corrected_logs(datasets):
         assert sum(v for k, v in info.skipped.items() if k.startswith("bad")) == 0
     s = next(open_log(datasets / "corrected" / "freiburg-079-corrected.log.gz").scans())
     np.testing.assert_allclose(s.T_base_laser, [-0.04, 0.0, 0.0])  # PARAM robot_frontlaser_offset
+
+
+def test_line_formats():
+    ts = carmen_stamps(12.5, "h", 0.25)
+    assert ts == "12.500000 h 0.250000"
+    assert odom_line([1, 2, 0.5], ts) == "ODOM 1.000000 2.000000 0.500000 0 0 0 12.500000 h 0.250000\n"
+    assert odom_line([1, 2, 0.5], ts, velocity=(0.3, -0.1)).split()[4:7] == ["0.300000", "-0.100000", "0.000000"]
+    line = flaser_line(np.array([1.0, np.inf, 2.0004]), [1, 2, 3], [4, 5, 6], ts)
+    assert line.split()[:5] == ["FLASER", "3", "1.000", "inf", "2.000"] and line.endswith(" 6.000000 " + ts + "\n")

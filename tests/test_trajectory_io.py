@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hslam.errors import FormatError
-from hslam.io.trajectory import read_kitti, read_trajectory, read_tum, write_kitti, write_tum
+from hslam.io.trajectory import TumWriter, read_kitti, read_trajectory, read_tum, write_kitti, write_tum
 from hslam.types import Trajectory
 
 
@@ -106,3 +106,13 @@ def test_guess_rejects_other_column_counts(tmp_path):
     p.write_text("# header\n1 2 3\n")
     with pytest.raises(FormatError, match="first row has 3 fields"):
         read_trajectory(p)
+
+
+def test_streamed_tum_rows_are_write_tums():
+    t = _traj(n=20, seed=4)
+    whole, streamed = io.StringIO(), io.StringIO()
+    write_tum(whole, t)
+    w = TumWriter(streamed)
+    for stamp, pose in zip(t.stamps, t.poses):
+        w.write(float(stamp), pose)
+    assert streamed.getvalue() == whole.getvalue()

@@ -1,5 +1,6 @@
-"""CARMEN text logs (plain or gzip, told apart by magic): a streaming reader and
-a small FLASER/ODOM writer.
+"""CARMEN text logs (plain or gzip, told apart by magic): a streaming reader, the
+ODOM and FLASER line formats, and a small FLASER/ODOM writer built on them (the
+simulator's ``hslam.sim.writer`` streams its logs with the same lines).
 
 Record layouts (DESIGN.md, "Formats"; n = readings, m = remissions)::
 
@@ -239,8 +240,31 @@ class CarmenReader(LogReader):
         self.stats.skipped["PARAM"] += 1
 
 
-def _fmt(values) -> str:
+def pose_text(values) -> str:
+    """A pose ``x y theta`` (or any numbers) as CARMEN fields, ``%.6f``."""
     return " ".join(f"{v:.6f}" for v in values)
+
+
+def carmen_stamps(stamp: float, host: str, logger_stamp: float) -> str:
+    """The fields every record ends with: ``ipc_timestamp ipc_hostname logger_timestamp``."""
+    return f"{stamp:.6f} {host} {logger_stamp:.6f}"
+
+
+def odom_line(odom, stamps: str, velocity=None) -> str:
+    """An ``ODOM x y theta tv rv accel`` line (``%.6f``); ``tv rv accel`` are ``0 0 0`` without
+    ``velocity`` ``(tv, rv)``, else ``tv rv 0`` in ``%.6f``. ``stamps``: :func:`carmen_stamps`."""
+    motion = "0 0 0" if velocity is None else f"{velocity[0]:.6f} {velocity[1]:.6f} 0.000000"
+    return f"ODOM {pose_text(odom)} {motion} {stamps}\n"
+
+
+def ranges_text(ranges) -> str:
+    """Ranges as CARMEN fields, millimetres (3 decimals)."""
+    return " ".join(map("{:.3f}".format, np.asarray(ranges, dtype=float).tolist()))
+
+
+def flaser_line(ranges, pose, odom, stamps: str) -> str:
+    """A ``FLASER n ranges.. x y theta odom_x odom_y odom_theta`` line; ``stamps``: :func:`carmen_stamps`."""
+    return f"FLASER {len(ranges)} {ranges_text(ranges)} {pose_text(pose)} {pose_text(odom)} {stamps}\n"
 
 
 def write_carmen_flaser(f, scans: Iterable[Scan], host: str = "hslam") -> int:
@@ -259,10 +283,9 @@ def write_carmen_flaser(f, scans: Iterable[Scan], host: str = "hslam") -> int:
             f.write(f"PARAM robot_frontlaser_offset {float(s.T_base_laser[0]):.6f} {host} 0\n")
         odom = s.odom if s.odom is not None else (s.pose if s.pose is not None else np.zeros(3))
         pose = s.pose if s.pose is not None else odom
-        ts = f"{s.stamp:.6f} {host} {s.stamp:.6f}"
+        ts = carmen_stamps(s.stamp, host, s.stamp)
         if s.odom is not None:
-            f.write(f"ODOM {_fmt(odom)} 0 0 0 {ts}\n")
-        ranges = " ".join(f"{r:.3f}" for r in s.ranges)
-        f.write(f"FLASER {s.n_beams} {ranges} {_fmt(pose)} {_fmt(odom)} {ts}\n")
+            f.write(odom_line(odom, ts))
+        f.write(flaser_line(s.ranges, pose, odom, ts))
         n += 1
     return n

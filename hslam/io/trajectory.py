@@ -137,12 +137,29 @@ def read_tum(path_or_file) -> Trajectory:
     return Trajectory(stamps=rows[:, 0].copy(), poses=np.column_stack([rows[:, 1], rows[:, 2], theta]))
 
 
+def _tum_row(t, x, y, qx, qy, qz, qw) -> str:
+    """One TUM row: the stamp ``%.6f``, z = 0, the rest ``%.9g``."""
+    return f"{t:.6f} {x:.9g} {y:.9g} 0 {qx:.9g} {qy:.9g} {qz:.9g} {qw:.9g}\n"
+
+
 def write_tum(path_or_file, traj: Trajectory) -> None:
     """Write ``traj`` as TUM rows: stamps ``%.6f``, z = 0 and a yaw-only quaternion."""
     qx, qy, qz, qw = quaternion_from_yaw(traj.poses[:, 2])
     with writing(path_or_file) as f:
         for t, (x, y, _), a, b, c, d in zip(traj.stamps, traj.poses, qx, qy, qz, qw):
-            f.write(f"{t:.6f} {x:.9g} {y:.9g} 0 {a:.9g} {b:.9g} {c:.9g} {d:.9g}\n")
+            f.write(_tum_row(t, x, y, a, b, c, d))
+
+
+class TumWriter:
+    """TUM rows written one pose at a time to text stream ``f`` (the simulator streams its truth),
+    in :func:`write_tum`'s row format."""
+
+    def __init__(self, f):
+        self.f = f
+
+    def write(self, stamp: float, pose) -> None:
+        x, y, th = pose
+        self.f.write(_tum_row(stamp, x, y, *(float(q) for q in quaternion_from_yaw(th))))
 
 
 def read_stamps(path_or_file) -> np.ndarray:

@@ -1,7 +1,8 @@
 """Streaming writers for simulated runs: CARMEN text, ROS1 bag, TUM truth, moving objects.
 
 Each writer takes one :class:`hslam.sim.scenario.SimFrame` at a time and keeps
-none, and every file is atomic: written beside its target and renamed into
+none (the CARMEN lines are ``hslam.io.carmen``'s, the truth rows
+``hslam.io.trajectory.TumWriter``'s), and every file is atomic: written beside its target and renamed into
 place only when the whole run succeeded (:class:`SimOutputs`).
 
 CARMEN: one ``ODOM`` line then one laser line per scan. The laser line is
@@ -23,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from ..io.atomic import atomic_open
+from ..io.carmen import carmen_stamps, flaser_line, odom_line, pose_text, ranges_text
+from ..io.trajectory import TumWriter
 from ..se2 import quaternion_from_yaw
 
 HOST = "hslam-sim"
@@ -65,28 +68,15 @@ class CarmenWriter:
         f.write(f"PARAM robot_frontlaser_offset 0.000000 {HOST} 0.000000\n")
 
     def write(self, frame) -> None:
-        x, y, th = frame.odom
-        v, w = frame.velocity
-        tail = f"{frame.stamp:.6f} {HOST} {frame.stamp - self.t0:.6f}"
-        pose = f"{x:.6f} {y:.6f} {th:.6f}"
-        r = " ".join(map("{:.3f}".format, frame.ranges.tolist()))
-        self.f.write(f"ODOM {pose} {v:.6f} {w:.6f} 0.000000 {tail}\n")
+        tail = carmen_stamps(frame.stamp, HOST, frame.stamp - self.t0)
+        self.f.write(odom_line(frame.odom, tail, frame.velocity))
         if self.flaser:
-            self.f.write(f"FLASER {len(frame.ranges)} {r} {pose} {pose} {tail}\n")
+            self.f.write(flaser_line(frame.ranges, frame.odom, frame.odom, tail))
         else:
-            self.f.write(f"{self.rl1} {len(frame.ranges)} {r} 0 {pose} {pose} {v:.6f} {w:.6f} 0 0 0 {tail}\n")
-
-
-class TumWriter:
-    """Ground-truth rows ``t x y z qx qy qz qw``, the format of ``hslam.io.trajectory.write_tum``."""
-
-    def __init__(self, f):
-        self.f = f
-
-    def write(self, stamp: float, pose) -> None:
-        x, y, th = pose
-        qx, qy, qz, qw = (float(q) for q in quaternion_from_yaw(th))
-        self.f.write(f"{stamp:.6f} {x:.9g} {y:.9g} 0 {qx:.9g} {qy:.9g} {qz:.9g} {qw:.9g}\n")
+            v, w = frame.velocity
+            pose = pose_text(frame.odom)
+            self.f.write(f"{self.rl1} {len(frame.ranges)} {ranges_text(frame.ranges)} 0 {pose} {pose} "
+                         f"{v:.6f} {w:.6f} 0 0 0 {tail}\n")
 
 
 class ObjectsWriter:
