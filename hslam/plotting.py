@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .io.atomic import atomic_open
+from .mapping.grid import world_corners
 from .types import Trajectory
 
 
@@ -87,11 +88,8 @@ def save_figure(fig, path, dpi: int = 150) -> None:
 
 def _submap_box(extent, T_world_submap) -> np.ndarray:
     """The closed outline of a submap's (cropped) grid extent ``(x0, y0, x1, y1)`` in the world frame."""
-    x0, y0, x1, y1 = extent
-    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]])
-    c, s = np.cos(T_world_submap[2]), np.sin(T_world_submap[2])
-    R = np.array([[c, -s], [s, c]])
-    return corners @ R.T + T_world_submap[:2]
+    corners = world_corners(extent, T_world_submap)
+    return np.vstack([corners, corners[:1]])
 
 
 def _segments(xy: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hslam.errors import ConfigError
-from hslam.mapping.grid import GridConfig, OccupancyGrid
+from hslam.mapping.grid import GridConfig, OccupancyGrid, cells_of, grid_extent, world_corners
 from hslam.options import from_dict
 
 
@@ -90,3 +90,13 @@ def test_from_arrays_takes_the_arrays_and_checks_them():
         OccupancyGrid.from_arrays(cfg, (0, 0), lo.astype(np.float64), seen)
     with pytest.raises(ValueError):
         OccupancyGrid.from_arrays(cfg, (0, 0), lo, seen[:2])
+
+
+def test_extent_corners_and_cells_are_the_grids():
+    g = OccupancyGrid(GridConfig(resolution=0.5), (-1.0, 2.0), (4, 6))
+    assert grid_extent(g.origin, g.shape, g.resolution) == g.extent
+    pts = np.random.default_rng(1).uniform(-3, 5, (40, 2))
+    assert (cells_of(pts, g.origin, g.resolution) == g.world_to_cell(pts)).all()
+    np.testing.assert_allclose(world_corners(g.extent, [0.0, 0.0, 0.0]), [[-1, 2], [2, 2], [2, 4], [-1, 4]])
+    T = np.array([10.0, -5.0, np.pi / 2])  # a quarter turn: (x, y) -> (10 - y, -5 + x)
+    np.testing.assert_allclose(world_corners(g.extent, T), [[8, -6], [8, -3], [6, -3], [6, -6]], atol=1e-12)

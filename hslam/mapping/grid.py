@@ -24,6 +24,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..options import opt
+from ..se2 import transform_points
 
 
 BYTES_PER_CELL = 8  # float32 log-odds + int32 last scan (a moving-object layer adds 4)
@@ -63,6 +64,27 @@ def check_grid_memory(width: float, height: float, resolution: float, what: str,
 def logodds(p):
     """``log(p / (1 - p))``."""
     return np.log(p / (1.0 - p))
+
+
+def grid_extent(origin, shape: tuple[int, int], resolution: float) -> tuple[float, float, float, float]:
+    """``(x_min, y_min, x_max, y_max)`` covered by ``shape = (ny, nx)`` cells of ``resolution`` from the
+    corner ``origin`` of cell (0, 0), in the grid's own frame."""
+    ny, nx = shape
+    x0, y0 = origin
+    return x0, y0, x0 + nx * resolution, y0 + ny * resolution
+
+
+def world_corners(extent, T_world_grid) -> np.ndarray:
+    """The four corners ``(4, 2)`` of ``extent`` (:func:`grid_extent`) moved into the world by
+    ``T_world_grid``, counter-clockwise from ``(x_min, y_min)``: a submap's footprint."""
+    x0, y0, x1, y1 = extent
+    return transform_points(T_world_grid, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+
+
+def cells_of(xy, origin, resolution: float) -> np.ndarray:
+    """``(n, 2)`` points -> ``(n, 2)`` int64 cells ``(ix, iy)`` of the lattice with cell (0, 0) at
+    ``origin`` (may lie outside any grid)."""
+    return np.floor((np.asarray(xy, dtype=float).reshape(-1, 2) - origin) / resolution).astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -163,14 +185,11 @@ class OccupancyGrid:
     @property
     def extent(self) -> tuple[float, float, float, float]:
         """World ``(x_min, y_min, x_max, y_max)`` covered by the grid."""
-        ny, nx = self.shape
-        x0, y0 = self.origin
-        return x0, y0, x0 + nx * self.resolution, y0 + ny * self.resolution
+        return grid_extent(self.origin, self.shape, self.resolution)
 
     def world_to_cell(self, xy) -> np.ndarray:
         """``(n, 2)`` world points -> ``(n, 2)`` int64 cells ``(ix, iy)`` (may lie outside)."""
-        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-        return np.floor((xy - self.origin) / self.resolution).astype(np.int64)
+        return cells_of(xy, self.origin, self.resolution)
 
     def cell_to_world(self, cells) -> np.ndarray:
         """``(n, 2)`` cells ``(ix, iy)`` -> world coordinates of their centres."""

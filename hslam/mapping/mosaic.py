@@ -16,13 +16,12 @@ import numpy as np
 from numba import njit
 
 from .. import se2
-from .grid import GridConfig, OccupancyGrid
+from .grid import GridConfig, OccupancyGrid, world_corners
 
 
 def _footprint(extent, T_world_submap) -> tuple[np.ndarray, np.ndarray]:
-    x0, y0, x1, y1 = extent
-    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-    w = se2.transform_points(T_world_submap, corners)
+    """The world bounding box ``(lo, hi)`` of a submap's extent at ``T_world_submap``."""
+    w = world_corners(extent, T_world_submap)
     return w.min(axis=0), w.max(axis=0)
 
 

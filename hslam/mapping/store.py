@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import HslamError
 from ..options import opt
-from .grid import GridConfig, OccupancyGrid
+from .grid import GridConfig, OccupancyGrid, cells_of, grid_extent
 
 
 
@@ -45,12 +45,10 @@ class SubmapMeta:
     def extent(self) -> tuple[float, float, float, float]:
         """``(x_min, y_min, x_max, y_max)`` in the submap frame (cached: loop screening reads every submap's
         on every try)."""
-        ny, nx = self.shape
-        x0, y0 = self.origin
-        return x0, y0, x0 + nx * self.resolution, y0 + ny * self.resolution
+        return grid_extent(self.origin, self.shape, self.resolution)
 
     def _cells(self, xy) -> np.ndarray:
-        return np.floor((np.asarray(xy, float).reshape(-1, 2) - self.origin) / self.resolution).astype(np.int64)
+        return cells_of(xy, self.origin, self.resolution)
 
     def _cell(self, xy) -> tuple[int, int]:
         """``_cells(xy)[0]`` in Python floats for a point of ordinary size (the same subtraction, division and
