@@ -132,7 +132,8 @@ class _State:
 PROFILE_EVERY = 10_000
 
 
-def _peak_rss_mb() -> float:
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far (MB; Linux's ``ru_maxrss`` is in KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -208,10 +209,10 @@ class Pipeline:
                 state.slam_s = slam_before + time.perf_counter() - t0
                 self.checkpoints.write(state.to_state(), len(state.stamps))
             if len(state.stamps) % PROFILE_EVERY == 0:
-                state.peak_rss_mb[len(state.stamps)] = _peak_rss_mb()
+                state.peak_rss_mb[len(state.stamps)] = peak_rss_mb()
             if progress is not None:
                 progress(1)
-        state.peak_rss_mb[len(state.stamps)] = _peak_rss_mb()
+        state.peak_rss_mb[len(state.stamps)] = peak_rss_mb()
         state.slam_s = slam_before + time.perf_counter() - t0
         if state.local.n_observing == 0:
             raise HslamError(f"{reader.path}: none of its {len(state.stamps)} scans has a usable reading "

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import resource
 import time
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from ..errors import HslamError
 from ..io import open_log
 from ..io.atomic import INCOMPLETE_NAME, atomic_write_text, check_unlocked, held_output
 from ..options import from_dict, to_dict
+from ..pipeline import peak_rss_mb
 from .checkpoint import remove as remove_checkpoint
 from .outputs import CHECKPOINT_DIR, check_output_dir, clear_outputs, config_hash, log_fingerprint, run_info, \
     write_all, write_report, write_run_info
@@ -157,7 +157,7 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
             "log": str(log), "format": reader.format, "loops_enabled": loops, "resumed": resume,
             **result.counts, **result.timings, **result.memory, **result.calibration,
             "wall_s": wall, "outputs_s": wall - t_slam,
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, **files,
+            "peak_rss_mb": peak_rss_mb(), **files,
         }
         if truth is not None:
             from ..eval.consistency import ground_truth_report
