@@ -4,21 +4,19 @@ against the simulator's truth (precision, recall, ATE with vs without the layer)
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hslam.cli import main
+from hslam.eval.moving import score_run
 from hslam.mapping.dynamic import DynamicConfig, moving_mask, stationary_view
 from hslam.mapping.grid import GridConfig, OccupancyGrid
 from hslam.mapping.inserter import insert_scan, insert_scan_reference
 from hslam.mapping.render import UNKNOWN_GRAY, seed_legend
 from hslam.se2 import inverse, transform_points
 
-REPO = Path(__file__).resolve().parents[1]
 CFG = GridConfig(resolution=0.1)
 DYN = DynamicConfig()
 
@@ -106,10 +104,7 @@ def scored(tmp_path_factory):
     for out, extra in ((on, ["-c", str(d / "on.yaml")]), (off, [])):
         assert main(["run", str(sim / "log.clf.gz"), "-o", str(out), "--quiet", "--no-loops",
                      "--ground-truth", str(sim / "ground_truth.tum"), *extra]) == 0
-    spec = importlib.util.spec_from_file_location("score_moving", REPO / "tools" / "score_moving.py")
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
-    return tool.score_run(sim, on), on, off
+    return score_run(sim, on), on, off
 
 
 def test_moving_cells_precision_and_recall(scored):

@@ -22,13 +22,23 @@ the poses are off by about a cell, so an exact-cell recall measures aliasing).
 
 from __future__ import annotations
 
+import csv
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import binary_dilation
 
 from .. import se2
-from ..mapping.grid import OccupancyGrid
+from ..config import load_config
+from ..io import open_log
+from ..io.submaps import SubmapFile, read_submaps
+from ..io.trajectory import read_tum
+from ..mapping.dynamic import filtered_mosaic, moving_cells
+from ..mapping.grid import GridConfig, OccupancyGrid
+from ..preprocess import scan_points
+from ..types import Trajectory
+from .metrics import align_se2, associate, ate
 
 
 @dataclass(frozen=True)
@@ -104,3 +114,63 @@ def score(marked: np.ndarray, region: np.ndarray, seen: np.ndarray, band: np.nda
     return MovingScore(precision=tm / m.sum() if m.any() else float("nan"),
                        recall=sm / s.sum() if s.any() else float("nan"),
                        marked=int(m.sum()), true_marked=tm, seen=int(s.sum()), seen_marked=sm)
+
+
+# --- a run against its simulation (tools/score_moving.py) -----------------------------------------
+
+def submap_grid(submap: SubmapFile, cfg: GridConfig) -> OccupancyGrid:
+    """The grid a submap file describes (every observed cell counts as seen by one scan)."""
+    g = OccupancyGrid(cfg, submap.origin, submap.logodds.shape)
+    g.logodds[:] = submap.logodds
+    g.last_scan[submap.observed] = 1
+    g.moving = submap.moving
+    return g
+
+
+def read_objects(path) -> dict[float, np.ndarray]:
+    """The simulator's ``moving_objects.csv`` -> ``{stamp (6 decimals): rows}``, rows as in
+    :func:`inside_objects`."""
+    by_stamp: dict[float, list] = {}
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            row = [0.0 if r["shape"] == "circle" else 1.0, *(float(r[k]) for k in
+                                                             ("x", "y", "theta", "radius", "length", "width"))]
+            by_stamp.setdefault(round(float(r["stamp"]), 6), []).append(row)
+    return {k: np.array(v) for k, v in by_stamp.items()}
+
+
+def ate_of(rundir, gt: Trajectory) -> float:
+    """Aligned ATE RMSE of a run's ``trajectory.tum`` against ``gt``."""
+    return ate(read_tum(Path(rundir) / "trajectory.tum"), gt, align=True).rmse
+
+
+def score_run(simdir, rundir, band: int = 2, tol: float = 0.1) -> dict:
+    """:func:`score` of the run in ``rundir`` (``hslam run`` with the moving-object layer and its submap
+    files) against the simulation in ``simdir`` (``hslam sim ... --moving-objects``), with its aligned
+    ATE (``ate_rmse``): the filtered mosaic of the run's submaps, the truth moved into the estimate's frame."""
+    simdir, rundir = Path(simdir), Path(rundir)
+    cfg = load_config(rundir / "config.yaml")
+    submaps = read_submaps(rundir)
+    grid = filtered_mosaic([submap_grid(m, cfg.grid) for m in submaps], [m.T_world_submap for m in submaps],
+                           cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution)
+    est, gt = read_tum(rundir / "trajectory.tum"), read_tum(simdir / "ground_truth.tum")
+    ie, ig = associate(est, gt)
+    T_est_gt = se2.inverse(align_se2(est.poses[ie, :2], gt.poses[ig, :2]))
+    objects = read_objects(simdir / "moving_objects.csv")
+    region = np.zeros(grid.shape, dtype=bool)
+    seen = np.zeros(grid.shape, dtype=bool)
+    for k, scan in enumerate(open_log(simdir / "log.clf.gz").scans()):
+        obj = objects.get(round(scan.stamp, 6))
+        if obj is None:
+            continue
+        obj = objects_to_frame(obj, T_est_gt)
+        rasterise_objects(grid, obj, tol, region)
+        pts = se2.transform_points(est.poses[k], scan_points(scan, cfg.preprocess).hits)
+        cells = grid.world_to_cell(pts[inside_objects(pts, obj, tol)])
+        cells = cells[grid.contains(cells)]
+        seen[cells[:, 1], cells[:, 0]] = True
+    seg = np.loadtxt(simdir / "world_segments.csv", delimiter=",", skiprows=1).reshape(-1, 4)
+    seg = np.hstack([se2.transform_points(T_est_gt, seg[:, :2]), se2.transform_points(T_est_gt, seg[:, 2:])])
+    result = score(moving_cells(grid, cfg.dynamic), region, seen, wall_band(grid, seg, band)).to_json()
+    result["ate_rmse"] = ate_of(rundir, gt)
+    return result

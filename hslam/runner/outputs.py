@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import collections
 import hashlib
-import io
 import json
 import os
 import shutil
@@ -17,9 +16,10 @@ import numpy as np
 
 from ..config import Config, dump_config
 from ..errors import HslamError
-from ..io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_open, atomic_write_text, held_here
+from ..io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_write_text, held_here
 from ..io.g2o import write_g2o
 from ..io.mapfile import write_map_server
+from ..io.submaps import SUBMAPS_DIR, SubmapFile, submap_path, write_submap
 from ..io.trajectory import write_kitti, write_tum
 from ..mapping.dynamic import filtered_mosaic
 from ..mapping.mosaic import mosaic, mosaics
@@ -34,7 +34,6 @@ OUTPUT_FILES = ("trajectory.tum", "trajectory_open_loop.tum", "trajectory.kitti"
                 "map.pgm", "map.yaml", "map.png", "map_moving.png", "map_open_loop.png",
                 *(f"{name}.{ext}" for name in FIGURES for ext in ("png", "pdf", "svg")),
                 "config.yaml", "report.json", "run.json")
-SUBMAPS_DIR = "submaps"        # NNNN.npz
 CHECKPOINT_DIR = "checkpoint"  # hslam's while a run checkpoints (it holds job.json)
 HEAD_BYTES = 1 << 20           # run.json hashes the first MiB of the log
 
@@ -163,21 +162,16 @@ def write_trajectories(out: Path, result: RunResult) -> None:
 
 
 def write_submaps(out: Path, result: RunResult) -> None:
-    """``submaps/NNNN.npz``: cropped log-odds, observed mask, origin, resolution, world pose (+ moving layer)."""
-    d = out / SUBMAPS_DIR
-    d.mkdir(parents=True, exist_ok=True)
+    """``submaps/NNNN.npz`` (``hslam.io.submaps``): cropped log-odds, observed mask, origin, resolution,
+    world poses (+ moving layer)."""
+    (out / SUBMAPS_DIR).mkdir(parents=True, exist_ok=True)
     for k, g in enumerate(result.grids):
-        _write_submap(d, k, g, result)
+        _write_submap(out, k, g, result)
 
 
-def _write_submap(d: Path, k: int, g, result: RunResult) -> None:
-    buf = io.BytesIO()
-    np.savez_compressed(buf, logodds=g.logodds, observed=g.observed, origin=g.origin,
-                        resolution=g.resolution, T_world_submap=result.submap_poses[k],
-                        T_world_submap_open_loop=result.submap_poses_open_loop[k],
-                        **({} if g.moving is None else {"moving": g.moving}))
-    with atomic_open(d / f"{k:04d}.npz", "wb") as f:
-        f.write(buf.getvalue())
+def _write_submap(out: Path, k: int, g, result: RunResult) -> None:
+    write_submap(submap_path(out, k), SubmapFile(g.logodds, g.observed, g.origin, g.resolution,
+                                                  result.submap_poses[k], result.submap_poses_open_loop[k], g.moving))
 
 
 def write_maps(out: Path, result: RunResult, cfg: Config) -> None:
@@ -194,11 +188,10 @@ def write_maps(out: Path, result: RunResult, cfg: Config) -> None:
         return
     pose_sets = [result.submap_poses] + ([result.submap_poses_open_loop] if cfg.output.figures else [])
     extents = [m.extent for m in result.grids.meta]  # sizes the mosaics without loading a submap
-    d = out / SUBMAPS_DIR
     if cfg.output.write_submaps:
-        d.mkdir(parents=True, exist_ok=True)
+        (out / SUBMAPS_DIR).mkdir(parents=True, exist_ok=True)
     with _Writer() as writer:
-        visit = (lambda k, g: writer.submit(_write_submap, d, k, g, result)) if cfg.output.write_submaps else None
+        visit = (lambda k, g: writer.submit(_write_submap, out, k, g, result)) if cfg.output.write_submaps else None
         grids = mosaics(result.grids, pose_sets, cfg.grid, cfg.output.mosaic_resolution, extents=extents,
                         visit=visit)
     _save_mosaic(out, grids[0], "map")
