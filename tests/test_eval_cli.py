@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import gzip
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +14,7 @@ from matplotlib.figure import Figure
 from PIL import Image
 
 from hslam import cli, se2
+from hslam.io.odometry import odometry_trajectory
 from hslam.io.trajectory import read_tum, write_tum
 from hslam.plotting import save_figure
 from hslam.types import Trajectory
@@ -117,26 +120,16 @@ def test_save_figure_is_atomic(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["f.png"]  # the failed write left no temporary
 
 
-def _tool():
-    """``tools/odometry_trajectory.py`` as a module (tools/ is no package)."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "tools" / "odometry_trajectory.py"
-    spec = importlib.util.spec_from_file_location("odometry_trajectory", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _relations_json(hslam, capsys, traj_path, relations, *extra):
     assert hslam(["eval", str(traj_path), "--relations", str(relations), "--json", *extra]) == 0
     return json.loads(capsys.readouterr().out)
 
 
-def test_tool_mit_csail_agrees_with_private_parser(datasets, tmp_path, hslam, capsys):
+def test_odometry_trajectory_mit_csail_agrees_with_private_parser(datasets, tmp_path, hslam, capsys):
     log = datasets / "freiburg" / "mit-csail.clf.gz"
-    assert _tool().main([str(log), "-o", str(tmp_path / "odom.tum")]) == 0
-    capsys.readouterr()
+    odom, without = odometry_trajectory(log)
+    assert without == 0
+    write_tum(tmp_path / "odom.tum", odom)
     r = _relations_json(hslam, capsys, tmp_path / "odom.tum", datasets / "freiburg" / "mit-csail.relations")
     assert (r["n"], r["missing"]) == (1172, 0)
     assert r["trans_abs_mean"] == pytest.approx(1.68, abs=0.005)
@@ -144,8 +137,11 @@ def test_tool_mit_csail_agrees_with_private_parser(datasets, tmp_path, hslam, ca
 
 
 def test_intel_bag_odometry_baseline(datasets, tmp_path, hslam, capsys):
-    assert _tool().main([str(datasets / "freiburg" / "intel.bag"), "-o", str(tmp_path / "odom.tum")]) == 0
-    capsys.readouterr()
+    """Through ``tools/odometry_trajectory.py``, the command line around :func:`odometry_trajectory`."""
+    tool = Path(__file__).resolve().parents[1] / "tools" / "odometry_trajectory.py"
+    out = subprocess.run([sys.executable, str(tool), str(datasets / "freiburg" / "intel.bag"),
+                          "-o", str(tmp_path / "odom.tum")], capture_output=True, text=True, timeout=300, check=True)
+    assert out.stdout.strip().endswith("poses")
     rel = datasets / "freiburg" / "intel.relations"
     r = _relations_json(hslam, capsys, tmp_path / "odom.tum", rel)
     assert (r["n"], r["missing"]) == (2984, 0)

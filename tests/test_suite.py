@@ -1,14 +1,8 @@
-"""tools/suite.py (``tools/benchmark.py --suite``): its rows, commands, table, JSON and comparison."""
+"""hslam.eval.suite (``tools/benchmark.py --suite``): its rows, commands, table, JSON and comparison."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tools"))
-
-import suite  # noqa: E402
+from hslam.eval import suite
 
 
 def settings(tmp_path, base=None) -> suite.Settings:

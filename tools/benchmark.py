@@ -10,7 +10,7 @@ time, scans per second and peak memory of the whole ``hslam run`` process.
                               [--reuse-runs]
     python tools/benchmark.py --compare BEFORE.json AFTER.json
 
-``--suite`` is the generalization suite of issue 11 (``tools/suite.py``): the
+``--suite`` is the generalization suite of issue 11 (``hslam.eval.suite``): the
 four Freiburg bags, five Radish logs with synthetic odometry at seeds 0-2 and
 the three simulator scenarios at seeds 0-4, all with one config, as one
 markdown table. ``--hslam-pythonpath DIR`` runs hslam from another checkout
@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import subprocess
 import sys
@@ -38,14 +37,12 @@ from pathlib import Path
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tools"))
+sys.path.insert(0, str(REPO))  # this checkout's hslam
 
-import suite  # noqa: E402
-from odometry_trajectory import odometry_trajectory  # noqa: E402
-
+from hslam.eval import suite  # noqa: E402
 from hslam.eval.metrics import relations_error  # noqa: E402
 from hslam.eval.reference import lattice_report, odometry_residuals  # noqa: E402
+from hslam.io.odometry import odometry_trajectory  # noqa: E402
 from hslam.io.relations import read_relations  # noqa: E402
 from hslam.io.trajectory import read_tum  # noqa: E402
 

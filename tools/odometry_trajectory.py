@@ -3,9 +3,10 @@
 
     python tools/odometry_trajectory.py LOG -o OUT.tum [--laser]
 
-The odometry baseline for ``hslam eval``: it is what "no SLAM at all" scores.
-``--laser`` writes the laser's pose (odometry composed with the mounting
-offset ``T_base_laser``) instead of the robot base's.
+The odometry baseline for ``hslam eval``: it is what "no SLAM at all" scores
+(``hslam.io.odometry.odometry_trajectory``). ``--laser`` writes the laser's pose
+(odometry composed with the mounting offset ``T_base_laser``) instead of the
+robot base's.
 """
 
 from __future__ import annotations
@@ -13,25 +14,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
-
-from hslam import se2
 from hslam.errors import HslamError
-from hslam.io import ReaderConfig, open_log
+from hslam.io.odometry import odometry_trajectory
 from hslam.io.trajectory import write_tum
-from hslam.types import Trajectory
-
-
-def odometry_trajectory(log_path, laser: bool = False, config: ReaderConfig | None = None) -> tuple[Trajectory, int]:
-    """The odometry pose at every scan of ``log_path`` and the count of scans without odometry (left out)."""
-    stamps, poses, without = [], [], 0
-    for scan in open_log(log_path, config or ReaderConfig()).scans():
-        if scan.odom is None:
-            without += 1
-            continue
-        stamps.append(scan.stamp)
-        poses.append(se2.compose(scan.odom, scan.T_base_laser) if laser else scan.odom)
-    return Trajectory(np.array(stamps, dtype=float), np.array(poses, dtype=float).reshape(-1, 3)), without
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,15 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from odometry_trajectory import odometry_trajectory  # noqa: E402
-
-from hslam import se2  # noqa: E402
-from hslam.eval.metrics import Relations, nearest_index, relations_error  # noqa: E402
-from hslam.eval.reference import lattice_report, odometry_residuals  # noqa: E402
-from hslam.io.relations import read_relations  # noqa: E402
-from hslam.io.trajectory import read_tum  # noqa: E402
+from hslam import se2
+from hslam.eval.metrics import nearest_index, relations_error
+from hslam.eval.reference import lattice_report, odometry_residuals
+from hslam.io.odometry import odometry_trajectory
+from hslam.io.relations import read_relations
+from hslam.io.trajectory import read_tum
+from hslam.types import Relations
 
 DEFAULT = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "freiburg"
 LOGS = {"intel": "intel.bag", "fr079": "fr079.bag", "mit-csail": "mit-csail.bag"}

@@ -1,11 +1,12 @@
-"""The generalization suite of hslam issue 11 (``python tools/benchmark.py --suite``): one config
-over logs it was not tuned on, one markdown table.
+"""The generalization suite of hslam issue 11 (``python tools/benchmark.py --suite``, the command
+line around :func:`run_suite` and :func:`table`): one config over logs it was not tuned on, one
+markdown table.
 
 Rows, in this order:
 
 * ``freiburg``: the four Freiburg bags against their relations (Kuemmerle et
   al. 2009): mean translation error over all relations and over those at most
-  10 s apart, the raw odometry's (robot base, ``tools/odometry_trajectory.py``)
+  10 s apart, the raw odometry's (robot base, ``hslam.io.odometry``)
   beside each, and the relations left unmatched;
 * ``radish``: the five Radish corrected logs with synthetic wheel odometry
   (``hslam sim perturb``, seeds 0-2): ATE RMSE after SE(2) alignment (Sturm
@@ -40,16 +41,15 @@ from pathlib import Path
 
 import numpy as np
 
-from odometry_trajectory import odometry_trajectory
+from .. import se2
+from ..io import open_log
+from ..io.odometry import odometry_trajectory
+from ..io.relations import read_relations
+from ..io.trajectory import read_tum
+from ..types import Trajectory
+from .metrics import ate, relations_error
 
-from hslam import se2
-from hslam.eval.metrics import ate, relations_error
-from hslam.io import open_log
-from hslam.io.relations import read_relations
-from hslam.io.trajectory import read_tum
-from hslam.types import Trajectory
-
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]  # the checkout this hslam is imported from: it generates the logs
 FREIBURG = {"intel": 0.0229, "fr079": 0.0452, "mit-csail": 0.0319, "fr-clinic": 0.1078}  # Cartographer, m
 RADISH = ["freiburg-campus", "edmonton", "freiburg-101", "seattle", "csail"]
 SIMS = {"office": 0.05, "corridor": 0.05, "city": 2.5}  # issue 11's ATE targets, m
