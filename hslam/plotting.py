@@ -117,7 +117,7 @@ def _equal_axes(ax, lim) -> None:
 
 def plot_submap_boundaries(ax, world_poses, scan_submap, extents, submap_poses, cmap: str = "viridis"):
     """The trajectory coloured by submap index on a continuous colormap, with each submap's grid
-    outline (thin, solid, same colour) and origin (seed 001, Figure 3.24); ``extents`` are the grids'
+    outline (thin, solid, same colour) and origin (Wang 2004, Figure 3.24); ``extents`` are the grids'
     ``(x0, y0, x1, y1)`` in their own frames. Returns the mappable for a colorbar (submap index)."""
     import matplotlib
     from matplotlib.collections import LineCollection

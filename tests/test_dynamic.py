@@ -1,4 +1,4 @@
-"""Moving-object layer (seed 001, Figure 3.25): kernel == NumPy reference, the in/out rule on a
+"""Moving-object layer (Wang 2004, Figure 3.25): kernel == NumPy reference, the in/out rule on a
 planted wall and object, the seed legend, and a simulated office with moving people scored
 against the simulator's truth (precision, recall, ATE with vs without the layer)."""
 

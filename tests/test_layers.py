@@ -158,3 +158,38 @@ def test_no_tool_is_imported(where):
         if "spec_from_file_location" in text and '"tools"' in text:
             offenders.append(f"{p.name} loads a file of tools/ by path")
     assert not offenders, offenders
+
+
+def _readme_tree() -> list[tuple[int, list[str]]]:
+    """The README's Layout tree: ``(indent, [hslam/... paths])`` per line. A line lists paths in its
+    first column (up to two spaces); an indented line's later names sit in its first name's folder."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = text.split("## Layout", 1)[1].split("```text", 1)[1].split("```", 1)[0]
+    lines = []
+    for raw in block.splitlines():
+        if not raw.strip() or not raw.startswith(" "):  # hslam/ itself
+            continue
+        indent = len(raw) - len(raw.lstrip())
+        names = raw.strip().split("  ", 1)[0].split()
+        folder = names[0].rpartition("/")[0] + "/" if indent > 2 else ""
+        lines.append((indent, [f"hslam/{names[0]}"] + [f"hslam/{folder}{n}" for n in names[1:]]))
+    return lines
+
+
+def test_readme_layout_matches_the_tree():
+    tree = _readme_tree()
+    listed = {p for _, paths in tree for p in paths}
+    missing = [p for p in sorted(listed) if not (ROOT / p).exists()]
+    assert not missing, f"README's Layout names what is not in the tree: {missing}"
+    # a module is shown by name, or by its folder when no file of that folder is named
+    named_dirs = {p.rpartition("/")[0] + "/" for p in listed if not p.endswith("/")}
+    shown = lambda m: m in listed or (m.rpartition("/")[0] + "/" in listed  # noqa: E731
+                                      and m.rpartition("/")[0] + "/" not in named_dirs)
+    modules = sorted(str(p.relative_to(ROOT)) for p in PACKAGE.rglob("*.py")
+                     if p.name not in ("__init__.py", "__main__.py"))
+    unlisted = [m for m in modules if not shown(m)]
+    assert not unlisted, f"modules the README's Layout does not show: {unlisted}"
+    # the unindented lines are the layers, lowest first
+    order = [_layer(_module_name(ROOT / (p + "__init__.py" if p.endswith("/") else p)))
+             for indent, paths in tree if indent == 2 for p in paths]
+    assert order == sorted(order), f"README's Layout lines are not in layer order: {order}"

@@ -1,8 +1,8 @@
-"""hslam.eval.suite (``tools/benchmark.py --suite``): its rows, commands, table, JSON and comparison."""
+"""hslam.runner.suite (``tools/benchmark.py --suite``): its rows, commands, table, JSON and comparison."""
 
 from __future__ import annotations
 
-from hslam.eval import suite
+from hslam.runner import suite
 
 
 def settings(tmp_path, base=None) -> suite.Settings:

@@ -10,7 +10,7 @@ time, scans per second and peak memory of the whole ``hslam run`` process.
                               [--reuse-runs]
     python tools/benchmark.py --compare BEFORE.json AFTER.json
 
-``--suite`` is the generalization suite of issue 11 (``hslam.eval.suite``): the
+``--suite`` is the generalization suite of issue 11 (``hslam.runner.suite``): the
 four Freiburg bags, five Radish logs with synthetic odometry at seeds 0-2 and
 the three simulator scenarios at seeds 0-4, all with one config, as one
 markdown table. ``--hslam-pythonpath DIR`` runs hslam from another checkout
@@ -39,7 +39,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # this checkout's hslam
 
-from hslam.eval import suite  # noqa: E402
+from hslam.runner import suite  # noqa: E402
 from hslam.eval.metrics import relations_error  # noqa: E402
 from hslam.eval.reference import lattice_report, odometry_residuals  # noqa: E402
 from hslam.io.odometry import odometry_trajectory  # noqa: E402

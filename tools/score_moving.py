@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Score a run's moving-object layer against a simulated run's truth (seed 001, Figure 3.25).
+"""Score a run's moving-object layer against a simulated run's truth (Wang 2004, Figure 3.25).
 
     python tools/score_moving.py SIMDIR RUNDIR [--baseline RUNDIR0] [--band 2] [--tol 0.1] [--json FILE]
 

@@ -1,4 +1,4 @@
-"""Scoring the moving-object layer against the simulator's truth (seed 001, Figure 3.25).
+"""Scoring the moving-object layer against the simulator's truth (Wang 2004, Figure 3.25).
 
 Everything happens on the cells of the estimate's (filtered) mosaic. The
 simulator's objects and walls are moved into the estimate's world frame with

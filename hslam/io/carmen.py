@@ -2,7 +2,7 @@
 ODOM and FLASER line formats, and a small FLASER/ODOM writer built on them (the
 simulator's ``hslam.sim.writer`` streams its logs with the same lines).
 
-Record layouts (DESIGN.md, "Formats"; n = readings, m = remissions)::
+Record layouts (the CARMEN logger's format; n = readings, m = remissions)::
 
     FLASER n r_1..r_n x y theta odom_x odom_y odom_theta ipc_ts host logger_ts
     ROBOTLASER1 type start fov res max_range acc rem_mode n r.. m rem.. laser_pose(3)

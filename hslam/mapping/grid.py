@@ -1,4 +1,4 @@
-"""Log-odds occupancy grid (seed 001, eqs. 3.12-3.13; Elfes 1988; seed 000).
+"""Log-odds occupancy grid (Wang 2004, eqs. 3.12-3.13; Elfes 1989; Thrun et al. 2005, ch. 9).
 
 Each cell holds ``l = log(p / (1 - p))``. A scan updates the cells it sees by
 

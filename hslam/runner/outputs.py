@@ -237,7 +237,7 @@ def write_mosaic(out: Path, result: RunResult, cfg: Config, name: str = "map", o
     is on (not with ``png_only``)."""
     poses = result.submap_poses_open_loop if open_loop else result.submap_poses
     extents = [m.extent for m in result.grids.meta]  # sizes the mosaic without loading a submap
-    if cfg.dynamic.enabled:  # moving objects filtered out of the map, drawn apart (seed 001, Figure 3.25)
+    if cfg.dynamic.enabled:  # moving objects filtered out of the map, drawn apart (Wang 2004, Figure 3.25)
         grid = filtered_mosaic(result.grids, poses, cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution, extents)
         if not png_only:
             render_png(grid, out / f"{name}_moving.png", legend="seed", scale_bar=True)
