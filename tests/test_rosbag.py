@@ -362,3 +362,42 @@ def test_fr_clinic_laser_ahead_of_base(datasets):
     reader = open_log(datasets / "freiburg" / "fr-clinic.bag")
     first = next(iter(reader.scans()))
     np.testing.assert_allclose(first.T_base_laser, [0.22, 0.0, 0.0], atol=1e-9)
+
+
+@pytest.mark.parametrize("bag", ["intel", "fr-clinic"])
+def test_ros1_decoders_equal_rosbags(datasets, bag):
+    """hslam's LaserScan and Odometry decoders give what rosbags gives, field for field, on a real bag;
+    a cut message raises, and a connection with another definition is left to rosbags."""
+    import itertools
+    import struct
+    from types import SimpleNamespace
+
+    from rosbags.highlevel import AnyReader
+
+    from hslam.io import ros1
+
+    with AnyReader([datasets / "freiburg" / f"{bag}.bag"]) as r:
+        cons = [c for c in r.connections if ros1.decoder(c) is not None]
+        assert {c.msgtype for c in cons} == {"sensor_msgs/msg/LaserScan", "nav_msgs/msg/Odometry"}
+        for c, _, raw in itertools.islice(r.messages(connections=cons), 3000):
+            want, got = r.deserialize(raw, c.msgtype), ros1.decoder(c)(raw)
+            assert (got.header.stamp.sec, got.header.stamp.nanosec, got.header.frame_id) == \
+                (want.header.stamp.sec, want.header.stamp.nanosec, want.header.frame_id)
+            if c.msgtype.endswith("LaserScan"):
+                for k in ("angle_min", "angle_max", "angle_increment", "time_increment", "scan_time", "range_min",
+                          "range_max"):
+                    assert getattr(got, k) == getattr(want, k), k
+                assert got.ranges.dtype == want.ranges.dtype and np.array_equal(got.ranges, want.ranges)
+                assert np.array_equal(got.intensities, want.intensities)
+            else:
+                assert got.child_frame_id == want.child_frame_id
+                for k in "xyz":
+                    assert getattr(got.pose.pose.position, k) == getattr(want.pose.pose.position, k)
+                for k in "xyzw":
+                    assert getattr(got.pose.pose.orientation, k) == getattr(want.pose.pose.orientation, k)
+            last = (ros1.decoder(c), raw)
+    decode, raw = last
+    for cut in (raw[:-1], raw[:10], raw + b"\0"):
+        with pytest.raises((ValueError, struct.error)):
+            decode(cut)
+    assert ros1.decoder(SimpleNamespace(digest="0" * 32)) is None

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..errors import LogFormatError
 from ..types import Scan
+from . import ros1
 from .base import AngleCache, LogReader, OdomSync, ReadStats, ScanGuard
 from .tftree import StaticTree, chain_text, compose, frame_name
 
@@ -94,6 +95,8 @@ class BagReader(LogReader):
         angles, guard, i = AngleCache(self.config), ScanGuard(self), -1
         wanted = {c.id for c in scan_c}
         messages = reader.messages(connections=scan_c + odom_c + tf_c)
+        # scans and odometry of a ROS1 bag decoded here, the rest by rosbags
+        fast = {} if reader.is2 else {c.id: ros1.decoder(c) for c in scan_c + odom_c}
         while True:
             try:
                 i += 1
@@ -104,7 +107,8 @@ class BagReader(LogReader):
                 self.bad(f"message {i}", "bag data", f"cut or corrupt bag data ({type(e).__name__}: {e})")
                 break
             try:
-                msg = reader.deserialize(raw, conn.msgtype)
+                decode = fast.get(conn.id)
+                msg = decode(raw) if decode is not None else reader.deserialize(raw, conn.msgtype)
             except Exception as e:
                 self.bad(f"message {i}", conn.topic, f"cannot deserialise {conn.msgtype} ({e})")
                 continue
