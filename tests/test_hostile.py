@@ -189,7 +189,7 @@ def test_gzip_bomb_line_is_capped(tmp_path):
             f.write(zeros)
     assert bomb.stat().st_size < 4 << 20
     line = one_error(*hslam("info", bomb, timeout=60), "bomb.clf.gz:2", "longer than 16 MiB")
-    assert len(line) < 250
+    assert len(line) - len(str(bomb)) < 200  # the line's head only, however long the temporary path
     one_error(*hslam("info", bomb, "--format", "carmen", timeout=60), "bomb.clf.gz:2")
 
 
