@@ -24,7 +24,7 @@ from .mapping.inserter import insert_scan
 from .mapping.submaps import Submap, SubmapConfig
 from .matching.branch_bound import BranchBoundMatcher
 from .matching.correlative import match
-from .matching.likelihood import LikelihoodGrid
+from .matching.likelihood import LikelihoodCache, LikelihoodGrid
 from .matching.search import MatcherConfig, step_moving_farthest, window_from_covariance
 from .odometry import OdometrySource, velocity_covariance
 from .options import opt
@@ -231,6 +231,7 @@ class LocalSLAM:
         self._recent = RecentScans(max(submap_cfg.seed_path, loop_cloud_path))
         self._disagreement = Disagreement(cfg.disagreement_path)
         self._lik: LikelihoodGrid | None = None
+        self._lik_cache = LikelihoodCache(grid_cfg.resolution, matcher_cfg.smoothing_sigma)  # derived, not state
         self._since_refresh = np.zeros(2)  # path (m) and turning (rad) inserted since the last rebuild
         self._lik_center = np.zeros(2)
         self.n_scans = 0
@@ -262,10 +263,11 @@ class LocalSLAM:
             ix0, iy0 = max(ix0, 0), max(iy0, 0)
             ix1, iy1 = min(ix1 + 1, nx), min(iy1 + 1, ny)
             origin = g.origin + np.array([ix0, iy0]) * g.resolution
-            lo = g.logodds[iy0:iy1, ix0:ix1]
+            lo = g.logodds
             if self.dynamic is not None and g.moving is not None:  # the matcher sees stationary objects only
-                lo = stationary_view(lo, g.moving[iy0:iy1, ix0:ix1], self.dynamic, self.grid_cfg.l0)
-            self._lik = LikelihoodGrid.from_log_odds(lo, origin, g.resolution, self.matcher_cfg.smoothing_sigma)
+                lo = stationary_view(lo, g.moving, self.dynamic, self.grid_cfg.l0)
+            # = LikelihoodGrid.from_log_odds(lo[iy0:iy1, ix0:ix1], origin, ...), splatting only what changed
+            self._lik = self._lik_cache.window(lo, ix0, iy0, ix1, iy1, origin)
             self._since_refresh[:] = 0.0
             self._lik_center = self.pose[:2].copy()
         return self._lik
@@ -467,6 +469,7 @@ class LocalSLAM:
             self._insert(T_new_laser, pts)
         self.pose = np.zeros(3)
         self._lik = None
+        self._lik_cache.reset()
         return SubmapStart(parent.index, self.submap.index, T_parent_new, cov, parent)
 
     # --- checkpoints (hslam.runner.checkpoint) ---------------------------------------------------
@@ -494,6 +497,7 @@ class LocalSLAM:
         self._disagreement.restore(f.section("disagreement"))
         self.odometry.restore(f.section("odometry"))
         self._lik = None
+        self._lik_cache.reset()
         if f.has("lik"):
             g = f.section("lik")
             self._lik = LikelihoodGrid(g.array("values", np.float32, (None, None)), g.array("origin", np.float64, (2,)),

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
 
+from conftest import run_without_jit
 from hslam.matching import _kernels
 from hslam.matching.likelihood import LikelihoodGrid
 
@@ -171,3 +172,112 @@ def test_splat_kernel_equals_numpy_splat_to_the_bit(sigma, shape, frac):
     assert np.array_equal(_splat(lo, RES, sigma, 3.0), want)
     strided = lo[1:, ::2]  # a window of a grid, read in place
     assert np.array_equal(_splat(strided, RES, sigma, 3.0), _splat_numpy(strided, kernel.astype(np.float32), radius))
+
+
+def _cache_windows(rng, shape, n):
+    """``n`` random windows ``(ix0, iy0, ix1, iy1)`` of a grid of ``shape``, as local SLAM clips them: some cut the
+    grid on one side or several, some hold all of it, some are empty (beyond it), a few narrower than the kernel."""
+    h, w = shape
+    out = []
+    for _ in range(n):
+        cx, cy = rng.integers(-w // 2, w + w // 2), rng.integers(-h // 2, h + h // 2)
+        rx, ry = rng.integers(1, w), rng.integers(1, h)
+        ix0, iy0, ix1, iy1 = max(cx - rx, 0), max(cy - ry, 0), min(cx + rx + 1, w), min(cy + ry + 1, h)
+        out.append((ix0, iy0, ix1, iy1))
+    return out + [(0, 0, w, h), (2, 0, 4, h), (0, h - 1, w, h), (w + 3, 0, w, h)]
+
+
+def _change(rng, lo, n, frac_obstacles=0.6):
+    """Flip ``n`` random cells' obstacle status, most of them near existing obstacles (as a scan does)."""
+    h, w = lo.shape
+    obs_y, obs_x = np.nonzero(lo > 0)
+    for _ in range(n):
+        if len(obs_y) and rng.random() < frac_obstacles:
+            k = rng.integers(len(obs_y))
+            y, x = np.clip(obs_y[k] + rng.integers(-3, 4), 0, h - 1), np.clip(obs_x[k] + rng.integers(-3, 4), 0, w - 1)
+        else:
+            y, x = rng.integers(h), rng.integers(w)
+        lo[y, x] = -rng.uniform(0.1, 2.0) if lo[y, x] > 0 else rng.uniform(0.1, 3.0)
+
+
+@pytest.mark.parametrize("sigma, shape, seed", [(0.15, (47, 61), 1), (0.3, (40, 29), 2), (0.05, (33, 90), 3),
+                                                (0.1, (64, 64), 4)])
+def test_cache_equals_a_fresh_splat_of_the_window_to_the_bit(sigma, shape, seed):
+    from hslam.matching.likelihood import LikelihoodCache
+
+    rng = np.random.default_rng(seed)
+    lo = _random_log_odds(rng, shape, 0.04).astype(np.float32)
+    cache = LikelihoodCache(RES, sigma)
+    handed = []
+    for step in range(40):
+        n = [1, 5, 30, lo.size // 10][step % 4]  # a few switches, and now and then too many (a fresh splat)
+        _change(rng, lo, n)
+        if step == 25:
+            lo[0, 0] = np.nan  # read as an obstacle by the splat
+        for ix0, iy0, ix1, iy1 in _cache_windows(rng, shape, 3):
+            origin = ORIGIN + np.array([ix0, iy0]) * RES
+            got = cache.window(lo, ix0, iy0, ix1, iy1, origin)
+            want = LikelihoodGrid.from_log_odds(lo[iy0:iy1, ix0:ix1], origin, RES, sigma)
+            assert got.values.shape == want.values.shape
+            assert np.array_equal(got.values, want.values), (step, ix0, iy0, ix1, iy1)
+            assert np.array_equal(got.origin, want.origin) and got.resolution == want.resolution
+            handed.append((got, want.values))
+    for got, want in handed:  # later calls never change a grid handed out
+        assert np.array_equal(got.values, want)
+
+
+def test_cache_follows_a_new_grid_of_another_shape_or_a_reset():
+    from hslam.matching.likelihood import LikelihoodCache
+
+    rng = np.random.default_rng(9)
+    cache = LikelihoodCache(RES, 0.15)
+    for shape in [(30, 40), (30, 40), (41, 17), (41, 17)]:
+        lo = _random_log_odds(rng, shape, 0.05)  # float64: read as float32, as from_log_odds does
+        for reset in (False, True):
+            if reset:
+                cache.reset()
+            got = cache.window(lo, 3, 2, shape[1] - 4, shape[0], ORIGIN)
+            want = LikelihoodGrid.from_log_odds(lo[2:, 3:shape[1] - 4], ORIGIN, RES, 0.15)
+            assert np.array_equal(got.values, want.values)
+
+
+def test_cache_with_a_moving_object_layer_equals_the_stationary_window():
+    from hslam.mapping.dynamic import DynamicConfig, stationary_view
+    from hslam.matching.likelihood import LikelihoodCache
+
+    rng = np.random.default_rng(10)
+    cfg = DynamicConfig(enabled=True)
+    lo = _random_log_odds(rng, (50, 70), 0.08).astype(np.float32)
+    moving = np.zeros(lo.shape, np.float32)
+    cache = LikelihoodCache(RES, 0.1)
+    moved = 0
+    for _ in range(15):
+        _change(rng, lo, 20)
+        cells = rng.integers(0, lo.size, 40)
+        moving.flat[cells] = rng.choice([0.0, 1.0, 3.0], cells.size)  # moving evidence comes and goes
+        view = stationary_view(lo, moving, cfg, 0.0)
+        moved += int(((view > 0) != (lo > 0)).sum())
+        for ix0, iy0, ix1, iy1 in _cache_windows(rng, lo.shape, 2):
+            origin = ORIGIN + np.array([ix0, iy0]) * RES
+            window = stationary_view(lo[iy0:iy1, ix0:ix1], moving[iy0:iy1, ix0:ix1], cfg, 0.0)
+            want = LikelihoodGrid.from_log_odds(window, origin, RES, 0.1)
+            assert np.array_equal(cache.window(view, ix0, iy0, ix1, iy1, origin).values, want.values)
+    assert moved > 50  # the layer hid obstacles
+
+
+def test_cache_kernels_run_without_jit():
+    code = ("import numpy as np\n"
+            "from hslam.matching import _kernels\n"
+            "from hslam.matching.likelihood import LikelihoodCache, LikelihoodGrid\n"
+            "from test_likelihood import _random_log_odds, _change, _cache_windows, RES, ORIGIN\n"
+            "assert not hasattr(_kernels._resplat_changed, 'py_func'), 'jit active'\n"
+            "rng = np.random.default_rng(11)\n"
+            "lo = _random_log_odds(rng, (20, 26), 0.05).astype(np.float32)\n"
+            "cache = LikelihoodCache(RES, 0.15)\n"
+            "for _ in range(4):\n"
+            "    _change(rng, lo, 4)\n"
+            "    for ix0, iy0, ix1, iy1 in _cache_windows(rng, lo.shape, 2):\n"
+            "        got = cache.window(lo, ix0, iy0, ix1, iy1, ORIGIN).values\n"
+            "        want = LikelihoodGrid.from_log_odds(lo[iy0:iy1, ix0:ix1], ORIGIN, RES, 0.15).values\n"
+            "        assert np.array_equal(got, want), 'mismatch'\n")
+    run_without_jit(code)

@@ -283,16 +283,9 @@ def _max_pool_level(prev, half, out):
 
 
 @njit(cache=True)
-def _splat_likelihood(log_odds, kernel, radius, out):
-    """``out[c] = max over obstacle cells o (log-odds > 0) of kernel[o - c]``.
-
-    With ``kernel = exp(-d^2 / (2 sigma^2))`` cut at ``radius`` cells this is
-    the likelihood of the nearest obstacle (Olson 2009, sec. III-A), at a cost
-    proportional to the obstacle cells rather than the whole grid. Only the
-    kernel's nonzero taps are visited (a zero never raises ``out >= 0``), and an
-    obstacle ``radius`` cells inside the grid skips the bounds checks.
-    """
-    h, w = log_odds.shape
+def _taps(kernel, radius):
+    """The nonzero taps of a ``(2 radius + 1)^2`` kernel as offsets ``ty, tx`` from its centre and values ``tk``,
+    row by row."""
     taps = 0
     for dy in range(2 * radius + 1):
         for dx in range(2 * radius + 1):
@@ -306,6 +299,22 @@ def _splat_likelihood(log_odds, kernel, radius, out):
             if kernel[dy, dx] > 0:
                 ty[t], tx[t], tk[t] = dy - radius, dx - radius, kernel[dy, dx]
                 t += 1
+    return ty, tx, tk
+
+
+@njit(cache=True)
+def _splat_likelihood(log_odds, kernel, radius, out):
+    """``out[c] = max over obstacle cells o (log-odds > 0) of kernel[o - c]``.
+
+    With ``kernel = exp(-d^2 / (2 sigma^2))`` cut at ``radius`` cells this is
+    the likelihood of the nearest obstacle (Olson 2009, sec. III-A), at a cost
+    proportional to the obstacle cells rather than the whole grid. Only the
+    kernel's nonzero taps are visited (a zero never raises ``out >= 0``), and an
+    obstacle ``radius`` cells inside the grid skips the bounds checks.
+    """
+    h, w = log_odds.shape
+    ty, tx, tk = _taps(kernel, radius)
+    taps = tk.shape[0]
     for iy in range(h):
         inner_y = radius <= iy < h - radius
         for ix in range(w):
@@ -321,3 +330,103 @@ def _splat_likelihood(log_odds, kernel, radius, out):
                 y, x, k = iy + ty[t], ix + tx[t], tk[t]
                 if 0 <= y < h and 0 <= x < w and k > out[y, x]:
                     out[y, x] = k
+
+
+@njit(cache=True)
+def _update_obstacles(log_odds, mask, changed):
+    """Set ``mask`` to the obstacle cells of ``log_odds`` (not ``<= 0``, as ``_splat_likelihood`` reads them) and
+    write the flat indices of the cells that switched into ``changed``, as many as it holds. Returns how many
+    switched (more than ``changed`` holds: the caller splats afresh). A row is first compared whole, in a loop the
+    compiler vectorises, and only a row that differs is walked cell by cell."""
+    h, w = log_odds.shape
+    cap = changed.shape[0]
+    n = 0
+    for iy in range(h):
+        differs = False
+        for ix in range(w):
+            differs |= (not log_odds[iy, ix] <= 0.0) ^ mask[iy, ix]
+        if not differs:
+            continue
+        for ix in range(w):
+            obstacle = not log_odds[iy, ix] <= 0.0
+            if obstacle != mask[iy, ix]:
+                mask[iy, ix] = obstacle
+                if n < cap:
+                    changed[n] = iy * w + ix
+                n += 1
+    return n
+
+
+@njit(cache=True)
+def _gather(mask, ty, tx, tk, y, x, y0, y1, x0, x1):
+    """``max over taps t of tk[t]`` (float32) for the obstacles ``mask[y - ty[t], x - tx[t]]`` inside rows ``[y0, y1)`` and
+    columns ``[x0, x1)``, 0 without any: one cell of ``_splat_likelihood``'s output, read instead of written."""
+    m = np.float32(0.0)
+    for t in range(tk.shape[0]):
+        oy, ox = y - ty[t], x - tx[t]
+        if y0 <= oy < y1 and x0 <= ox < x1 and mask[oy, ox] and tk[t] > m:
+            m = tk[t]
+    return m
+
+
+@njit(cache=True)
+def _resplat_changed(mask, kernel, radius, changed, out):
+    """Bring ``out``, the splat (``_splat_likelihood``) of the obstacles before, to that of ``mask`` after the cells
+    ``changed`` (flat indices) switched. A new obstacle raises the cells it reaches to its taps (max only grows);
+    around one that went, every cell it reached is gathered again from ``mask``. Either way a cell ends as the max
+    over the same taps as a fresh splat, so bit for bit equal to it."""
+    h, w = mask.shape
+    ty, tx, tk = _taps(kernel, radius)
+    for i in range(changed.shape[0]):
+        cy, cx = changed[i] // w, changed[i] % w
+        gone = not mask[cy, cx]
+        for t in range(tk.shape[0]):
+            y, x = cy + ty[t], cx + tx[t]
+            if not (0 <= y < h and 0 <= x < w):
+                continue
+            if gone:
+                out[y, x] = _gather(mask, ty, tx, tk, y, x, 0, h, 0, w)
+            elif tk[t] > out[y, x]:
+                out[y, x] = tk[t]
+
+
+@njit(cache=True)
+def _clip_window(mask, kernel, radius, iy0, iy1, ix0, ix1, out):
+    """``out`` holds the cells ``[iy0:iy1, ix0:ix1]`` of the splat of the whole ``mask``: make it the splat of the
+    window's obstacles alone. Only the band of cells within ``radius`` of a window edge that cuts the grid can
+    differ: it is zeroed and the window's obstacles within ``radius`` of it are splatted again, clipped to the
+    window (the other cells already hold the max over those obstacles, so raising them with it changes nothing)."""
+    h, w = mask.shape
+    ty, tx, tk = _taps(kernel, radius)
+    r = radius
+    # the band: rows [iy0, top) and [bottom, iy1), columns [ix0, left) and [right, ix1); empty where not cut
+    top = min(iy0 + r, iy1) if iy0 > 0 else iy0
+    bottom = max(iy1 - r, top) if iy1 < h else iy1
+    left = min(ix0 + r, ix1) if ix0 > 0 else ix0
+    right = max(ix1 - r, left) if ix1 < w else ix1
+    for y in range(iy0, iy1):
+        whole = not top <= y < bottom
+        for x in range(ix0, ix1 if whole else left):
+            out[y - iy0, x - ix0] = 0.0
+        for x in range(ix1 if whole else right, ix1):
+            out[y - iy0, x - ix0] = 0.0
+    # the window's obstacles that reach the band: rows and columns within r of it
+    near_top = min(top + r, iy1) if top > iy0 else iy0
+    near_bottom = max(bottom - r, near_top) if bottom < iy1 else iy1
+    near_left = min(left + r, ix1) if left > ix0 else ix0
+    near_right = max(right - r, near_left) if right < ix1 else ix1
+    for y in range(iy0, iy1):
+        whole = not near_top <= y < near_bottom
+        _splat_into_window(mask, ty, tx, tk, y, ix0, ix1 if whole else near_left, iy0, iy1, ix0, ix1, out)
+        _splat_into_window(mask, ty, tx, tk, y, ix1 if whole else near_right, ix1, iy0, iy1, ix0, ix1, out)
+
+
+@njit(cache=True, inline="always")
+def _splat_into_window(mask, ty, tx, tk, y, xa, xb, iy0, iy1, ix0, ix1, out):
+    """Max-splat the obstacles of row ``y``, columns ``[xa, xb)``, into ``out``, the window ``[iy0:iy1, ix0:ix1]``."""
+    for x in range(xa, xb):
+        if mask[y, x]:
+            for t in range(tk.shape[0]):
+                yy, xx = y + ty[t], x + tx[t]
+                if iy0 <= yy < iy1 and ix0 <= xx < ix1 and tk[t] > out[yy - iy0, xx - ix0]:
+                    out[yy - iy0, xx - ix0] = tk[t]

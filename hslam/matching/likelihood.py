@@ -93,6 +93,73 @@ class LikelihoodGrid:
         return _kernels._lookup_bilinear(self.values, self.origin[0], self.origin[1], self.resolution, pts)
 
 
+class LikelihoodCache:
+    """Unweighted likelihood grids (:meth:`LikelihoodGrid.from_log_odds`) of windows of one log-odds grid that
+    changes a little between calls, as local SLAM's active submap does between rebuilds.
+
+    Keeps the obstacles of the whole grid at the last call and their splat. A call finds the cells whose obstacle
+    status switched and splats only around them (``_kernels._resplat_changed``), copies the window out and
+    gathers again, from the window's obstacles alone, the cells within the kernel's radius of a window edge that
+    cuts the grid (``_kernels._clip_window``). Max is exact in float32, so the result equals
+    ``from_log_odds(log_odds[iy0:iy1, ix0:ix1], ...)`` bit for bit, whatever grid of whatever history is passed;
+    :meth:`reset` (a new grid) only spares the comparison with the old one. Each result owns its values.
+    """
+
+    def __init__(self, resolution: float, sigma: float, cap_sigmas: float = 3.0):
+        if not (resolution > 0 and sigma > 0 and cap_sigmas > 0):
+            raise ValueError("resolution, sigma and cap_sigmas must be positive")
+        self.resolution = float(resolution)
+        self._kernel, self._radius = _splat_kernel(resolution, sigma, cap_sigmas)
+        self._mask: np.ndarray | None = None     # (h, w) bool, the obstacles at the last call
+        self._splat: np.ndarray | None = None    # (h, w) float32, their splat over the whole grid
+        self._changed: np.ndarray | None = None  # (h * w // 64,) int64, room for the switched cells
+
+    def reset(self) -> None:
+        """Forget the grid: the next call splats afresh."""
+        self._mask = self._splat = self._changed = None
+
+    def window(self, log_odds, ix0: int, iy0: int, ix1: int, iy1: int, origin) -> LikelihoodGrid:
+        """The likelihood of the window ``log_odds[iy0:iy1, ix0:ix1]`` (a slice, as Python reads one) of the whole
+        grid ``log_odds``, ``origin`` the world corner of the window's first cell."""
+        lo = np.asarray(log_odds)
+        if lo.ndim != 2:
+            raise ValueError(f"log-odds grid must be 2-D, got shape {lo.shape}")
+        (iy0, iy1, _), (ix0, ix1, _) = slice(iy0, iy1).indices(lo.shape[0]), slice(ix0, ix1).indices(lo.shape[1])
+        if lo.dtype != np.float32:
+            lo = lo.astype(np.float32)
+        if self._mask is None or self._mask.shape != lo.shape:
+            self._mask = np.empty(lo.shape, dtype=bool)
+            self._changed = np.empty(lo.size // 64, dtype=np.int64)
+            self._splat_afresh(lo)
+        else:
+            n = _kernels._update_obstacles(lo, self._mask, self._changed)
+            if n > self._changed.shape[0]:
+                self._splat_afresh(lo)
+            else:
+                _kernels._resplat_changed(self._mask, self._kernel, self._radius, self._changed[:n], self._splat)
+        values = self._splat[iy0:iy1, ix0:ix1].copy()
+        if values.size:
+            _kernels._clip_window(self._mask, self._kernel, self._radius, iy0, iy1, ix0, ix1, values)
+        return LikelihoodGrid(values, origin, self.resolution)
+
+    def _splat_afresh(self, lo: np.ndarray) -> None:
+        np.greater(lo, 0.0, out=self._mask)
+        np.logical_or(self._mask, np.isnan(lo), out=self._mask)  # a NaN is not <= 0: the splat reads an obstacle
+        self._splat = np.zeros(lo.shape, dtype=np.float32)
+        _kernels._splat_likelihood(lo, self._kernel, self._radius, self._splat)
+
+
+def _splat_kernel(resolution: float, sigma: float, cap_sigmas: float) -> tuple[np.ndarray, int]:
+    """The float32 kernel ``exp(-d^2 / (2 sigma^2))`` over ``(2 radius + 1)^2`` cells, 0 beyond ``cap_sigmas * sigma``,
+    and its radius in cells."""
+    radius = int(np.floor(cap_sigmas * sigma / resolution + 1e-9))
+    d = np.arange(-radius, radius + 1) * resolution
+    d2 = d[None, :] ** 2 + d[:, None] ** 2
+    kernel = np.exp(-0.5 * d2 / sigma ** 2)
+    kernel[d2 > (cap_sigmas * sigma) ** 2 * (1 + 1e-9)] = 0.0
+    return kernel.astype(np.float32), radius
+
+
 def _splat(log_odds, resolution: float, sigma: float, cap_sigmas: float) -> np.ndarray:
     """Unweighted likelihood by splatting a Gaussian kernel around each obstacle cell.
 
@@ -101,14 +168,10 @@ def _splat(log_odds, resolution: float, sigma: float, cap_sigmas: float) -> np.n
     of a distance transform of the whole grid: the real-time matcher rebuilds it
     every few scans.
     """
-    radius = int(np.floor(cap_sigmas * sigma / resolution + 1e-9))
-    d = np.arange(-radius, radius + 1) * resolution
-    d2 = d[None, :] ** 2 + d[:, None] ** 2
-    kernel = np.exp(-0.5 * d2 / sigma ** 2)
-    kernel[d2 > (cap_sigmas * sigma) ** 2 * (1 + 1e-9)] = 0.0
+    kernel, radius = _splat_kernel(resolution, sigma, cap_sigmas)
     lo = np.asarray(log_odds)
     if lo.dtype != np.float32:  # a float32 window of a grid is read in place, strided: no copy per rebuild
         lo = lo.astype(np.float32)
     out = np.zeros(lo.shape, dtype=np.float32)
-    _kernels._splat_likelihood(lo, kernel.astype(np.float32), radius, out)
+    _kernels._splat_likelihood(lo, kernel, radius, out)
     return out
