@@ -205,6 +205,9 @@ class Disagreement:
         self._items = collections.deque(map(tuple, items), maxlen=self.CAP)
 
 
+_NO_CELLS = (0, 0, 0, 0)  # an empty box of cells
+
+
 def _holds(box, need) -> bool:
     """Whether a kept crop ``box`` serves a search asking for ``need`` (``(lo, hi)`` boxes; None = the whole grid)."""
     if box is None or need is None:
@@ -232,6 +235,7 @@ class LocalSLAM:
         self._disagreement = Disagreement(cfg.disagreement_path)
         self._lik: LikelihoodGrid | None = None
         self._lik_cache = LikelihoodCache(grid_cfg.resolution, matcher_cfg.smoothing_sigma)  # derived, not state
+        self._lik_changed = _NO_CELLS  # the box of the cells inserted into since the last rebuild
         self._since_refresh = np.zeros(2)  # path (m) and turning (rad) inserted since the last rebuild
         self._lik_center = np.zeros(2)
         self.n_scans = 0
@@ -267,7 +271,8 @@ class LocalSLAM:
             if self.dynamic is not None and g.moving is not None:  # the matcher sees stationary objects only
                 lo = stationary_view(lo, g.moving, self.dynamic, self.grid_cfg.l0)
             # = LikelihoodGrid.from_log_odds(lo[iy0:iy1, ix0:ix1], origin, ...), splatting only what changed
-            self._lik = self._lik_cache.window(lo, ix0, iy0, ix1, iy1, origin)
+            self._lik = self._lik_cache.window(lo, ix0, iy0, ix1, iy1, origin, self._lik_changed)
+            self._lik_changed = _NO_CELLS
             self._since_refresh[:] = 0.0
             self._lik_center = self.pose[:2].copy()
         return self._lik
@@ -279,7 +284,11 @@ class LocalSLAM:
                                       c.min_window_deg, c.max_window_deg)
 
     def _insert(self, T_submap_laser, pts, step=None) -> None:
-        insert_scan(self.submap.grid, T_submap_laser, pts.hits, pts.misses, self.dynamic)
+        x0, y0, x1, y1 = insert_scan(self.submap.grid, T_submap_laser, pts.hits, pts.misses, self.dynamic)
+        if x1 > x0 and y1 > y0:
+            c = self._lik_changed
+            self._lik_changed = (x0, y0, x1, y1) if c is _NO_CELLS else (min(c[0], x0), min(c[1], y0),
+                                                                           max(c[2], x1), max(c[3], y1))
         if step is not None:
             self._since_refresh += (np.hypot(step[0], step[1]), abs(step[2]))
 
@@ -470,6 +479,7 @@ class LocalSLAM:
         self.pose = np.zeros(3)
         self._lik = None
         self._lik_cache.reset()
+        self._lik_changed = _NO_CELLS
         return SubmapStart(parent.index, self.submap.index, T_parent_new, cov, parent)
 
     # --- checkpoints (hslam.runner.checkpoint) ---------------------------------------------------
@@ -498,6 +508,7 @@ class LocalSLAM:
         self.odometry.restore(f.section("odometry"))
         self._lik = None
         self._lik_cache.reset()
+        self._lik_changed = _NO_CELLS
         if f.has("lik"):
             g = f.section("lik")
             self._lik = LikelihoodGrid(g.array("values", np.float32, (None, None)), g.array("origin", np.float64, (2,)),

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from conftest import run_without_jit
+from hslam.mapping.dynamic import DynamicConfig
 from hslam.mapping.grid import GridConfig, OccupancyGrid
 from hslam.mapping.inserter import bresenham_cells, insert_scan, insert_scan_reference
 from hslam.se2 import inverse, transform_points
@@ -34,6 +35,26 @@ def test_kernel_matches_reference_on_random_scans(growable, margin):
     assert np.array_equal(a.logodds, b.logodds) and np.array_equal(a.last_scan, b.last_scan)
     assert (a.logodds == cfg.l_max).any() and (a.logodds == cfg.l_min).any()  # the clamps were exercised
 
+
+
+@pytest.mark.parametrize("dynamic", [None, DynamicConfig(enabled=True)])
+def test_insert_returns_a_box_holding_every_changed_cell(dynamic):
+    g = OccupancyGrid(CFG, (-2.0, -1.0), (60, 70))  # 7 x 6 m: poses and rays leave it, some scans miss it
+    boxes, changes = [], 0
+    for pose, hits, misses in _random_scans(13, 120):
+        before = (g.logodds.copy(), g.last_scan.copy(), None if g.moving is None else g.moving.copy())
+        ix0, iy0, ix1, iy1 = insert_scan(g, pose, hits * 0.3, misses * 0.3, dynamic)
+        assert 0 <= ix0 and 0 <= iy0 and ix1 <= g.shape[1] and iy1 <= g.shape[0]
+        changed = (g.logodds != before[0]) | (g.last_scan != before[1])
+        if before[2] is not None:
+            changed |= g.moving != before[2]
+        outside = np.ones(g.shape, bool)
+        outside[iy0:iy1, ix0:ix1] = False
+        assert not (changed & outside).any()
+        boxes.append(max(ix1 - ix0, 0) * max(iy1 - iy0, 0) / g.logodds.size)
+        changes += changed.any()
+    assert np.median(boxes) < 0.3 and changes > 80  # tight boxes, most scans changed something
+    assert boxes.count(0.0) > 5  # and some scans missed the grid
 
 def test_end_cells_kernel_equals_numpy():
     from hslam.mapping.inserter import _prepare, _prepare_numpy

@@ -188,9 +188,11 @@ def _cache_windows(rng, shape, n):
 
 
 def _change(rng, lo, n, frac_obstacles=0.6):
-    """Flip ``n`` random cells' obstacle status, most of them near existing obstacles (as a scan does)."""
+    """Flip ``n`` random cells' obstacle status, most of them near existing obstacles (as a scan does); returns
+    the box ``(ix0, iy0, ix1, iy1)`` of the flips."""
     h, w = lo.shape
     obs_y, obs_x = np.nonzero(lo > 0)
+    ys, xs = [], []
     for _ in range(n):
         if len(obs_y) and rng.random() < frac_obstacles:
             k = rng.integers(len(obs_y))
@@ -198,6 +200,9 @@ def _change(rng, lo, n, frac_obstacles=0.6):
         else:
             y, x = rng.integers(h), rng.integers(w)
         lo[y, x] = -rng.uniform(0.1, 2.0) if lo[y, x] > 0 else rng.uniform(0.1, 3.0)
+        ys.append(y)
+        xs.append(x)
+    return min(xs), min(ys), max(xs) + 1, max(ys) + 1
 
 
 @pytest.mark.parametrize("sigma, shape, seed", [(0.15, (47, 61), 1), (0.3, (40, 29), 2), (0.05, (33, 90), 3),
@@ -211,12 +216,15 @@ def test_cache_equals_a_fresh_splat_of_the_window_to_the_bit(sigma, shape, seed)
     handed = []
     for step in range(40):
         n = [1, 5, 30, lo.size // 10][step % 4]  # a few switches, and now and then too many (a fresh splat)
-        _change(rng, lo, n)
+        box = _change(rng, lo, n)
         if step == 25:
             lo[0, 0] = np.nan  # read as an obstacle by the splat
-        for ix0, iy0, ix1, iy1 in _cache_windows(rng, shape, 3):
+            box = (0, 0, box[2], box[3])
+        # the box of the changes, a larger one, none (compare everywhere); then nothing changed
+        changed = [box, (box[0] - 3, box[1] - 2, box[2] + 50, box[3] + 1), None][step % 3]
+        for k, (ix0, iy0, ix1, iy1) in enumerate(_cache_windows(rng, shape, 3)):
             origin = ORIGIN + np.array([ix0, iy0]) * RES
-            got = cache.window(lo, ix0, iy0, ix1, iy1, origin)
+            got = cache.window(lo, ix0, iy0, ix1, iy1, origin, changed if k == 0 else (0, 0, 0, 0))
             want = LikelihoodGrid.from_log_odds(lo[iy0:iy1, ix0:ix1], origin, RES, sigma)
             assert got.values.shape == want.values.shape
             assert np.array_equal(got.values, want.values), (step, ix0, iy0, ix1, iy1)

@@ -54,6 +54,8 @@ def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_mi
     ``moving`` is None (no moving-object layer: that branch is compiled out)
     or the flattened layer, updated by the rule of ``hslam.mapping.dynamic`` with
     ``dyn = (free_below, occupied_above, moving_max)``.
+    Returns the box ``(x0, y0, x1, y1)`` (half-open, clipped to the grid) of the start and end cells: every
+    cell of every ray lies in it.
     """
     ny, nx = logodds.shape
     lo = logodds.reshape(-1)
@@ -66,8 +68,10 @@ def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_mi
             seen[i] = stamp
             _hit_cell(lo, mv, i, d_hit, l_min, l_max, dyn)
     start_inside = 0 <= sx < nx and 0 <= sy < ny
+    x0, y0, x1, y1 = sx, sy, sx, sy
     for k in range(ends.shape[0]):
         ex, ey = ends[k, 0], ends[k, 1]
+        x0, y0, x1, y1 = min(x0, ex), min(y0, ey), max(x1, ex), max(y1, ey)
         dx, dy = ex - sx, ey - sy
         adx, ady = abs(dx), abs(dy)
         stx, sty = (1 if dx > 0 else -1), (nx if dy > 0 else -nx)
@@ -81,6 +85,7 @@ def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_mi
         else:
             _free_ray_clipped(lo, mv, seen, stamp, sx, sy, nx, ny, adx >= ady, stx, 1 if dy > 0 else -1,
                               du, dv, steps, d_miss, l_min, l_max, dyn)
+    return max(x0, 0), max(y0, 0), min(x1 + 1, nx), min(y1 + 1, ny)
 
 
 @njit(cache=True, inline="always")
@@ -194,8 +199,10 @@ def _prepare_numpy(grid: OccupancyGrid, T_grid_laser, hits, misses):
     return cells[-1], np.ascontiguousarray(cells[:-1]), hits_g.shape[0]
 
 
-def insert_scan(grid: OccupancyGrid, T_grid_laser, hits, misses, dynamic=None) -> None:
-    """Insert laser-frame ``hits`` (n, 2) and ``misses`` (m, 2) seen from pose ``T_grid_laser``.
+def insert_scan(grid: OccupancyGrid, T_grid_laser, hits, misses, dynamic=None) -> tuple[int, int, int, int]:
+    """Insert laser-frame ``hits`` (n, 2) and ``misses`` (m, 2) seen from pose ``T_grid_laser``; returns the box
+    ``(ix0, iy0, ix1, iy1)`` of cells (half-open, inside the grid after it, empty when ``ix1 <= ix0`` or
+    ``iy1 <= iy0``) outside which no cell of the grid changed.
 
     ``dynamic`` (a ``hslam.mapping.dynamic.DynamicConfig``, or None) also
     updates the grid's moving-object layer ``grid.moving``, created on first use.
@@ -204,9 +211,9 @@ def insert_scan(grid: OccupancyGrid, T_grid_laser, hits, misses, dynamic=None) -
     grid.scans_inserted += 1
     cfg = grid.cfg
     moving, dyn = _moving_layer(grid, dynamic)
-    _kernel(grid.logodds, moving, grid.last_scan, np.int32(grid.scans_inserted), int(start[0]), int(start[1]),
-            ends, n_hits, *(np.float64(v) for v in (cfg.l_hit - cfg.l0, cfg.l_miss - cfg.l0, cfg.l_min, cfg.l_max)),
-            dyn, np.float64(cfg.hit_margin / grid.resolution))
+    deltas = (np.float64(v) for v in (cfg.l_hit - cfg.l0, cfg.l_miss - cfg.l0, cfg.l_min, cfg.l_max))
+    return _kernel(grid.logodds, moving, grid.last_scan, np.int32(grid.scans_inserted), int(start[0]), int(start[1]),
+                   ends, n_hits, *deltas, dyn, np.float64(cfg.hit_margin / grid.resolution))
 
 
 def _moving_layer(grid: OccupancyGrid, dynamic):

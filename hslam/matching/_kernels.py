@@ -333,21 +333,22 @@ def _splat_likelihood(log_odds, kernel, radius, out):
 
 
 @njit(cache=True)
-def _update_obstacles(log_odds, mask, changed):
-    """Set ``mask`` to the obstacle cells of ``log_odds`` (not ``<= 0``, as ``_splat_likelihood`` reads them) and
-    write the flat indices of the cells that switched into ``changed``, as many as it holds. Returns how many
-    switched (more than ``changed`` holds: the caller splats afresh). A row is first compared whole, in a loop the
-    compiler vectorises, and only a row that differs is walked cell by cell."""
-    h, w = log_odds.shape
+def _update_obstacles(log_odds, mask, y0, y1, x0, x1, changed):
+    """Set ``mask`` to the obstacle cells of ``log_odds`` (not ``<= 0``, as ``_splat_likelihood`` reads them) in
+    rows ``[y0, y1)`` and columns ``[x0, x1)`` and write the flat indices of the cells that switched into
+    ``changed``, as many as it holds. Returns how many switched (more than ``changed`` holds: the caller splats
+    afresh). A row is first compared whole, in a loop the compiler vectorises, and only a row that differs is
+    walked cell by cell."""
+    w = log_odds.shape[1]
     cap = changed.shape[0]
     n = 0
-    for iy in range(h):
+    for iy in range(y0, y1):
         differs = False
-        for ix in range(w):
+        for ix in range(x0, x1):
             differs |= (not log_odds[iy, ix] <= 0.0) ^ mask[iy, ix]
         if not differs:
             continue
-        for ix in range(w):
+        for ix in range(x0, x1):
             obstacle = not log_odds[iy, ix] <= 0.0
             if obstacle != mask[iy, ix]:
                 mask[iy, ix] = obstacle

@@ -98,11 +98,12 @@ class LikelihoodCache:
     changes a little between calls, as local SLAM's active submap does between rebuilds.
 
     Keeps the obstacles of the whole grid at the last call and their splat. A call finds the cells whose obstacle
-    status switched and splats only around them (``_kernels._resplat_changed``), copies the window out and
-    gathers again, from the window's obstacles alone, the cells within the kernel's radius of a window edge that
-    cuts the grid (``_kernels._clip_window``). Max is exact in float32, so the result equals
-    ``from_log_odds(log_odds[iy0:iy1, ix0:ix1], ...)`` bit for bit, whatever grid of whatever history is passed;
-    :meth:`reset` (a new grid) only spares the comparison with the old one. Each result owns its values.
+    status switched (in the box the caller says changed, or anywhere) and splats only around them
+    (``_kernels._resplat_changed``), copies the window out and splats again, from the window's obstacles alone,
+    the cells within the kernel's radius of a window edge that cuts the grid (``_kernels._clip_window``). Max is
+    exact in float32, so the result equals ``from_log_odds(log_odds[iy0:iy1, ix0:ix1], ...)`` bit for bit,
+    whatever grid of whatever history is passed without a box; :meth:`reset` (a new grid) only spares the
+    comparison with the old one. Each result owns its values.
     """
 
     def __init__(self, resolution: float, sigma: float, cap_sigmas: float = 3.0):
@@ -118,9 +119,12 @@ class LikelihoodCache:
         """Forget the grid: the next call splats afresh."""
         self._mask = self._splat = self._changed = None
 
-    def window(self, log_odds, ix0: int, iy0: int, ix1: int, iy1: int, origin) -> LikelihoodGrid:
+    def window(self, log_odds, ix0: int, iy0: int, ix1: int, iy1: int, origin, changed=None) -> LikelihoodGrid:
         """The likelihood of the window ``log_odds[iy0:iy1, ix0:ix1]`` (a slice, as Python reads one) of the whole
-        grid ``log_odds``, ``origin`` the world corner of the window's first cell."""
+        grid ``log_odds``, ``origin`` the world corner of the window's first cell. ``changed``, a box of cells
+        ``(ix0, iy0, ix1, iy1)`` (half-open), says that the grid is the one of the last call and differs from it
+        only inside the box (``hslam.mapping.inserter.insert_scan`` returns such boxes); only that part is then
+        compared. None: anywhere."""
         lo = np.asarray(log_odds)
         if lo.ndim != 2:
             raise ValueError(f"log-odds grid must be 2-D, got shape {lo.shape}")
@@ -132,7 +136,10 @@ class LikelihoodCache:
             self._changed = np.empty(lo.size // 64, dtype=np.int64)
             self._splat_afresh(lo)
         else:
-            n = _kernels._update_obstacles(lo, self._mask, self._changed)
+            h, w = lo.shape
+            x0, y0, x1, y1 = (0, 0, w, h) if changed is None else changed
+            x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+            n = _kernels._update_obstacles(lo, self._mask, y0, y1, x0, x1, self._changed)
             if n > self._changed.shape[0]:
                 self._splat_afresh(lo)
             else:
