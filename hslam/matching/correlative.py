@@ -91,12 +91,14 @@ def _lattice_offsets(shape: tuple[int, int, int], resolution: float) -> tuple[np
 
 def floor_covariance(sigma: np.ndarray, floor_std: np.ndarray) -> np.ndarray:
     """Raise every eigenvalue of ``sigma``, scaled by ``floor_std`` per axis, to at least 1."""
-    if not np.all(floor_std > 0):
+    floor_std = np.asarray(floor_std)
+    if not (floor_std > 0).all():  # the method, not np.all: this runs for every match
         return 0.5 * (sigma + sigma.T)
-    scaled = sigma / np.outer(floor_std, floor_std)
+    scale = np.outer(floor_std, floor_std)
+    scaled = sigma / scale
     vals, vecs = np.linalg.eigh(0.5 * (scaled + scaled.T))
     scaled = (vecs * np.maximum(vals, 1.0)) @ vecs.T
-    return scaled * np.outer(floor_std, floor_std)
+    return scaled * scale
 
 
 def refine(grid: LikelihoodGrid, pts: np.ndarray, start, win: SearchWindow, cfg: MatcherConfig,
