@@ -46,7 +46,8 @@ def _banded(grid: OccupancyGrid, shade) -> np.ndarray:
 def grayscale(grid: OccupancyGrid) -> np.ndarray:
     """uint8 image of ``grid`` in grid order ``[iy, ix]`` (not flipped)."""
     cfg = grid.cfg
-    p_lo, p_hi = (1.0 / (1.0 + np.exp(-v)) for v in (cfg.l_min, cfg.l_max))
+    with np.errstate(over="ignore"):  # a clamp of hundreds of nats: exp overflows to inf, p to 0 or 1, as it should
+        p_lo, p_hi = [1.0 / (1.0 + np.exp(-v)) for v in (cfg.l_min, cfg.l_max)]
 
     def shade(p, observed, moving):
         s = np.clip((p_hi - p) / (p_hi - p_lo), 0.0, 1.0) * 255.0
