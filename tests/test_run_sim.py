@@ -195,18 +195,17 @@ def test_unknown_nested_key_names_its_path(tmp_path):
         load_config(p)
 
 
-def test_a_renamed_key_names_its_replacement(tmp_path):
+@pytest.mark.parametrize("text, message", [
+    ("matcher:\n  smoothing_sigma: 0.05\n  linear_window: 0.3\n",
+     r"old\.yaml: config key matcher\.linear_window was renamed matcher\.covariance_window_xy"),
+    ("preprocess:\n  no_return: 20.0\n", r"config key preprocess\.no_return was merged into reader\.no_return_range"),
+    ("matcher:\n  min_score: 0.5\n", r"config key matcher\.min_score was removed: .*loops\.min_score"),
+])
+def test_a_renamed_key_names_its_replacement(tmp_path, text, message):
     """A config written for an earlier version gets one ConfigError naming the old key and what replaced it."""
     p = tmp_path / "old.yaml"
-    p.write_text("matcher:\n  smoothing_sigma: 0.05\n  linear_window: 0.3\n")
-    with pytest.raises(ConfigError, match=r"old\.yaml: config key matcher\.linear_window was renamed "
-                                          r"matcher\.covariance_window_xy"):
-        load_config(p)
-    p.write_text("preprocess:\n  no_return: 20.0\n")
-    with pytest.raises(ConfigError, match=r"config key preprocess\.no_return was merged into reader\.no_return_range"):
-        load_config(p)
-    p.write_text("matcher:\n  min_score: 0.5\n")
-    with pytest.raises(ConfigError, match=r"config key matcher\.min_score was removed: .*loops\.min_score"):
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=message):
         load_config(p)
 
 
