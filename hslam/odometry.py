@@ -17,6 +17,7 @@ its declared flags, never a guessed default.
 from __future__ import annotations
 
 import collections
+import math
 from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
@@ -46,6 +47,10 @@ class OdometryConfig:
         "auto", "constant_velocity: scale the last motion by the time since the last scan (stamps) or repeat it per "
         "scan (scans); auto = stamps while the recent scan intervals are regular, else scans (Intel's stamps jitter "
         "from 1 ms to 0.9 s while its scans come at a steady rate)")
+    velocity_smoothing_s: float = opt(
+        3.0, "constant_velocity: the translation guessed is the exponential average of the corrected ones over this "
+             "time constant (s), the heading the last step's; 0 = the last step alone (in a featureless corridor "
+             "that is a random walk: fr-clinic lidar-only lost track on 559 scans, 7 with 3 s)")
     kiss_voxel_size: float = opt(0.1, "kiss-icp voxel size (m)")
     kiss_max_range: float = opt(30.0, "kiss-icp max range (m)")
 
@@ -123,7 +128,8 @@ class WheelOdometry:
 
 
 class ConstantVelocity:
-    """The last corrected motion, repeated for the next scan (scaled by the time gap when the stamps are regular)."""
+    """The last corrected motion, its translation smoothed over ``velocity_smoothing_s``, repeated for the next scan
+    (scaled by the time gap when the stamps are regular)."""
 
     name = "constant_velocity"
     lidar_only = True
@@ -137,6 +143,7 @@ class ConstantVelocity:
         self.cfg = cfg
         self._stamp: float | None = None
         self._intervals: collections.deque = collections.deque(maxlen=21)
+        self._smooth: np.ndarray | None = None
 
     def _scale(self, dt: float) -> float:
         """How many of the last steps fit in the gap ``dt`` (1 when the stamps don't tell)."""
@@ -154,18 +161,37 @@ class ConstantVelocity:
     def step(self, scan: Scan, last_motion: np.ndarray | None = None):
         prev, self._stamp = self._stamp, scan.stamp
         dt = 0.0 if prev is None else max(scan.stamp - prev, 0.0)
-        delta = np.zeros(3) if last_motion is None else np.asarray(last_motion, dtype=float) * self._scale(dt)
+        motion = None if last_motion is None else self._smoothed(np.asarray(last_motion, dtype=float), dt)
+        delta = np.zeros(3) if motion is None else motion * self._scale(dt)
         if prev is not None:
             self._intervals.append(dt)
         return delta, velocity_covariance(delta, self.cfg)
 
+    def _smoothed(self, motion: np.ndarray, dt: float) -> np.ndarray:
+        """``motion`` with its translation replaced by the exponential average of the corrected translations,
+        time constant ``velocity_smoothing_s``, each weighted by one scan period (the median recent interval:
+        Intel's stamps jitter). In a featureless corridor a match fixes nothing along it, so the last step alone
+        is a random walk: one short step makes the next guess short, and the robot appears to stop. The heading
+        is the last step's (turns start and stop within a scan; the wide heading search covers them)."""
+        tau = self.cfg.velocity_smoothing_s
+        if tau <= 0:
+            return motion
+        if self._smooth is None:
+            self._smooth = motion[:2].copy()
+        else:
+            period = float(np.median(self._intervals)) if self._intervals else dt
+            self._smooth += (1.0 - math.exp(-period / tau) if period > 0 else 1.0) * (motion[:2] - self._smooth)
+        return np.array([self._smooth[0], self._smooth[1], motion[2]])
+
     def to_state(self) -> dict:
-        return {"stamp": self._stamp, "intervals": np.asarray(self._intervals, dtype=np.float64)}
+        return {"stamp": self._stamp, "intervals": np.asarray(self._intervals, dtype=np.float64),
+                "smooth": self._smooth}
 
     def restore(self, f) -> None:
         self._stamp = f.number("stamp", optional=True)
         self._intervals.clear()
         self._intervals.extend(float(v) for v in f.array("intervals", np.float64, (None,)))
+        self._smooth = f.optional_array("smooth", np.float64, (2,))
 
 
 class KissIcpOdometry:

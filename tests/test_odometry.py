@@ -61,6 +61,28 @@ def test_jittering_stamps_repeat_the_step_per_scan():
     assert not all(np.allclose(d, STEP) for d in scaled[6:])
 
 
+def test_the_guessed_translation_is_smoothed_over_seconds_not_the_last_step():
+    """In a corridor the matches wander along it (0.3, 0.1, 0.3 m ...) while the robot drives on at 0.2 m a
+    scan: the guess stays near 0.2 m with velocity_smoothing_s, and is the last step without. Its heading
+    is the last step's. After the robot stops, the guess decays within a few time constants."""
+    period, tau = 0.5, 3.0
+    wander = [np.array([0.3 if i % 2 else 0.1, 0.0, np.radians(i % 3)]) for i in range(40)]
+    for smoothing in (tau, 0.0):
+        cv = ConstantVelocity(OdometryConfig(velocity_smoothing_s=smoothing, velocity_timing="scans"))
+        guesses = [cv.step(_scan(i, i * period), m)[0] for i, m in enumerate(wander)]
+        late = np.array(guesses[20:])
+        np.testing.assert_allclose(late[:, 2], [m[2] for m in wander[20:]])  # heading: the last step's
+        if smoothing:
+            assert np.abs(late[:, 0] - 0.2).max() < 0.03
+        else:
+            np.testing.assert_allclose(late[:, 0], [m[0] for m in wander[20:]])
+    cv = ConstantVelocity(OdometryConfig(velocity_smoothing_s=tau, velocity_timing="scans"))
+    for i in range(20):
+        cv.step(_scan(i, i * period), np.array([0.2, 0.0, 0.0]))
+    stops = [cv.step(_scan(20 + i, (20 + i) * period), np.zeros(3))[0][0] for i in range(int(4 * tau / period))]
+    assert stops[0] > 0.15 and stops[-1] < 0.2 * np.exp(-3.0)  # a robot does not stop in one scan period
+
+
 @pytest.mark.parametrize("name", ["wheel", "constant_velocity", "kiss_icp"])
 def test_every_source_declares_the_interface(name):
     """Every source in SOURCES is an OdometrySource and declares each of its flags itself (local SLAM and the
