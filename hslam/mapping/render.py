@@ -141,6 +141,6 @@ def render_png(grid: OccupancyGrid, path, margin_m: float = 0.5, scale: int = 1,
     if scale_bar:
         draw_scale_bar(img, grid.resolution / scale)
     buf = io.BytesIO()
-    img.save(buf, format="PNG", optimize=True)
+    img.save(buf, format="PNG")  # zlib's default level: optimize=True took 4x as long for a larger file (fr-clinic)
     atomic_write_bytes(path, buf.getvalue())
     return img.width, img.height
