@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from numba import njit
@@ -55,13 +56,24 @@ def mosaics(grids: Sequence[OccupancyGrid], pose_sets, cfg: GridConfig, resoluti
         shape = (int(np.ceil((hi[1] - origin[1]) / res)) + 1, int(np.ceil((hi[0] - origin[0]) / res)) + 1)
         out = OccupancyGrid(dataclasses.replace(cfg, resolution=res), origin, shape)
         plans.append((poses, boxes, out, np.zeros(shape, dtype=np.float32), np.zeros(shape, dtype=bool)))
-    for k in range(len(extents)):
-        g = grids[k]
-        if visit is not None:
-            visit(k, g)
-        values = g.logodds if view is None else view(g)
-        for poses, boxes, out, acc, seen in plans:
+    # one thread per mosaic: the kernel releases the GIL, and each mosaic's sums keep their order, so the
+    # result is the same to the bit as one after the other
+    pool = ThreadPoolExecutor(max_workers=len(plans) - 1, thread_name_prefix="hslam-mosaic") if len(plans) > 1 else None
+    try:
+        for k in range(len(extents)):
+            g = grids[k]
+            if visit is not None:
+                visit(k, g)
+            values = g.logodds if view is None else view(g)
+            jobs = [pool.submit(_blend, acc, seen, out, g, poses[k], *boxes[k], values)
+                    for poses, boxes, out, acc, seen in plans[1:]] if pool is not None else []
+            poses, boxes, out, acc, seen = plans[0]
             _blend(acc, seen, out, g, poses[k], *boxes[k], values)
+            for job in jobs:
+                job.result()
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
     for _, _, out, acc, seen in plans:
         out.logodds[:] = np.clip(cfg.l0 + acc, cfg.l_min, cfg.l_max)
         out.last_scan[seen] = 1
