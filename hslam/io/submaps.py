@@ -11,6 +11,7 @@ layer's evidence) when the run kept one. Writing is atomic.
 from __future__ import annotations
 
 import io
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,13 +40,23 @@ def submap_path(run_dir, k: int) -> Path:
     return Path(run_dir) / SUBMAPS_DIR / f"{k:04d}.npz"
 
 
+# zlib level of the submap files: level 3 writes a 40 m submap in 16 ms against 44-52 ms at numpy's
+# savez_compressed level (6), for a file about a third larger (freiburg-campus: 116 against 85 KiB)
+ZIP_LEVEL = 3
+
+
 def write_submap(path, submap: SubmapFile) -> None:
-    """Write ``submap`` to ``path`` (compressed, atomic)."""
+    """Write ``submap`` to ``path`` (a compressed ``.npz``, as ``np.savez_compressed`` writes one; atomic)."""
+    arrays = {"logodds": submap.logodds, "observed": submap.observed, "origin": submap.origin,
+              "resolution": np.asarray(submap.resolution), "T_world_submap": submap.T_world_submap,
+              "T_world_submap_open_loop": submap.T_world_submap_open_loop}
+    if submap.moving is not None:
+        arrays["moving"] = submap.moving
     buf = io.BytesIO()
-    np.savez_compressed(buf, logodds=submap.logodds, observed=submap.observed, origin=submap.origin,
-                        resolution=submap.resolution, T_world_submap=submap.T_world_submap,
-                        T_world_submap_open_loop=submap.T_world_submap_open_loop,
-                        **({} if submap.moving is None else {"moving": submap.moving}))
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=ZIP_LEVEL) as zf:
+        for name, a in arrays.items():
+            with zf.open(name + ".npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(a), allow_pickle=False)
     with atomic_open(Path(path), "wb") as f:
         f.write(buf.getvalue())
 
