@@ -85,11 +85,13 @@ submaps:  # submap extent and lifecycle
   drift_rot_deg_per_rad: 0.25  # rotation std between consecutive submaps per radian turned (deg/rad)
   drift_floor: 0.01  # floor of the translation std between consecutive submaps (m)
 dynamic:  # moving-object layer (Wang 2004, sec. 3.5, Figure 3.25)
-  enabled: false  # keep a moving-object layer per submap; the matcher and map.png leave moving cells out (off by default: it made intel, fr079 and mit-csail worse)
-  free_below: -1.0  # a cell whose log-odds is below this is confidently free: a hit there moved in
-  occupied_above: 1.5  # a cell whose log-odds is above this is confidently occupied: a beam through it moved out
+  enabled: false  # keep a moving-object layer per submap (map_moving.png); map.png leaves moving cells out
+  free_below: -0.3  # a cell whose log-odds is below this is free (one beam through an unseen cell makes it -0.41): a return there moved in
+  occupied_above: 0.8  # a cell whose log-odds is above this is confidently occupied (one return in an unseen cell makes it 0.85): a beam through it moved out
   moving_max: 10.0  # upper clamp of a cell's moving evidence (events)
   mark_min: 1.0  # moving evidence (events) from which a cell not confidently occupied is moving
+  noise_radius: 0.05  # registration noise (m): a return moved in only if no cell within this distance (plus noise_angle_deg's share) holds occupancy evidence, and a beam moves no cell out within it before its return's end
+  noise_angle_deg: 0.5  # ... and the heading noise (deg): at range r the moved-in distance grows by r tan(noise_angle_deg)
 odometry:  # motion prior
   source: auto  # motion prior: auto = wheel odometry when the log has it, else constant_velocity (lidar-only: with local SLAM's wide heading search it matches kiss_icp's accuracy on the Freiburg logs, faster)
   trans_noise_per_m: 0.05  # std of translation error per metre travelled

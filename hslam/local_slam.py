@@ -18,7 +18,7 @@ from typing import Literal
 import numpy as np
 
 from . import se2
-from .mapping.dynamic import DynamicConfig, stationary_view
+from .mapping.dynamic import DynamicConfig
 from .mapping.grid import GridConfig
 from .mapping.inserter import insert_scan
 from .mapping.submaps import Submap, SubmapConfig
@@ -267,11 +267,9 @@ class LocalSLAM:
             ix0, iy0 = max(ix0, 0), max(iy0, 0)
             ix1, iy1 = min(ix1 + 1, nx), min(iy1 + 1, ny)
             origin = g.origin + np.array([ix0, iy0]) * g.resolution
-            lo = g.logodds
-            if self.dynamic is not None and g.moving is not None:  # the matcher sees stationary objects only
-                lo = stationary_view(lo, g.moving, self.dynamic, self.grid_cfg.l0)
-            # = LikelihoodGrid.from_log_odds(lo[iy0:iy1, ix0:ix1], origin, ...), splatting only what changed
-            self._lik = self._lik_cache.window(lo, ix0, iy0, ix1, iy1, origin, self._lik_changed)
+            # the plain log-odds, moving cells too (hslam.mapping.dynamic says why)
+            # = LikelihoodGrid.from_log_odds(g.logodds[iy0:iy1, ix0:ix1], origin, ...), splatting only what changed
+            self._lik = self._lik_cache.window(g.logodds, ix0, iy0, ix1, iy1, origin, self._lik_changed)
             self._lik_changed = _NO_CELLS
             self._since_refresh[:] = 0.0
             self._lik_center = self.pose[:2].copy()

@@ -7,13 +7,17 @@ project's requirements (issues 4 and 5) where met, else the current figure
 with a small margin, so a regression fails.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
+from scipy.ndimage import binary_dilation
 
 from hslam.config import Config
 from hslam.eval.metrics import relations_error
 from hslam.io import open_log
 from hslam.io.relations import read_relations
+from hslam.mapping.dynamic import filtered_mosaic, moving_cells
 from hslam.runner.slam import run_slam
 from hslam.types import Trajectory
 
@@ -30,6 +34,10 @@ LIMITS = {
 # fr079's fit laser poses (0.0559 m against 0.0579 m as base poses; its bag says the laser is 0.04 m ahead),
 # fr-clinic's base poses (0.0743 against 0.0818 m); intel and mit-csail have no offset
 FRAME = {"fr079": "laser"}
+# the moving-object layer on mit-csail: at least this many moving cells, at most this share of the map's free
+# cells, and at most this share of them next to a wall (measured: 15329 of 689913 free, 6096 next to a wall:
+# grazing beams and registration noise still mark wall edges)
+MARKED = (5000, 0.05, 0.5)
 
 
 @pytest.mark.realdata
@@ -53,3 +61,28 @@ def test_relations_accuracy(datasets, name):
     open_all = relations_error(open_loop, relations)
     assert closed.trans_abs_mean < open_all.trans_abs_mean
     assert np.all(np.isfinite(result.covariance))
+
+
+@pytest.mark.realdata
+def test_moving_object_layer_keeps_the_accuracy(datasets):
+    """mit-csail with the moving-object layer off and on (issue 15): on, all relations stay within 3 % of
+    the figure off (the layer only watches: the same trajectory), and it finds moving cells, a small share
+    of the map's free cells and not mostly wall edges (``MARKED``)."""
+    folder = datasets / "freiburg"
+    relations = read_relations(folder / "mit-csail.relations")
+    error = {}
+    for enabled in (False, True):
+        base = Config()
+        cfg = dataclasses.replace(base, dynamic=dataclasses.replace(base.dynamic, enabled=enabled))
+        result = run_slam(open_log(folder / "mit-csail.bag", cfg.reader), cfg)
+        error[enabled] = relations_error(Trajectory(result.stamps, result.world_poses()), relations).trans_abs_mean
+    assert error[True] <= 1.03 * error[False], error
+    grid = filtered_mosaic(result.grids, result.submap_poses, cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution,
+                           [m.extent for m in result.grids.meta])
+    moving = moving_cells(grid, cfg.dynamic)
+    free = int((grid.observed & (grid.logodds < 0)).sum())
+    by_wall = binary_dilation(grid.logodds > cfg.dynamic.occupied_above, np.ones((3, 3), bool))
+    print("all relations off / on", error, "moving cells", moving.sum(), "of", free, "free, next to a wall",
+          (moving & by_wall).sum())
+    assert MARKED[0] <= moving.sum() <= MARKED[1] * free
+    assert (moving & by_wall).sum() <= MARKED[2] * moving.sum()

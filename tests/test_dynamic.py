@@ -1,6 +1,6 @@
-"""Moving-object layer (Wang 2004, Figure 3.25): kernel == NumPy reference, the in/out rule on a
-planted wall and object, the seed legend, and a simulated office with moving people scored
-against the simulator's truth (precision, recall, ATE with vs without the layer)."""
+"""Moving-object layer (Wang 2004, Figure 3.25): kernel == NumPy reference, the log-odds left alone, the
+in/out rule on a planted wall and object, registration noise, the seed legend, and a simulated office with
+moving people scored against the simulator's truth (precision, recall, the trajectory unchanged)."""
 
 from __future__ import annotations
 
@@ -79,6 +79,48 @@ def test_wall_and_an_object_that_comes_and_goes():
     assert img[cell(2.55)] > UNKNOWN_GRAY > img[cell(5.05)] and img[cell(1.05)] == UNKNOWN_GRAY
 
 
+def test_the_layer_leaves_the_log_odds_alone():
+    """With or without the layer, the same scans give the same stationary log-odds, bit for bit."""
+    a = OccupancyGrid(CFG, (-5.0, -5.0), (90, 100))
+    b = OccupancyGrid(CFG, (-5.0, -5.0), (90, 100))
+    for pose, hits, misses in _scans(5, 200):
+        insert_scan(a, pose, hits, misses, DYN)
+        insert_scan(b, pose, hits, misses)
+    assert (a.moving > 0).sum() > 50
+    assert np.array_equal(a.logodds, b.logodds) and np.array_equal(a.last_scan, b.last_scan)
+
+
+def _wall_grid(hit_margin=0.1):
+    """A wall at x = 5.02 m seen 20 times head-on from the origin (0.05 m cells): a free corridor before it."""
+    g = OccupancyGrid(GridConfig(resolution=0.05, hit_margin=hit_margin), (-1.0, -2.0), (80, 160))
+    wall, = _beam_scan([5.02])
+    for _ in range(20):
+        insert_scan(g, np.zeros(3), wall, np.zeros((0, 2)), DYN)
+    return g, wall
+
+
+def test_a_return_just_off_a_wall_is_registration_noise():
+    """Returns landing a cell in front of the wall, in free cells: not moved in (the wall lies within
+    noise_radius + r tan(noise_angle_deg), 0.09 m at 5 m, of them); the same returns 1.5 m in front are."""
+    g, wall = _wall_grid(hit_margin=0.0)  # the cells right in front of the wall are freed
+    iy = int(np.floor(-g.origin[1] / 0.05))
+    ix = int(np.floor((4.98 - g.origin[0]) / 0.05))
+    assert g.logodds[iy, ix] < DYN.free_below and g.logodds[iy, ix + 1] > DYN.occupied_above
+    insert_scan(g, np.zeros(3), wall * (4.98 / 5.02), np.zeros((0, 2)), DYN)
+    assert not moving_mask(g.logodds, g.moving, DYN).any()
+    insert_scan(g, np.zeros(3), wall * (3.5 / 5.02), np.zeros((0, 2)), DYN)
+    assert moving_mask(g.logodds, g.moving, DYN)[iy, int(np.floor((3.5 - g.origin[0]) / 0.05))]
+
+
+def test_a_beam_ending_just_behind_an_occupied_cell_does_not_move_it_out():
+    """A return 0.14 m behind the wall frees the wall cells (hit_margin 0.1 m) but they lie within
+    noise_radius of its end: no moved-out evidence; a return 1 m behind does move them out."""
+    g, wall = _wall_grid()
+    for behind, moved in ((0.14, False), (1.0, True)):
+        insert_scan(g, np.zeros(3), wall * ((5.02 + behind) / 5.02), np.zeros((0, 2)), DYN)
+        assert (g.moving > 0).any() == moved, behind
+
+
 def test_a_person_walking_through_does_not_become_a_wall():
     g = OccupancyGrid(CFG, (-1.0, -2.0), (40, 80))
     wall, person = _beam_scan([5.0, 2.5])
@@ -90,8 +132,7 @@ def test_a_person_walking_through_does_not_become_a_wall():
 
 # --- scenario: the office with its four moving objects ------------------------------------------
 SCANS = 500
-# Measured (office --moving-objects --seed 0 --scans 500, --no-loops): precision 0.999, recall 0.940,
-# ATE 0.035 m with the layer vs 0.069 m without (800 scans with loops: 0.998 / 0.936, 0.036 vs 0.050 m).
+# Measured (office --moving-objects --seed 0 --scans 500, --no-loops): precision 0.992, recall 0.960.
 
 
 @pytest.fixture(scope="module")
@@ -100,10 +141,10 @@ def scored(tmp_path_factory):
     sim, on, off = d / "sim", d / "on", d / "off"
     assert main(["sim", "office", "--moving-objects", "-o", str(sim), "--seed", "0", "--scans", str(SCANS),
                  "--format", "carmen", "--no-progress"]) == 0
-    (d / "on.yaml").write_text("dynamic:\n  enabled: true\n")
-    for out, extra in ((on, ["-c", str(d / "on.yaml")]), (off, [])):
+    for out in (on, off):
+        (d / f"{out.name}.yaml").write_text(f"dynamic:\n  enabled: {'true' if out is on else 'false'}\n")
         assert main(["run", str(sim / "log.clf.gz"), "-o", str(out), "--quiet", "--no-loops",
-                     "--ground-truth", str(sim / "ground_truth.tum"), *extra]) == 0
+                     "--ground-truth", str(sim / "ground_truth.tum"), "-c", str(d / f"{out.name}.yaml")]) == 0
     return score_run(sim, on), on, off
 
 
@@ -114,12 +155,11 @@ def test_moving_cells_precision_and_recall(scored):
     assert r["precision"] >= 0.9 and r["recall"] >= 0.9
 
 
-def test_layer_does_not_hurt_the_trajectory(scored):
+def test_the_layer_only_watches(scored):
+    """The matcher scores against the plain log-odds, which the layer leaves alone: the trajectory with the
+    layer is the one without it, bit for bit."""
     _, on, off = scored
-    ate = [json.loads((p / "report.json").read_text())["ground_truth"]["ate_closed"]["rmse_aligned"]
-           for p in (on, off)]
-    print("ATE with / without the layer", ate)
-    assert ate[0] <= ate[1] * 1.05 + 0.002
+    assert (on / "trajectory.tum").read_bytes() == (off / "trajectory.tum").read_bytes()
 
 
 def test_run_writes_filtered_and_seed_maps(scored):

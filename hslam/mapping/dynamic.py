@@ -6,26 +6,38 @@ by stationary objects", whiter than gray "likely to be occupied by moving
 objects". Beside the stationary log-odds ``l`` every submap keeps ``m``
 (``grid.moving``, float32), a count of events that contradict the stationary
 map, updated by the ray-casting inserter in the same pass and with the same
-once-per-scan rule (``hslam.mapping.inserter``). With ``l`` and ``m`` the
-values before the scan:
+once-per-scan rule (``hslam.mapping.inserter``). The layer only watches:
+``l`` is updated exactly as without it. With ``l`` and ``m`` the values
+before the scan:
 
-* a return ends in the cell:
-  ``l < free_below`` (confidently free): ``m += 1`` -- something moved in;
-  ``l > occupied_above`` (confidently occupied): ``m -= 1`` -- the cell
-  behaves like a stationary object, so old contradictions fade;
-  then ``l += (l_hit - l0) / (1 + m)``: hits on a cell with moving evidence
-  build stationary occupancy slowly, so a person walking through a free
-  corridor does not become a wall, while a cell hit scan after scan (a parked
-  trolley) still climbs past ``free_below``, stops gaining ``m`` and becomes
-  stationary;
-* a beam passes through the cell: ``l > occupied_above``: ``m += 1`` --
-  something moved out; ``l`` is freed as usual (``l_miss - l0``).
+* a return ends in the cell and it *moved in*: the cell is free
+  (``l < free_below``) and no cell within ``noise_radius + r tan(noise_angle_deg)``
+  of it (``r`` the return's range) holds occupancy evidence (``l > l0``):
+  ``m += 1``. The disc is registration noise in metres: a wall's return
+  that lands a cell or two off the wall, in free cells, has the wall within
+  it and is not a move;
+* a return ends in a confidently occupied cell (``l > occupied_above``):
+  ``m -= 1`` -- it behaves like a stationary object, so old contradictions
+  fade (a trolley parked for good becomes stationary);
+* a beam passes through a confidently occupied cell more than
+  ``noise_radius`` before its return's end (anywhere along a no-return
+  beam): ``m += 1`` -- something *moved out*. Closer to the end the cell may
+  be the surface itself, seen a little short through range or pose noise.
 
 ``m`` is clamped to ``[0, moving_max]``. A cell *is moving* when
 ``m >= mark_min`` and it is not confidently occupied (``l <= occupied_above``):
-moving evidence dominates. The matcher and the filtered mosaic use the
+moving evidence dominates. The filtered mosaic (``map.png``) uses the
 *stationary view*, in which moving cells hold at most ``l0`` (never an
-obstacle); the moving mosaic keeps their evidence for Wang 2004's rendering.
+obstacle); the moving mosaic keeps their evidence for Wang 2004's rendering
+(``map_moving.png``). The scan matcher scores against the plain log-odds,
+so the layer changes no trajectory. With the stationary view in the matcher
+instead, the simulated office's ATE was worse (seed 0, 500 scans without
+loops: 0.040 vs 0.034 m),
+mit-csail lost its way in the fast turn at scan 1581 (all relations 0.030 ->
+0.43 m; without the layer, too, three scans there go unmatched), and
+fr079's all-relations error moved by more than the layer could gain: it is
+that sensitive to any change of the matcher's grid (0.065 m; with
+``grid.p_hit`` 0.705 instead of 0.7, 0.094 m).
 Inside one scan a hit wins over free (as for ``l``), so a beam grazing a
 wall cell that another beam hits does not count as a move out.
 """
@@ -47,18 +59,28 @@ from .mosaic import mosaic
 class DynamicConfig:
     """The moving-object layer (section ``dynamic``)."""
 
-    enabled: bool = opt(False, "keep a moving-object layer per submap; the matcher and map.png leave moving cells "
-                               "out (off by default: it made intel, fr079 and mit-csail worse)")
-    free_below: float = opt(-1.0, "a cell whose log-odds is below this is confidently free: a hit there moved in")
-    occupied_above: float = opt(1.5, "a cell whose log-odds is above this is confidently occupied: a beam through "
-                                     "it moved out")
+    enabled: bool = opt(False, "keep a moving-object layer per submap (map_moving.png); map.png leaves moving "
+                               "cells out")
+    free_below: float = opt(-0.3, "a cell whose log-odds is below this is free (one beam through an unseen cell "
+                                  "makes it -0.41): a return there moved in")
+    occupied_above: float = opt(0.8, "a cell whose log-odds is above this is confidently occupied (one return in an "
+                                     "unseen cell makes it 0.85): a beam through it moved out")
     moving_max: float = opt(10.0, "upper clamp of a cell's moving evidence (events)")
     mark_min: float = opt(1.0, "moving evidence (events) from which a cell not confidently occupied is moving")
+    noise_radius: float = opt(0.05, "registration noise (m): a return moved in only if no cell within this distance "
+                                    "(plus noise_angle_deg's share) holds occupancy evidence, and a beam moves no "
+                                    "cell out within it before its return's end")
+    noise_angle_deg: float = opt(0.5, "... and the heading noise (deg): at range r the moved-in distance grows by "
+                                      "r tan(noise_angle_deg)")
 
     def validate(self) -> None:
         if not self.free_below < self.occupied_above:
             raise ConfigError(f"dynamic: need free_below < occupied_above, got {self.free_below}, "
                               f"{self.occupied_above}")
+        if not 0 <= self.noise_radius <= 10:
+            raise ConfigError(f"dynamic.noise_radius must be in [0, 10] m, got {self.noise_radius}")
+        if not 0 <= self.noise_angle_deg <= 10:
+            raise ConfigError(f"dynamic.noise_angle_deg must be in [0, 10] deg, got {self.noise_angle_deg}")
         if not 0 < self.mark_min <= self.moving_max:
             raise ConfigError(f"dynamic: need 0 < mark_min <= moving_max, got {self.mark_min}, {self.moving_max}")
 

@@ -61,12 +61,20 @@ def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_mi
     lo = logodds.reshape(-1)
     mv = moving
     seen = last_scan.reshape(-1)
+    if mv is not None:  # moved in: decided on the grid before this scan, then the updates
+        inward = np.zeros(n_hits, np.bool_)
+        for k in range(n_hits):
+            ex, ey = ends[k, 0], ends[k, 1]
+            radius = dyn[3] + dyn[4] * math.sqrt(float((ex - sx) ** 2 + (ey - sy) ** 2))
+            inward[k] = _moved_in(lo, nx, ny, ex, ey, dyn[0], radius, dyn[5])
     for k in range(n_hits):
         ex, ey = ends[k, 0], ends[k, 1]
         i = ey * nx + ex
         if 0 <= ex < nx and 0 <= ey < ny and seen[i] != stamp:
             seen[i] = stamp
-            _hit_cell(lo, mv, i, d_hit, l_min, l_max, dyn)
+            if mv is not None:
+                _moving_hit(lo, mv, i, inward[k], dyn)
+            lo[i] = min(l_max, max(l_min, lo[i] + d_hit))
     start_inside = 0 <= sx < nx and 0 <= sy < ny
     x0, y0, x1, y1 = sx, sy, sx, sy
     for k in range(ends.shape[0]):
@@ -80,11 +88,14 @@ def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_mi
         else:
             du, dv, step_u, step_v = ady, adx, sty, stx
         steps = du if k >= n_hits else du - 1 - _margin_steps(du, dv, margin)  # a miss frees its cap cell
+        # moved out only up to here: a return's last dyn[3] cells (registration noise) are too near its surface
+        out_last = steps if k >= n_hits else steps - _margin_steps(du, dv, dyn[3])
         if start_inside and 0 <= ex < nx and 0 <= ey < ny:
-            _free_ray(lo, mv, seen, stamp, sy * nx + sx, du, dv, step_u, step_v, steps, d_miss, l_min, l_max, dyn)
+            _free_ray(lo, mv, seen, stamp, sy * nx + sx, du, dv, step_u, step_v, steps, out_last, d_miss, l_min,
+                      l_max, dyn)
         else:
             _free_ray_clipped(lo, mv, seen, stamp, sx, sy, nx, ny, adx >= ady, stx, 1 if dy > 0 else -1,
-                              du, dv, steps, d_miss, l_min, l_max, dyn)
+                              du, dv, steps, out_last, d_miss, l_min, l_max, dyn)
     return max(x0, 0), max(y0, 0), min(x1 + 1, nx), min(y1 + 1, ny)
 
 
@@ -96,34 +107,47 @@ def _margin_steps(du, dv, margin):
     return int(math.ceil(margin * du / math.sqrt(du * du + dv * dv) - 1e-9))
 
 
-@njit(cache=True, inline="always")
-def _hit_cell(lo, mv, i, d_hit, l_min, l_max, dyn):
-    """A return ends in cell ``i``: moved in if it was confidently free, fading moving evidence if occupied."""
-    if mv is None:
-        lo[i] = min(l_max, max(l_min, lo[i] + d_hit))
-        return
-    l, m = lo[i], mv[i]
-    if l < dyn[0]:
-        m = min(m + 1.0, dyn[2])
-    elif l > dyn[1]:
-        m = max(m - 1.0, 0.0)
-    mv[i] = m
-    lo[i] = min(l_max, max(l_min, l + d_hit / (1.0 + m)))
+@njit(cache=True)
+def _moved_in(lo, nx, ny, ex, ey, free_below, radius, l0):
+    """Whether a return ending in cell ``(ex, ey)`` moved in: the cell is confidently free (log-odds below
+    ``free_below``) and no cell within ``radius`` cells of it (a disc, all in the grid) holds occupancy evidence
+    (log-odds above ``l0``), so the return is not a surface displaced by registration noise."""
+    if not (0 <= ex < nx and 0 <= ey < ny) or lo[ey * nx + ex] >= free_below:
+        return False
+    r = int(math.floor(radius))
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            if dx * dx + dy * dy > radius * radius:
+                continue
+            x, y = ex + dx, ey + dy
+            if not (0 <= x < nx and 0 <= y < ny) or lo[y * nx + x] > l0:
+                return False
+    return True
 
 
 @njit(cache=True, inline="always")
-def _free_ray(lo, mv, seen, stamp, i, du, dv, step_u, step_v, steps, d_miss, l_min, l_max, dyn):
+def _moving_hit(lo, mv, i, inward, dyn):
+    """A return ends in cell ``i``: moved in (``inward``, decided by :func:`_moved_in`), or fading moving
+    evidence where the cell is confidently occupied."""
+    if inward:
+        mv[i] = min(mv[i] + 1.0, dyn[2])
+    elif lo[i] > dyn[1]:
+        mv[i] = max(mv[i] - 1.0, 0.0)
+
+
+@njit(cache=True, inline="always")
+def _free_ray(lo, mv, seen, stamp, i, du, dv, step_u, step_v, steps, out_last, d_miss, l_min, l_max, dyn):
     """Bresenham walk over flat cell indices; both ends inside the grid, so every cell is.
 
     The per-cell update is written out here, not called: numba does not
     reduce an inlined call taking ``mv`` to plain loads and stores (it ran 4x slower).
     """
     err = du
-    for _ in range(steps + 1):
+    for j in range(steps + 1):
         if seen[i] != stamp:
             seen[i] = stamp
             l = lo[i]
-            if mv is not None and l > dyn[1]:  # moved out (hslam.mapping.dynamic)
+            if mv is not None and l > dyn[1] and j <= out_last:  # moved out (hslam.mapping.dynamic)
                 mv[i] = min(mv[i] + 1.0, dyn[2])
             lo[i] = min(l_max, max(l_min, l + d_miss))
         err += 2 * dv
@@ -134,16 +158,16 @@ def _free_ray(lo, mv, seen, stamp, i, du, dv, step_u, step_v, steps, d_miss, l_m
 
 
 @njit(cache=True)
-def _free_ray_clipped(lo, mv, seen, stamp, x, y, nx, ny, x_major, stx, sty, du, dv, steps, d_miss, l_min, l_max,
-                      dyn):
+def _free_ray_clipped(lo, mv, seen, stamp, x, y, nx, ny, x_major, stx, sty, du, dv, steps, out_last, d_miss, l_min,
+                      l_max, dyn):
     """The same walk in ``(x, y)`` with a bounds check per cell, for rays leaving a fixed grid."""
     err = du
-    for _ in range(steps + 1):
+    for j in range(steps + 1):
         i = y * nx + x
         if 0 <= x < nx and 0 <= y < ny and seen[i] != stamp:
             seen[i] = stamp
             l = lo[i]
-            if mv is not None and l > dyn[1]:  # moved out
+            if mv is not None and l > dyn[1] and j <= out_last:  # moved out
                 mv[i] = min(mv[i] + 1.0, dyn[2])
             lo[i] = min(l_max, max(l_min, l + d_miss))
         err += 2 * dv
@@ -217,12 +241,15 @@ def insert_scan(grid: OccupancyGrid, T_grid_laser, hits, misses, dynamic=None) -
 
 
 def _moving_layer(grid: OccupancyGrid, dynamic):
-    """``(grid.moving or None, (free_below, occupied_above, moving_max))`` for the kernel."""
+    """``(grid.moving or None, (free_below, occupied_above, moving_max, noise_radius in cells, tan noise_angle,
+    l0))`` for the kernel."""
     if dynamic is None:
-        return None, (0.0, 0.0, 0.0)
+        return None, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     if grid.moving is None:
         grid.moving = np.zeros(grid.shape, dtype=np.float32)
-    return grid.moving.reshape(-1), (float(dynamic.free_below), float(dynamic.occupied_above), float(dynamic.moving_max))
+    return grid.moving.reshape(-1), (float(dynamic.free_below), float(dynamic.occupied_above),
+                                     float(dynamic.moving_max), float(dynamic.noise_radius / grid.resolution),
+                                     math.tan(math.radians(dynamic.noise_angle_deg)), float(grid.cfg.l0))
 
 
 def bresenham_cells(start, ends, steps: bool = False):
@@ -254,31 +281,61 @@ def insert_scan_reference(grid: OccupancyGrid, T_grid_laser, hits, misses, dynam
     start, ends, n_hits = _prepare(grid, T_grid_laser, hits, misses)
     grid.scans_inserted += 1
     cfg = grid.cfg
-    moving, (free_below, occupied_above, m_max) = _moving_layer(grid, dynamic)
+    moving, (free_below, occupied_above, m_max, noise, noise_tan, l0) = _moving_layer(grid, dynamic)
     cells, ray, k, dudv = bresenham_cells(start, ends, steps=True)
-    margin = cfg.hit_margin / grid.resolution
-    length = np.maximum(np.hypot(dudv[:, 0], dudv[:, 1]), 1.0)
-    skip = np.where((margin > 0) & (dudv[:, 0] > 0), np.ceil(margin * dudv[:, 0] / length - 1e-9), 0).astype(np.int64)
-    near_end = k >= dudv[ray, 0] - skip[ray]  # the end cell and the margin before it
-    free = cells[~((ray < n_hits) & near_end)]
+    skip = _margin_steps_reference(dudv, cfg.hit_margin / grid.resolution)
+    steps = np.where(np.arange(ends.shape[0]) < n_hits, dudv[:, 0] - 1 - skip, dudv[:, 0])  # the last freed step
+    out_last = np.where(np.arange(ends.shape[0]) < n_hits, steps - _margin_steps_reference(dudv, noise), steps)
+    freed = k <= steps[ray]
     hit = ends[:n_hits]
-    hit_idx = _flat_inside(grid, hit)
-    free_idx = np.setdiff1d(_flat_inside(grid, free), hit_idx)
+    hit_idx, first_hit = _flat_inside(grid, hit, first=True)
     flat = grid.logodds.reshape(-1)
-    scale = {"hit": np.ones(hit_idx.size), "free": np.ones(free_idx.size)}
+    inside = grid.contains(cells) & freed
+    free_flat = cells[inside, 1] * grid.shape[1] + cells[inside, 0]
+    free_idx, first = np.unique(free_flat, return_index=True)  # the first ray (in order) that frees each cell
+    keep = ~np.isin(free_idx, hit_idx)
+    free_idx, first = free_idx[keep], first[keep]
     if moving is not None:
         mv = moving
-        l, m = flat[hit_idx], mv[hit_idx].astype(np.float64)
-        m = np.where(l < free_below, np.minimum(m + 1.0, m_max), np.where(l > occupied_above, np.maximum(m - 1.0, 0), m))
+        radius = noise + noise_tan * np.sqrt(((hit[first_hit] - start) ** 2).sum(axis=1).astype(np.float64))
+        inward = _moved_in_reference(grid, hit_idx, free_below, radius, l0)
+        l, m = flat[hit_idx].astype(np.float64), mv[hit_idx].astype(np.float64)
+        m = np.where(inward, np.minimum(m + 1.0, m_max), np.where(l > occupied_above, np.maximum(m - 1.0, 0), m))
         mv[hit_idx] = m
-        scale["hit"] = 1.0 / (1.0 + mv[hit_idx].astype(np.float64))
-        out = free_idx[flat[free_idx] > occupied_above]
+        out = free_idx[(flat[free_idx].astype(np.float64) > occupied_above)
+                       & (k[inside][first] <= out_last[ray[inside][first]])]
         mv[out] = np.minimum(mv[out].astype(np.float64) + 1.0, m_max)
-    for idx, delta, key in ((hit_idx, cfg.l_hit - cfg.l0, "hit"), (free_idx, cfg.l_miss - cfg.l0, "free")):
-        flat[idx] = np.clip(flat[idx].astype(np.float64) + delta * scale[key], cfg.l_min, cfg.l_max)
+    for idx, delta in ((hit_idx, cfg.l_hit - cfg.l0), (free_idx, cfg.l_miss - cfg.l0)):
+        flat[idx] = np.clip(flat[idx].astype(np.float64) + delta, cfg.l_min, cfg.l_max)
         grid.last_scan.reshape(-1)[idx] = grid.scans_inserted
 
 
-def _flat_inside(grid: OccupancyGrid, cells: np.ndarray) -> np.ndarray:
-    cells = cells[grid.contains(cells)]
-    return np.unique(cells[:, 1] * grid.shape[1] + cells[:, 0])
+def _margin_steps_reference(dudv: np.ndarray, margin: float) -> np.ndarray:
+    """``_margin_steps`` of each ray ``(du, dv)``."""
+    length = np.maximum(np.hypot(dudv[:, 0], dudv[:, 1]), 1.0)
+    return np.where((margin > 0) & (dudv[:, 0] > 0), np.ceil(margin * dudv[:, 0] / length - 1e-9), 0).astype(np.int64)
+
+
+def _moved_in_reference(grid: OccupancyGrid, flat_idx: np.ndarray, free_below: float, radius: np.ndarray,
+                        l0: float) -> np.ndarray:
+    """``_moved_in`` of each flat cell index with its own radius (cells), on the grid as it is."""
+    ny, nx = grid.shape
+    flat = grid.logodds.reshape(-1)
+    out = np.empty(flat_idx.size, dtype=bool)
+    for n, (i, rad) in enumerate(zip(flat_idx, radius)):
+        r = int(np.floor(rad))
+        dy, dx = np.mgrid[-r:r + 1, -r:r + 1]
+        disc = dx * dx + dy * dy <= rad * rad
+        x, y = i % nx + dx[disc], i // nx + dy[disc]
+        inside = (x >= 0) & (x < nx) & (y >= 0) & (y < ny)
+        near = grid.logodds[np.clip(y, 0, ny - 1), np.clip(x, 0, nx - 1)].astype(np.float64)
+        out[n] = float(flat[i]) < free_below and inside.all() and bool((near <= l0).all())
+    return out
+
+
+def _flat_inside(grid: OccupancyGrid, cells: np.ndarray, first: bool = False):
+    """Sorted unique flat indices of the ``cells`` inside the grid; with ``first`` also, for each, the index
+    into ``cells`` of its first occurrence."""
+    ok = np.flatnonzero(grid.contains(cells))
+    flat, at = np.unique(cells[ok, 1] * grid.shape[1] + cells[ok, 0], return_index=True)
+    return (flat, ok[at]) if first else flat
