@@ -85,6 +85,7 @@ BOUNDS: dict[str, tuple] = {
     "odometry.min_trans_sigma": _POS, "odometry.min_rot_sigma_deg": _POS, "odometry.calibration_s": _POS,
     "odometry.max_time_offset": _NONNEG, "odometry.kiss_voxel_size": _POS, "odometry.kiss_max_range": _POS,
     "odometry.velocity_smoothing_s": _NONNEG,
+    "dynamic.noise_radius": (0, 10, True, True), "dynamic.noise_angle_deg": (0, 10, True, True),
     "preprocess.free_cap": (0, 1000, False, True),  # a beam traced this far, cell by cell
     # the matcher's search volume and numerics: windows a robot can move in one scan, sigmas above a micrometre
     "matcher.covariance_window_xy": (0, 50, False, True), "matcher.covariance_window_deg": _DEG,

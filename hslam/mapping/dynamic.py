@@ -77,10 +77,6 @@ class DynamicConfig:
         if not self.free_below < self.occupied_above:
             raise ConfigError(f"dynamic: need free_below < occupied_above, got {self.free_below}, "
                               f"{self.occupied_above}")
-        if not 0 <= self.noise_radius <= 10:
-            raise ConfigError(f"dynamic.noise_radius must be in [0, 10] m, got {self.noise_radius}")
-        if not 0 <= self.noise_angle_deg <= 10:
-            raise ConfigError(f"dynamic.noise_angle_deg must be in [0, 10] deg, got {self.noise_angle_deg}")
         if not 0 < self.mark_min <= self.moving_max:
             raise ConfigError(f"dynamic: need 0 < mark_min <= moving_max, got {self.mark_min}, {self.moving_max}")
 

@@ -89,7 +89,7 @@ def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_mi
             du, dv, step_u, step_v = ady, adx, sty, stx
         steps = du if k >= n_hits else du - 1 - _margin_steps(du, dv, margin)  # a miss frees its cap cell
         # moved out only up to here: a return's last dyn[3] cells (registration noise) are too near its surface
-        out_last = steps if k >= n_hits else steps - _margin_steps(du, dv, dyn[3])
+        out_last = steps if mv is None or k >= n_hits else steps - _margin_steps(du, dv, dyn[3])
         if start_inside and 0 <= ex < nx and 0 <= ey < ny:
             _free_ray(lo, mv, seen, stamp, sy * nx + sx, du, dv, step_u, step_v, steps, out_last, d_miss, l_min,
                       l_max, dyn)

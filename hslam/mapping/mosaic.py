@@ -66,7 +66,7 @@ def mosaics(grids: Sequence[OccupancyGrid], pose_sets, cfg: GridConfig, resoluti
                 visit(k, g)
             values = g.logodds if view is None else view(g)
             jobs = [pool.submit(_blend, acc, seen, out, g, poses[k], *boxes[k], values)
-                    for poses, boxes, out, acc, seen in plans[1:]] if pool is not None else []
+                    for poses, boxes, out, acc, seen in plans[1:]]  # none without a pool
             poses, boxes, out, acc, seen = plans[0]
             _blend(acc, seen, out, g, poses[k], *boxes[k], values)
             for job in jobs:
