@@ -149,10 +149,10 @@ def _stopped_at(cfg, log, folder, at: int, monkeypatch):
 
     real = Pipeline._step
 
-    def step(state, scan):
+    def step(state, *args):
         if state.store.persistent and len(state.stamps) == at:  # not the time-offset pre-pass's run
             raise _Stop
-        real(state, scan)
+        real(state, *args)
 
     with monkeypatch.context() as m:
         m.setattr(Pipeline, "_step", staticmethod(step))
