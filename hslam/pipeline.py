@@ -11,7 +11,6 @@ folder named in the config (``store.spill_dir``) or by that sink.
 from __future__ import annotations
 
 import concurrent.futures
-import contextlib
 import itertools
 import logging
 import resource
@@ -25,7 +24,6 @@ from .config import Config
 from .errors import HslamError
 from .estimation.ekf import SubmapEKF
 from .estimation.loops import LoopAttempt, LoopCloser
-from .io.prefetch import prefetched
 from .local_slam import LocalSLAM
 from .mapping.store import SubmapStore
 from .odometry import SOURCES, make_odometry
@@ -228,33 +226,32 @@ class Pipeline:
         (:func:`hslam.runner.checkpoint.read`) to continue from; the reader must then be opened with
         the odometry time offset that checkpoint's run used."""
         t0 = time.perf_counter()
-        feed = prefetched(reader.scans())  # read on its own thread (hslam.io.prefetch)
-        with contextlib.closing(feed):
-            if resume is not None:
-                state = self._resume(*resume)
-                scans = itertools.islice(feed, len(state.stamps), None)
-            else:
-                first = next(feed, None)
-                if first is None:
-                    raise HslamError(f"{reader.path}: the log has no scans")
-                state = self._start(first, reader.path)
-                state.odom_time_offset = reader.config.odom_time_offset
-                state.T_base_laser = np.asarray(first.T_base_laser, dtype=float).copy()
-                scans = itertools.chain([first], feed)
-            if progress is not None and state.stamps:
-                progress(len(state.stamps))
-            slam_before = state.slam_s
-            with _Closing(state) as closing:
-                for scan in scans:
-                    self._step(state, scan, closing)
-                    if self.checkpoint_every and len(state.stamps) % self.checkpoint_every == 0:
-                        closing.wait()
-                        state.slam_s = slam_before + time.perf_counter() - t0
-                        self.checkpoints.write(state.to_state(), len(state.stamps))
-                    if len(state.stamps) % PROFILE_EVERY == 0:
-                        state.peak_rss_mb[len(state.stamps)] = peak_rss_mb()
-                    if progress is not None:
-                        progress(1)
+        if resume is not None:
+            state = self._resume(*resume)
+            scans = itertools.islice(reader.scans(), len(state.stamps), None)
+        else:
+            scans = iter(reader.scans())
+            first = next(scans, None)
+            if first is None:
+                raise HslamError(f"{reader.path}: the log has no scans")
+            state = self._start(first, reader.path)
+            state.odom_time_offset = reader.config.odom_time_offset
+            state.T_base_laser = np.asarray(first.T_base_laser, dtype=float).copy()
+            scans = itertools.chain([first], scans)
+        if progress is not None and state.stamps:
+            progress(len(state.stamps))
+        slam_before = state.slam_s
+        with _Closing(state) as closing:
+            for scan in scans:
+                self._step(state, scan, closing)
+                if self.checkpoint_every and len(state.stamps) % self.checkpoint_every == 0:
+                    closing.wait()
+                    state.slam_s = slam_before + time.perf_counter() - t0
+                    self.checkpoints.write(state.to_state(), len(state.stamps))
+                if len(state.stamps) % PROFILE_EVERY == 0:
+                    state.peak_rss_mb[len(state.stamps)] = peak_rss_mb()
+                if progress is not None:
+                    progress(1)
         state.peak_rss_mb[len(state.stamps)] = peak_rss_mb()
         state.slam_s = slam_before + time.perf_counter() - t0
         if state.local.n_observing == 0:
