@@ -10,7 +10,6 @@ folder named in the config (``store.spill_dir``) or by that sink.
 
 from __future__ import annotations
 
-import concurrent.futures
 import itertools
 import logging
 import resource
@@ -138,43 +137,6 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-class _Closing:
-    """The loop closer's verification of one scan (:meth:`LoopCloser.run`: matching, EKF updates) on a
-    second thread while local SLAM takes the next scan. Local SLAM reads neither the EKF, the store nor
-    the closer, and :meth:`wait` is called before anything else touches them, so every object sees the
-    same calls in the same order as in a single thread: the results are the same, bit for bit. The
-    matching kernels release the GIL, so the two threads overlap there."""
-
-    def __init__(self, state: _State):
-        self.state = state
-        self._pool = None
-        self._future = None
-
-    def __enter__(self) -> "_Closing":
-        if self.state.closer is not None:
-            self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="hslam-loops")
-        return self
-
-    def submit(self, query) -> None:
-        """Start verifying ``query`` (after :meth:`wait`); its accepted loops join the edges at the next wait."""
-        state = self.state
-        self._future = self._pool.submit(state.closer.run, query, state.ekf)
-
-    def wait(self) -> None:
-        """Let the running verification finish and add its accepted loops to the edges (its errors raise here)."""
-        if self._future is not None:
-            future, self._future = self._future, None
-            self.state.edges.extend(future.result())
-
-    def __exit__(self, *exc) -> None:
-        try:
-            if exc[0] is None:
-                self.wait()
-        finally:
-            if self._pool is not None:
-                self._pool.shutdown(wait=True, cancel_futures=True)
-
-
 class Pipeline:
     """Hierarchical submap SLAM over one log.
 
@@ -241,17 +203,15 @@ class Pipeline:
         if progress is not None and state.stamps:
             progress(len(state.stamps))
         slam_before = state.slam_s
-        with _Closing(state) as closing:
-            for scan in scans:
-                self._step(state, scan, closing)
-                if self.checkpoint_every and len(state.stamps) % self.checkpoint_every == 0:
-                    closing.wait()
-                    state.slam_s = slam_before + time.perf_counter() - t0
-                    self.checkpoints.write(state.to_state(), len(state.stamps))
-                if len(state.stamps) % PROFILE_EVERY == 0:
-                    state.peak_rss_mb[len(state.stamps)] = peak_rss_mb()
-                if progress is not None:
-                    progress(1)
+        for scan in scans:
+            self._step(state, scan)
+            if self.checkpoint_every and len(state.stamps) % self.checkpoint_every == 0:
+                state.slam_s = slam_before + time.perf_counter() - t0
+                self.checkpoints.write(state.to_state(), len(state.stamps))
+            if len(state.stamps) % PROFILE_EVERY == 0:
+                state.peak_rss_mb[len(state.stamps)] = peak_rss_mb()
+            if progress is not None:
+                progress(1)
         state.peak_rss_mb[len(state.stamps)] = peak_rss_mb()
         state.slam_s = slam_before + time.perf_counter() - t0
         if state.local.n_observing == 0:
@@ -260,9 +220,8 @@ class Pipeline:
         return self._result(state, reader)
 
     @staticmethod
-    def _step(state: _State, scan: Scan, closing: "_Closing") -> None:
-        rec, start = state.local.process(scan)  # beside the loop closer's work on the scan before
-        closing.wait()
+    def _step(state: _State, scan: Scan) -> None:
+        rec, start = state.local.process(scan)
         state.stamps.append(rec.stamp)
         state.ids.append(rec.submap)
         state.poses.append(rec.T_submap_laser)
@@ -274,9 +233,7 @@ class Pipeline:
             if state.closer is not None:
                 state.closer.add_submap(start.parent, start.covariance)
         if state.closer is not None:
-            query = state.closer.prepare(rec, state.local)
-            if query is not None:
-                closing.submit(query)
+            state.edges.extend(state.closer.step(rec, state.local, state.ekf))
 
     @staticmethod
     def _result(state: _State, reader) -> RunResult:

@@ -104,7 +104,7 @@ def _beam_directions(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return kept[1], kept[2]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _endpoints(r, cos_a, sin_a, hit, miss, cap):
     """``(hits, misses)``, ``(n, 2)`` each in beam order: ``r * (cos, sin)`` of the ``hit`` beams and
     ``cap * (cos, sin)`` of the ``miss`` beams (one product per coordinate, as the NumPy form)."""
@@ -137,7 +137,7 @@ def subsample(points: np.ndarray, cell: float) -> np.ndarray:
     return points[_first_per_voxel(np.ascontiguousarray(points), float(cell))]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _first_per_voxel(points, cell):
     """Indices (ascending) of the first point of each voxel: :func:`subsample_reference`'s voxel keys,
     one int64 per voxel row-major over the cloud's bounding box, each looked up in an open-addressing
@@ -171,7 +171,7 @@ def _first_per_voxel(points, cell):
     return keep[:m]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _voxel_hash(key, bits):
     """Slot of ``key`` in a table of ``2^bits``: Fibonacci hashing (Knuth), the top ``bits`` of
     ``key * 2^64 / phi`` modulo 2^64, so that neighbouring voxels spread over the table."""

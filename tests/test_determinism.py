@@ -5,7 +5,6 @@ fresh process with another hash seed (no dependence on set/dict hash order).
 
 from __future__ import annotations
 
-import concurrent.futures
 import os
 import subprocess
 import sys
@@ -49,19 +48,3 @@ def test_byte_identical(runs, name):
     first = (runs[0] / name).read_bytes()
     for other in runs[1:]:
         assert (other / name).read_bytes() == first, f"{other / name} differs from {runs[0] / name}"
-
-
-def test_loop_closing_beside_local_slam_is_the_single_thread_run(log, runs, tmp_path, monkeypatch):
-    """The loop closer verifies each scan on a second thread while local SLAM takes the next one
-    (hslam.pipeline._Closing); run on the calling thread instead, every output is the same, byte for byte."""
-    from hslam import pipeline
-
-    def run_here(self, query):
-        self._future = concurrent.futures.Future()
-        self._future.set_result(self.state.closer.run(query, self.state.ekf))
-
-    monkeypatch.setattr(pipeline._Closing, "submit", run_here)
-    out = tmp_path / "single"
-    assert main(["run", str(log), "-o", str(out), "--quiet"]) == 0
-    for name in FILES:
-        assert (out / name).read_bytes() == (runs[0] / name).read_bytes(), f"{name} differs"

@@ -149,10 +149,10 @@ def _stopped_at(cfg, log, folder, at: int, monkeypatch):
 
     real = Pipeline._step
 
-    def step(state, *args):
+    def step(state, scan):
         if state.store.persistent and len(state.stamps) == at:  # not the time-offset pre-pass's run
             raise _Stop
-        real(state, *args)
+        real(state, scan)
 
     with monkeypatch.context() as m:
         m.setattr(Pipeline, "_step", staticmethod(step))

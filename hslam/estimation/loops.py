@@ -121,7 +121,7 @@ def relative_cloud(recent, T_submap_laser_now) -> np.ndarray:
     return _transform_runs(np.ascontiguousarray(rel), counts, np.ascontiguousarray(pts, dtype=np.float64))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _transform_runs(poses, counts, pts):
     """``pts`` moved by ``poses[k]`` for its run ``k`` (``counts[k]`` points each, in order): per point
     ``x + c px - s py``, ``y + s px + c py`` as the NumPy form, with one ``cos, sin`` per scan, not per point."""
@@ -206,39 +206,22 @@ class LoopCloser:
 
     def step(self, rec, local, ekf: SubmapEKF) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
         """Try to close loops after scan ``rec``; returns the accepted ``(i, j, z, R)``."""
-        query = self.prepare(rec, local)
-        return [] if query is None else self.run(query, ekf)
-
-    def prepare(self, rec, local) -> "_Query | None":
-        """What :meth:`run` needs of local SLAM after scan ``rec``, taken now (None: nothing is due).
-        It reads ``local`` and this closer's bookkeeping, not the EKF or the store, so it runs after the
-        previous :meth:`run` and before local SLAM takes the next scan; :meth:`run` may then run beside it."""
         cfg = self.cfg
         path = float(local.travelled[0])
+        j, T_j_laser = rec.submap, rec.T_submap_laser
         for i in [i for i, p in self._pending.items() if path - p.path > cfg.confirm_within * cfg.cloud_path]:
             del self._pending[i]  # too old to confirm: forget it
         # wide-window matches are verified again, narrowly, as soon as an independent cloud is there
-        due = [i for i, p in self._pending.items() if path - p.path >= cfg.cloud_path]
+        queue = [(i, *self._hypothesis(p, j, T_j_laser, ekf), p) for i, p in self._pending.items()
+                 if path - p.path >= cfg.cloud_path]
         moved = local.travelled - self._last_try
-        search = bool(self._drift) and (moved[0] >= cfg.every_path or moved[1] >= np.radians(cfg.every_angle_deg))
-        if search:
+        if self._drift and (moved[0] >= cfg.every_path or moved[1] >= np.radians(cfg.every_angle_deg)):
             self._last_try = local.travelled.copy()
-        if not (due or search):
-            return None
-        return _Query(rec, path, due, search, local.recent_hits(cfg.cloud_path), local.submap.successor_covariance())
-
-    def run(self, q: "_Query", ekf: SubmapEKF) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
-        """Verify the candidates of query ``q`` (:meth:`prepare`) and apply the accepted loops to ``ekf``;
-        returns them as ``(i, j, z, R)``."""
-        cfg = self.cfg
-        path, j, T_j_laser = q.path, q.rec.submap, q.rec.T_submap_laser
-        queue = [(i, *self._hypothesis(self._pending[i], j, T_j_laser, ekf), self._pending[i]) for i in q.due]
-        if q.search:
             queue += [(i, T, candidate_window(cov, cfg, self._extent_radius(i)), None)
                       for _, i, T, cov in self._candidates(j, T_j_laser, ekf) if i not in self._pending]
         if not queue:
             return []
-        cloud = query_cloud(q.recent, T_j_laser, cfg, self.match_range)
+        cloud = query_cloud(local.recent_hits(cfg.cloud_path), T_j_laser, cfg, self.match_range)
         if cloud.shape[0] < 20:
             return []
         r_max = float(np.sqrt((cloud ** 2).sum(axis=1).max()))
@@ -258,15 +241,15 @@ class LoopCloser:
             slack = extra_xy + r_max * np.sin(extra_th)
             if self._overlap(self.store.meta[i], T_i_laser, cloud, slack) < cfg.min_overlap:
                 continue
-            drift = self._drift[i] + q.successor
-            attempt = self._verify(q.rec.index, i, j, T_i_laser, window, cloud, T_j_laser, ekf, drift, pending, path)
+            drift = self._drift[i] + local.submap.successor_covariance()
+            attempt = self._verify(rec.index, i, j, T_i_laser, window, cloud, T_j_laser, ekf, drift, pending, path)
             self.attempts.append(attempt)
             if attempt.accepted:
                 self._last_accepted[(i, j)] = path
                 self._applied.append((i, j, attempt.z, attempt.covariance))
                 accepted.append((i, j, attempt.z, attempt.covariance))
                 log.info("loop %d -> %d accepted at scan %d (score %.2f, saliency %.2f)",
-                         i, j, q.rec.index, attempt.score, attempt.saliency)
+                         i, j, rec.index, attempt.score, attempt.saliency)
         return accepted
 
     def _hypothesis(self, p: "_Pending", j: int, T_j_laser, ekf: SubmapEKF):
@@ -410,18 +393,6 @@ def _read_pairs(f, n_submaps: int) -> dict:
     f.check(((pairs >= 0) & (pairs < n_submaps)).all(), "pairs", f"a submap index outside 0..{n_submaps - 1}")
     path = f.array("path", np.float64, (len(pairs),))
     return {(int(a), int(b)): float(p) for (a, b), p in zip(pairs, path)}
-
-
-@dataclass(frozen=True, eq=False)
-class _Query:
-    """What :meth:`LoopCloser.run` reads of local SLAM at one scan, taken by :meth:`LoopCloser.prepare`."""
-
-    rec: object             # the scan's ScanRecord
-    path: float             # metres travelled at it
-    due: list               # pending submaps whose confirmation is due
-    search: bool            # whether new candidates are searched
-    recent: list            # (T_submap_laser, hits) of the last cloud_path metres
-    successor: np.ndarray   # the active submap's successor covariance
 
 
 @dataclass(frozen=True, eq=False)

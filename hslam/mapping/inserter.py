@@ -44,7 +44,7 @@ from ..se2 import transform_points
 from .grid import OccupancyGrid
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_miss, l_min, l_max, dyn, margin):
     """Cast rays from cell ``(sx, sy)`` to ``ends`` (k, 2) cells; the first ``n_hits`` are returns,
     whose last ``margin`` cells (a float, along the ray) before the end are not freed.
@@ -99,7 +99,7 @@ def _kernel(logodds, moving, last_scan, stamp, sx, sy, ends, n_hits, d_hit, d_mi
     return max(x0, 0), max(y0, 0), min(x1 + 1, nx), min(y1 + 1, ny)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, inline="always")
 def _margin_steps(du, dv, margin):
     """Major-axis steps of a ray ``(du, dv)`` cells long that cover ``margin`` cells of its length."""
     if margin <= 0.0 or du == 0:
@@ -107,7 +107,7 @@ def _margin_steps(du, dv, margin):
     return int(math.ceil(margin * du / math.sqrt(du * du + dv * dv) - 1e-9))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _moved_in(lo, nx, ny, ex, ey, free_below, radius, l0):
     """Whether a return ending in cell ``(ex, ey)`` moved in: the cell is confidently free (log-odds below
     ``free_below``) and no cell within ``radius`` cells of it (a disc, all in the grid) holds occupancy evidence
@@ -125,7 +125,7 @@ def _moved_in(lo, nx, ny, ex, ey, free_below, radius, l0):
     return True
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, inline="always")
 def _moving_hit(lo, mv, i, inward, dyn):
     """A return ends in cell ``i``: moved in (``inward``, decided by :func:`_moved_in`), or fading moving
     evidence where the cell is confidently occupied."""
@@ -135,7 +135,7 @@ def _moving_hit(lo, mv, i, inward, dyn):
         mv[i] = max(mv[i] - 1.0, 0.0)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, inline="always")
 def _free_ray(lo, mv, seen, stamp, i, du, dv, step_u, step_v, steps, out_last, d_miss, l_min, l_max, dyn):
     """Bresenham walk over flat cell indices; both ends inside the grid, so every cell is.
 
@@ -157,7 +157,7 @@ def _free_ray(lo, mv, seen, stamp, i, du, dv, step_u, step_v, steps, out_last, d
             i += step_v
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _free_ray_clipped(lo, mv, seen, stamp, x, y, nx, ny, x_major, stx, sty, du, dv, steps, out_last, d_miss, l_min,
                       l_max, dyn):
     """The same walk in ``(x, y)`` with a bounds check per cell, for rays leaving a fixed grid."""
@@ -182,7 +182,7 @@ def _free_ray_clipped(lo, mv, seen, stamp, x, y, nx, ny, x_major, stx, sty, du, 
             x += stx if bump else 0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _end_cells(x, y, c, s, hits, misses, x0, y0, res):
     """Cells ``(ix, iy)`` (int64) of laser-frame ``hits`` then ``misses`` seen from pose ``(x, y)`` with
     heading cosine and sine ``(c, s)``: ``transform_points`` then ``world_to_cell``, operation for operation."""

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _lookup_nearest(values, x0, y0, res, pts):
     """Value of the cell holding each point (nearest-cell lookup), 0 outside the grid."""
     h, w = values.shape
@@ -31,7 +31,7 @@ def _lookup_nearest(values, x0, y0, res, pts):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _bilinear(values, u, v):
     """Bilinear interpolation at continuous cell-centre coordinates ``(u, v)``
     (``u = ix`` at the centre of column ``ix``); outside cells count as 0."""
@@ -60,7 +60,7 @@ def _bilinear(values, u, v):
     return s
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _lookup_bilinear(values, x0, y0, res, pts):
     """Bilinearly interpolated value at each point (cell values at cell centres)."""
     out = np.empty(pts.shape[0])
@@ -69,7 +69,7 @@ def _lookup_bilinear(values, x0, y0, res, pts):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _score_pose_bilinear(values, x0, y0, res, pts, x, y, theta):
     """Mean bilinear likelihood of the scan ``pts`` (scan frame) at pose ``(x, y, theta)``
     of the grid frame: the continuous score of sub-cell refinement."""
@@ -83,7 +83,7 @@ def _score_pose_bilinear(values, x0, y0, res, pts, x, y, theta):
     return acc / pts.shape[0]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _refine(values, x0, y0, res, pts, start, step, levels, prior, inv_var, weight):
     """Pattern search for the best off-lattice pose: from ``start`` try the 26
     neighbours at ``step`` (x, y, theta), move to the best, halve the step, ``levels`` times.
@@ -115,7 +115,7 @@ def _refine(values, x0, y0, res, pts, start, step, levels, prior, inv_var, weigh
     return np.array([px, py, pt])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _discretize(pts, angles, tx, ty, x0, y0, res):
     """Cells ``(ix, iy)`` of the scan rotated by each heading and moved by ``(tx, ty)``:
     ``(A, n, 2)`` int32, the scan rotated once per heading (Olson 2009, sec. IV-A)."""
@@ -131,7 +131,7 @@ def _discretize(pts, angles, tx, ty, x0, y0, res):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _score_volume(values, cells, nx, ny):
     """Exhaustive correlation (Olson 2009, sec. III): mean cell value of every
     candidate ``(angle a, offset oy, offset ox)``.
@@ -158,7 +158,7 @@ def _score_volume(values, cells, nx, ny):
     return out / n
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _bound(pooled, level, h, w, cells, a, ox, oy):
     """Mean of ``pooled[level]`` over the scan at angle ``a`` for the block of
     offsets ``[ox, ox + 2^level) x [oy, oy + 2^level)`` (Hess et al. 2016, eq. 14).
@@ -179,7 +179,7 @@ def _bound(pooled, level, h, w, cells, a, ox, oy):
     return acc / cells.shape[1]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _excluded(a, ox, oy, width, nx, ny, excl):
     """Whether every candidate of a block lies inside the exclusion zone
     ``excl = (a, ox, oy, radius^2 in cells^2, angle half-width in steps)``; off when ``excl[4] <= 0``."""
@@ -190,13 +190,13 @@ def _excluded(a, ox, oy, width, nx, ny, excl):
     return far_x * far_x + far_y * far_y < excl[3]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _push(stack, sp, a, ox, oy, level):
     """Write node ``(a, ox, oy, level)`` at stack slot ``sp``."""
     stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = a, ox, oy, level
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _top_nodes(pooled, h, w, cells, nx, ny, top):
     """The coarsest nodes: blocks of ``2^top`` x ``2^top`` offsets tiling ``[-nx, nx] x [-ny, ny]``
     at every heading, as ``(a, ox, oy)`` rows sorted by ascending bound, and those bounds."""
@@ -218,7 +218,7 @@ def _top_nodes(pooled, h, w, cells, nx, ny, top):
     return nodes[order], bounds[order]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _bnb(pooled, h, w, cells, nx, ny, top, top_nodes, top_bounds, threshold, excl):
     """Depth-first branch and bound over ``(a, ox, oy)`` (Hess et al. 2016, Algorithm 3).
 
@@ -265,7 +265,7 @@ def _bnb(pooled, h, w, cells, nx, ny, top, top_nodes, top_bounds, threshold, exc
     return best, best_a, best_ox, best_oy
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _max_pool_level(prev, half, out):
     """``out[r, c] = max(prev[r - i, c - j] for i, j in {0, half}^2)``, terms outside ``prev`` left out:
     one doubling step of the branch-and-bound max-pooled levels (Hess et al. 2016, sec. V-B)."""
@@ -282,7 +282,7 @@ def _max_pool_level(prev, half, out):
             out[r, c] = m
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _taps(kernel, radius):
     """The nonzero taps of a ``(2 radius + 1)^2`` kernel as offsets ``ty, tx`` from its centre and values ``tk``,
     row by row."""
@@ -302,7 +302,7 @@ def _taps(kernel, radius):
     return ty, tx, tk
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _splat_likelihood(log_odds, kernel, radius, out):
     """``out[c] = max over obstacle cells o (log-odds > 0) of kernel[o - c]``.
 
@@ -332,7 +332,7 @@ def _splat_likelihood(log_odds, kernel, radius, out):
                     out[y, x] = k
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _update_obstacles(log_odds, mask, y0, y1, x0, x1, changed):
     """Set ``mask`` to the obstacle cells of ``log_odds`` (not ``<= 0``, as ``_splat_likelihood`` reads them) in
     rows ``[y0, y1)`` and columns ``[x0, x1)`` and write the flat indices of the cells that switched into
@@ -358,7 +358,7 @@ def _update_obstacles(log_odds, mask, y0, y1, x0, x1, changed):
     return n
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _gather(mask, ty, tx, tk, y, x, y0, y1, x0, x1):
     """``max over taps t of tk[t]`` (float32) for the obstacles ``mask[y - ty[t], x - tx[t]]`` inside rows ``[y0, y1)`` and
     columns ``[x0, x1)``, 0 without any: one cell of ``_splat_likelihood``'s output, read instead of written."""
@@ -370,7 +370,7 @@ def _gather(mask, ty, tx, tk, y, x, y0, y1, x0, x1):
     return m
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _resplat_changed(mask, kernel, radius, changed, out):
     """Bring ``out``, the splat (``_splat_likelihood``) of the obstacles before, to that of ``mask`` after the cells
     ``changed`` (flat indices) switched. A new obstacle raises the cells it reaches to its taps (max only grows);
@@ -391,7 +391,7 @@ def _resplat_changed(mask, kernel, radius, changed, out):
                 out[y, x] = tk[t]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _clip_window(mask, kernel, radius, iy0, iy1, ix0, ix1, out):
     """``out`` holds the cells ``[iy0:iy1, ix0:ix1]`` of the splat of the whole ``mask``: make it the splat of the
     window's obstacles alone. Only the band of cells within ``radius`` of a window edge that cuts the grid can
@@ -422,7 +422,7 @@ def _clip_window(mask, kernel, radius, iy0, iy1, ix0, ix1, out):
         _splat_into_window(mask, ty, tx, tk, y, ix1 if whole else near_right, ix1, iy0, iy1, ix0, ix1, out)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, inline="always")
 def _splat_into_window(mask, ty, tx, tk, y, xa, xb, iy0, iy1, ix0, ix1, out):
     """Max-splat the obstacles of row ``y``, columns ``[xa, xb)``, into ``out``, the window ``[iy0:iy1, ix0:ix1]``."""
     for x in range(xa, xb):
