@@ -17,7 +17,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import threadpoolctl
 
 from . import se2
 from .config import Config
@@ -187,15 +186,7 @@ class Pipeline:
     def run(self, reader, progress=None, resume=None) -> RunResult:
         """Stream ``reader``'s scans through the stages. ``resume``: ``(scans, fields)`` of a checkpoint
         (:func:`hslam.runner.checkpoint.read`) to continue from; the reader must then be opened with
-        the odometry time offset that checkpoint's run used.
-
-        BLAS runs on one thread meanwhile: its products here are small (a match's ``(N, 3)`` moments,
-        3x3 blocks) and a second BLAS thread only costs its start-up and spinning, on intel about 5 %
-        of the wall time, and takes the core another run of a batch would use."""
-        with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):
-            return self._run(reader, progress, resume)
-
-    def _run(self, reader, progress, resume) -> RunResult:
+        the odometry time offset that checkpoint's run used."""
         t0 = time.perf_counter()
         if resume is not None:
             state = self._resume(*resume)

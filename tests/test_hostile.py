@@ -551,10 +551,10 @@ def _checkpointed(sim_log, out: Path, monkeypatch, at: int = 25, every: int = 10
 
     real = Pipeline._step
 
-    def step(state, *args):
+    def step(state, scan):
         if state.store.persistent and len(state.stamps) == at:
             raise _Stop
-        real(state, *args)
+        real(state, scan)
 
     import dataclasses
 

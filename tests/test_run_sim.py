@@ -236,27 +236,3 @@ def test_default_config_documents_every_key():
 
     shipped = yaml.safe_load((REPO / "configs" / "default.yaml").read_text())
     assert shipped == yaml.safe_load(documented_yaml())
-
-
-def test_the_run_loop_keeps_blas_on_one_thread(tmp_path, monkeypatch):
-    """BLAS runs on one thread inside the run loop (its products there are small; a second thread only
-    spins and takes another batch run's core), and gets its own setting back afterwards."""
-    import threadpoolctl
-
-    from hslam.local_slam import LocalSLAM
-
-    assert main(["sim", "office", "-o", str(tmp_path / "sim"), "--scans", "40", "--no-progress"]) == 0
-    seen = []
-    real = LocalSLAM.process
-
-    def process(self, scan):
-        seen.append({i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"})
-        return real(self, scan)
-
-    monkeypatch.setattr(LocalSLAM, "process", process)
-    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
-        assert main(["run", str(tmp_path / "sim" / "log.clf.gz"), "-o", str(tmp_path / "out"), "--quiet",
-                     "--no-loops"]) == 0
-        after = {i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"}
-    assert seen and all(s == {1} for s in seen)
-    assert after == {2}

@@ -6,7 +6,6 @@ report.json and the figures. Every file is written atomically.
 from __future__ import annotations
 
 import collections
-import concurrent.futures
 import hashlib
 import json
 import os
@@ -311,15 +310,11 @@ def write_all(out: Path, result: RunResult, cfg: Config, truth: Trajectory | Non
     """Write every output of a run into ``out`` (``truth``: ground truth for the figures);
     returns the file names written."""
     out.mkdir(parents=True, exist_ok=True)
-    # the figures (matplotlib; nothing else here uses it) are drawn on a second thread beside the rest
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="hslam-figures") as pool:
-        figures = pool.submit(write_figures, out, result, cfg.output.figure_format, truth) \
-            if cfg.output.figures else None
-        atomic_write_text(out / "config.yaml", dump_config(cfg))
-        write_trajectories(out, result)
-        write_loops_csv(out, result)
-        write_graph(out, result)
-        write_maps(out, result, cfg)
-        if figures is not None:
-            figures.result()
+    atomic_write_text(out / "config.yaml", dump_config(cfg))
+    write_trajectories(out, result)
+    write_loops_csv(out, result)
+    write_graph(out, result)
+    write_maps(out, result, cfg)
+    if cfg.output.figures:
+        write_figures(out, result, cfg.output.figure_format, truth)
     return {"files": sorted(p.name for p in out.iterdir() if not p.name.startswith("."))}
