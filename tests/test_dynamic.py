@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hslam.cli import main
-from hslam.eval.moving import score_run
+from hslam.eval.moving import score, score_run, truth_masks
 from hslam.mapping.dynamic import DynamicConfig, moving_mask, stationary_view
 from hslam.mapping.grid import GridConfig, OccupancyGrid
 from hslam.mapping.inserter import insert_scan, insert_scan_reference
@@ -128,6 +128,34 @@ def test_a_person_walking_through_does_not_become_a_wall():
         insert_scan(g, np.zeros(3), person if k % 4 == 3 else wall, np.zeros((0, 2)), DYN)  # back every 4th scan
     c = (20, int(np.floor(3.5 / 0.1)))
     assert g.logodds[c] < 0 < g.moving[c]
+
+
+def test_the_truth_lies_where_the_estimate_put_each_scan():
+    """A person (a 0.2 m box) 3 m ahead of a robot driving 20 m along a wall; the estimate bows 0.5 m sideways,
+    which no one SE(2) aligns away. A perfect layer marks exactly where the estimate put the person's returns:
+    judged per scan it scores 1 / 1 and the band covers the estimate's wall; judged by one alignment for the
+    run (the old scorer) most marks fall outside the person's inflated footprint."""
+    g = OccupancyGrid(CFG, (-2.0, -4.0), (80, 260))
+    n = 21
+    gt = np.stack([np.linspace(0.0, 20.0, n), np.zeros(n), np.zeros(n)], axis=1)
+    est = gt + np.stack([np.zeros(n), 0.5 * np.sin(np.linspace(0.0, np.pi, n)), np.zeros(n)], axis=1)
+    person = np.stack([np.full(5, 2.9), np.linspace(-0.1, 0.1, 5)], axis=1)            # its near side
+    wall = np.stack([np.linspace(-1.0, 3.0, 41), np.full(41, 3.0)], axis=1)             # y = 3, laser frame
+    scans = [np.concatenate([person, wall])] * n
+    objects = [np.array([[1.0, x + 3.0, 0.0, 0.0, 0.0, 0.2, 0.2]]) for x in gt[:, 0]]
+    marked = np.zeros(g.shape, bool)
+    on_wall = np.zeros(g.shape, bool)
+    for T in est:
+        for pts, mask in ((person, marked), (wall, on_wall)):
+            c = g.world_to_cell(transform_points(T, pts))
+            mask[c[:, 1], c[:, 0]] = True
+    segments = np.array([[-3.0, 3.0, 25.0, 3.0]])
+    per_scan = score(marked, *truth_masks(g, scans, est, gt, objects, segments, align="scan"))
+    region, seen, band = truth_masks(g, scans, est, gt, objects, segments, align="scan")
+    assert band[on_wall].all() and not band[marked].any()
+    assert per_scan.precision == 1.0 and per_scan.recall == 1.0
+    one = score(marked, *truth_masks(g, scans, est, gt, objects, segments, align="global"))
+    assert one.precision < 0.8  # measured 0.68
 
 
 # --- scenario: the office with its four moving objects ------------------------------------------

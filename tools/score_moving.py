@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Score a run's moving-object layer against a simulated run's truth (Wang 2004, Figure 3.25).
 
-    python tools/score_moving.py SIMDIR RUNDIR [--baseline RUNDIR0] [--band 2] [--tol 0.1] [--json FILE]
+    python tools/score_moving.py SIMDIR RUNDIR [--baseline RUNDIR0] [--band 2] [--tol 0.1] [--align scan|global] [--json FILE]
 
 SIMDIR is ``hslam sim ... --moving-objects -o SIMDIR`` (log.clf.gz, ground_truth.tum,
 moving_objects.csv, world_segments.csv); RUNDIR is ``hslam run SIMDIR/log.clf.gz -o RUNDIR``
@@ -30,9 +30,11 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", type=Path, help="a run of the same log without the layer (for its ATE)")
     ap.add_argument("--band", type=int, default=2, help="cells near a static wall left out (default 2)")
     ap.add_argument("--tol", type=float, default=0.1, help="object footprints inflated by this (m)")
+    ap.add_argument("--align", choices=("scan", "global"), default="scan",
+                    help="truth into the estimate's frame per scan (default) or by one SE(2) for the run")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
-    r = score_run(args.simdir, args.rundir, args.band, args.tol)
+    r = score_run(args.simdir, args.rundir, args.band, args.tol, args.align)
     if args.baseline:
         r["ate_rmse_baseline"] = ate_of(args.baseline, read_tum(args.simdir / "ground_truth.tum"))
     print(f"moving cells: precision {r['precision']:.3f} ({r['true_marked']}/{r['marked']}), "

@@ -1,9 +1,15 @@
 """Scoring the moving-object layer against the simulator's truth (Wang 2004, Figure 3.25).
 
 Everything happens on the cells of the estimate's (filtered) mosaic. The
-simulator's objects and walls are moved into the estimate's world frame with
-``T_est_gt`` (the inverse of the SE(2) alignment of the estimate to the truth,
-``hslam.eval.metrics.align_se2``).
+simulator's truth at scan ``k`` is moved into the estimate's world frame where
+the estimate put that scan: by ``T_est_gt_k = T_est_k T_gt_k^-1`` (``align="scan"``,
+the default), so the truth lies where the estimate's map holds what scan ``k``
+saw. ``align="global"`` moves all of it by one ``T_est_gt`` (the inverse of the
+SE(2) alignment of the whole estimate to the truth, ``hslam.eval.metrics.align_se2``);
+that judges the map's pose error, not the layer, once the estimate is off by
+more than ``tol`` somewhere (the simulated city, ATE 0.41 m: the aligned scan
+positions are 0.35 m off at the median, 1.17 m at most, so a car marked where the
+map holds it lay outside its own footprint and the wall band missed the map's walls).
 
 * *Moving region*: cells a moving object's footprint (inflated by ``tol``)
   covered at some scan.
@@ -12,7 +18,10 @@ simulator's objects and walls are moved into the estimate's world frame with
   could have marked. Interiors and far sides of objects are never seen, so
   recall is measured against these.
 * *Wall band*: cells within ``band`` cells of a static wall; they are left out
-  of both figures (neither stationary nor moving can be told there).
+  of both figures (neither stationary nor moving can be told there). With
+  ``align="scan"`` the walls are the cells of the returns that hit no object
+  (placed by the estimate, like the seen-moving cells); with ``align="global"``
+  the simulator's wall segments moved by ``T_est_gt``.
 
 precision = |marked & region| / |marked|, recall = |near(marked) & seen| / |seen|,
 both outside the wall band, where ``near`` grows the marked cells by ``reach``
@@ -144,10 +153,43 @@ def ate_of(rundir, gt: Trajectory) -> float:
     return ate(read_tum(Path(rundir) / "trajectory.tum"), gt, align=True).rmse
 
 
-def score_run(simdir, rundir, band: int = 2, tol: float = 0.1) -> dict:
+def truth_masks(grid: OccupancyGrid, scans, est_poses, gt_poses, objects, segments, tol: float = 0.1,
+                band: int = 2, align: str = "scan") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``(region, seen, wall band)`` masks on ``grid`` (see the module docstring).
+
+    ``scans``: laser-frame returns ``(n, 2)`` of each scan, seen from ``est_poses[k]`` (estimate, world frame)
+    and truly from ``gt_poses[k]``; ``objects[k]``: its object rows (:func:`inside_objects`) or None;
+    ``segments``: the simulator's walls ``[x0, y0, x1, y1]`` (used by ``align="global"`` only).
+    """
+    if align not in ("scan", "global"):
+        raise ValueError(f"align must be 'scan' or 'global', got {align!r}")
+    est_poses, gt_poses = np.asarray(est_poses, float), np.asarray(gt_poses, float)
+    T_est_gt = se2.inverse(align_se2(est_poses[:, :2], gt_poses[:, :2]))
+    region, seen, walls = (np.zeros(grid.shape, dtype=bool) for _ in range(3))
+    for hits, T_est, T_gt, obj in zip(scans, est_poses, gt_poses, objects):
+        pts = se2.transform_points(T_est, hits)
+        on = np.zeros(len(pts), dtype=bool)
+        if obj is not None:
+            obj = objects_to_frame(obj, se2.compose(T_est, se2.inverse(T_gt)) if align == "scan" else T_est_gt)
+            rasterise_objects(grid, obj, tol, region)
+            on = inside_objects(pts, obj, tol)
+        for mask, sel in ((seen, on), (walls, ~on if align == "scan" else None)):
+            if sel is not None:
+                cells = grid.world_to_cell(pts[sel])
+                cells = cells[grid.contains(cells)]
+                mask[cells[:, 1], cells[:, 0]] = True
+    if align == "global":
+        seg = np.asarray(segments, float).reshape(-1, 4)
+        return region, seen, wall_band(grid, np.hstack([se2.transform_points(T_est_gt, seg[:, :2]),
+                                                        se2.transform_points(T_est_gt, seg[:, 2:])]), band)
+    return region, seen, binary_dilation(walls, np.ones((3, 3), bool), iterations=band) if band > 0 else walls
+
+
+def score_run(simdir, rundir, band: int = 2, tol: float = 0.1, align: str = "scan") -> dict:
     """:func:`score` of the run in ``rundir`` (``hslam run`` with the moving-object layer and its submap
     files) against the simulation in ``simdir`` (``hslam sim ... --moving-objects``), with its aligned
-    ATE (``ate_rmse``): the filtered mosaic of the run's submaps, the truth moved into the estimate's frame."""
+    ATE (``ate_rmse``): the filtered mosaic of the run's submaps, the truth moved into the estimate's frame
+    (``align``, see the module docstring)."""
     simdir, rundir = Path(simdir), Path(rundir)
     cfg = load_config(rundir / "config.yaml")
     submaps = read_submaps(rundir)
@@ -155,22 +197,18 @@ def score_run(simdir, rundir, band: int = 2, tol: float = 0.1) -> dict:
                            cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution)
     est, gt = read_tum(rundir / "trajectory.tum"), read_tum(simdir / "ground_truth.tum")
     ie, ig = associate(est, gt)
-    T_est_gt = se2.inverse(align_se2(est.poses[ie, :2], gt.poses[ig, :2]))
     objects = read_objects(simdir / "moving_objects.csv")
-    region = np.zeros(grid.shape, dtype=bool)
-    seen = np.zeros(grid.shape, dtype=bool)
-    for k, scan in enumerate(open_log(simdir / "log.clf.gz").scans()):
-        obj = objects.get(round(scan.stamp, 6))
-        if obj is None:
-            continue
-        obj = objects_to_frame(obj, T_est_gt)
-        rasterise_objects(grid, obj, tol, region)
-        pts = se2.transform_points(est.poses[k], scan_points(scan, cfg.preprocess).hits)
-        cells = grid.world_to_cell(pts[inside_objects(pts, obj, tol)])
-        cells = cells[grid.contains(cells)]
-        seen[cells[:, 1], cells[:, 0]] = True
+    scans = list(open_log(simdir / "log.clf.gz").scans())
+    at = {round(float(t), 6): k for k, t in enumerate(est.stamps)}
+    ks = [at.get(round(s.stamp, 6)) for s in scans]  # the estimate's pose of each scan
+    gt_of = dict(zip(ie.tolist(), ig.tolist()))
+    keep = [n for n, k in enumerate(ks) if k in gt_of]  # scans with an estimate and a truth
     seg = np.loadtxt(simdir / "world_segments.csv", delimiter=",", skiprows=1).reshape(-1, 4)
-    seg = np.hstack([se2.transform_points(T_est_gt, seg[:, :2]), se2.transform_points(T_est_gt, seg[:, 2:])])
-    result = score(moving_cells(grid, cfg.dynamic), region, seen, wall_band(grid, seg, band)).to_json()
+    region, seen, walls = truth_masks(
+        grid, (scan_points(scans[n], cfg.preprocess).hits for n in keep), est.poses[[ks[n] for n in keep]],
+        gt.poses[[gt_of[ks[n]] for n in keep]], (objects.get(round(scans[n].stamp, 6)) for n in keep), seg,
+        tol, band, align)
+    result = score(moving_cells(grid, cfg.dynamic), region, seen, walls).to_json()
     result["ate_rmse"] = ate_of(rundir, gt)
+    result["align"] = align
     return result
