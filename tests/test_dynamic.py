@@ -133,8 +133,9 @@ def test_a_person_walking_through_does_not_become_a_wall():
 def test_the_truth_lies_where_the_estimate_put_each_scan():
     """A person (a 0.2 m box) 3 m ahead of a robot driving 20 m along a wall; the estimate bows 0.5 m sideways,
     which no one SE(2) aligns away. A perfect layer marks exactly where the estimate put the person's returns:
-    judged per scan it scores 1 / 1 and the band covers the estimate's wall; judged by one alignment for the
-    run (the old scorer) most marks fall outside the person's inflated footprint."""
+    judged per scan it scores 1 / 1 and the band covers the map's wall; judged by one alignment for the run
+    (the old scorer) most marks fall outside the person's inflated footprint. A wall's returns marked 1 m off
+    the map's wall still count against the layer."""
     g = OccupancyGrid(CFG, (-2.0, -4.0), (80, 260))
     n = 21
     gt = np.stack([np.linspace(0.0, 20.0, n), np.zeros(n), np.zeros(n)], axis=1)
@@ -149,13 +150,19 @@ def test_the_truth_lies_where_the_estimate_put_each_scan():
         for pts, mask in ((person, marked), (wall, on_wall)):
             c = g.world_to_cell(transform_points(T, pts))
             mask[c[:, 1], c[:, 0]] = True
+    g.logodds[on_wall] = 2.0  # the map's wall
     segments = np.array([[-3.0, 3.0, 25.0, 3.0]])
-    per_scan = score(marked, *truth_masks(g, scans, est, gt, objects, segments, align="scan"))
     region, seen, band = truth_masks(g, scans, est, gt, objects, segments, align="scan")
     assert band[on_wall].all() and not band[marked].any()
+    per_scan = score(marked, region, seen, band)
     assert per_scan.precision == 1.0 and per_scan.recall == 1.0
     one = score(marked, *truth_masks(g, scans, est, gt, objects, segments, align="global"))
     assert one.precision < 0.8  # measured 0.68
+    stray = marked.copy()
+    c = g.world_to_cell(transform_points(est[10], wall - [0.0, 1.0]))
+    stray[c[:, 1], c[:, 0]] = True
+    wrong = score(stray, region, seen, band)
+    assert wrong.true_marked == per_scan.true_marked and wrong.marked - wrong.true_marked > 30  # of 41 returns
 
 
 # --- scenario: the office with its four moving objects ------------------------------------------

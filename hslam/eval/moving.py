@@ -19,9 +19,12 @@ map holds it lay outside its own footprint and the wall band missed the map's wa
   recall is measured against these.
 * *Wall band*: cells within ``band`` cells of a static wall; they are left out
   of both figures (neither stationary nor moving can be told there). With
-  ``align="scan"`` the walls are the cells of the returns that hit no object
-  (placed by the estimate, like the seen-moving cells); with ``align="global"``
-  the simulator's wall segments moved by ``T_est_gt``.
+  ``align="scan"`` the walls are where the estimate's map holds them: its
+  confidently occupied cells (``dynamic.occupied_above``; moving cells are not,
+  so a wall marked moving is judged). Walls placed per scan would be the
+  returns themselves and hide every static return the layer marks; the truth's
+  segments moved by one ``T_est_gt`` (``align="global"``) miss the walls of a map
+  off by more than the band.
 
 precision = |marked & region| / |marked|, recall = |near(marked) & seen| / |seen|,
 both outside the wall band, where ``near`` grows the marked cells by ``reach``
@@ -154,18 +157,20 @@ def ate_of(rundir, gt: Trajectory) -> float:
 
 
 def truth_masks(grid: OccupancyGrid, scans, est_poses, gt_poses, objects, segments, tol: float = 0.1,
-                band: int = 2, align: str = "scan") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                band: int = 2, align: str = "scan", occupied_above: float = 0.8
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ``(region, seen, wall band)`` masks on ``grid`` (see the module docstring).
 
     ``scans``: laser-frame returns ``(n, 2)`` of each scan, seen from ``est_poses[k]`` (estimate, world frame)
     and truly from ``gt_poses[k]``; ``objects[k]``: its object rows (:func:`inside_objects`) or None;
-    ``segments``: the simulator's walls ``[x0, y0, x1, y1]`` (used by ``align="global"`` only).
+    ``segments``: the simulator's walls ``[x0, y0, x1, y1]`` (used by ``align="global"`` only); with
+    ``align="scan"`` the walls are ``grid``'s cells above ``occupied_above``.
     """
     if align not in ("scan", "global"):
         raise ValueError(f"align must be 'scan' or 'global', got {align!r}")
     est_poses, gt_poses = np.asarray(est_poses, float), np.asarray(gt_poses, float)
     T_est_gt = se2.inverse(align_se2(est_poses[:, :2], gt_poses[:, :2]))
-    region, seen, walls = (np.zeros(grid.shape, dtype=bool) for _ in range(3))
+    region, seen = np.zeros(grid.shape, dtype=bool), np.zeros(grid.shape, dtype=bool)
     for hits, T_est, T_gt, obj in zip(scans, est_poses, gt_poses, objects):
         pts = se2.transform_points(T_est, hits)
         on = np.zeros(len(pts), dtype=bool)
@@ -173,15 +178,14 @@ def truth_masks(grid: OccupancyGrid, scans, est_poses, gt_poses, objects, segmen
             obj = objects_to_frame(obj, se2.compose(T_est, se2.inverse(T_gt)) if align == "scan" else T_est_gt)
             rasterise_objects(grid, obj, tol, region)
             on = inside_objects(pts, obj, tol)
-        for mask, sel in ((seen, on), (walls, ~on if align == "scan" else None)):
-            if sel is not None:
-                cells = grid.world_to_cell(pts[sel])
-                cells = cells[grid.contains(cells)]
-                mask[cells[:, 1], cells[:, 0]] = True
+        cells = grid.world_to_cell(pts[on])
+        cells = cells[grid.contains(cells)]
+        seen[cells[:, 1], cells[:, 0]] = True
     if align == "global":
         seg = np.asarray(segments, float).reshape(-1, 4)
         return region, seen, wall_band(grid, np.hstack([se2.transform_points(T_est_gt, seg[:, :2]),
                                                         se2.transform_points(T_est_gt, seg[:, 2:])]), band)
+    walls = grid.logodds > occupied_above
     return region, seen, binary_dilation(walls, np.ones((3, 3), bool), iterations=band) if band > 0 else walls
 
 
@@ -207,7 +211,7 @@ def score_run(simdir, rundir, band: int = 2, tol: float = 0.1, align: str = "sca
     region, seen, walls = truth_masks(
         grid, (scan_points(scans[n], cfg.preprocess).hits for n in keep), est.poses[[ks[n] for n in keep]],
         gt.poses[[gt_of[ks[n]] for n in keep]], (objects.get(round(scans[n].stamp, 6)) for n in keep), seg,
-        tol, band, align)
+        tol, band, align, cfg.dynamic.occupied_above)
     result = score(moving_cells(grid, cfg.dynamic), region, seen, walls).to_json()
     result["ate_rmse"] = ate_of(rundir, gt)
     result["align"] = align
