@@ -1,6 +1,9 @@
 """Mosaic blending: the numba kernel == the NumPy reference to the bit, and a no-JIT run."""
 
+import dataclasses
+
 import numpy as np
+import pytest
 
 from conftest import run_without_jit
 from hslam.mapping import mosaic as mosaic_mod
@@ -79,3 +82,25 @@ def test_mosaics_of_two_pose_sets_equal_two_mosaics_and_load_each_grid_once():
         want = mosaic_mod.mosaic(grids, P, CFG, 0.1)
         assert np.array_equal(got.logodds, want.logodds) and np.array_equal(got.last_scan, want.last_scan)
         assert np.array_equal(got.origin, want.origin)
+
+
+def test_mosaics_take_a_view_and_a_config_per_pose_set_and_compute_a_shared_view_once():
+    """The moving-object layer blends a stationary view and a moving one (with its own clamps) in one
+    pass; each mosaic equals its own :func:`mosaic`, and a view two mosaics share runs once per grid."""
+    grids, poses = _random_submaps(4, 6)
+    other = poses + np.random.default_rng(2).normal(0, 0.3, poses.shape)
+    calls = []
+
+    def halved(g):
+        calls.append("halved")
+        return (CFG.l0 + 0.5 * (g.logodds - CFG.l0)).astype(np.float32)
+
+    wide = dataclasses.replace(CFG, l_min=-50.0, l_max=50.0)
+    got = mosaic_mod.mosaics(grids, [poses, other, poses], [CFG, wide, wide], 0.1, [halved, None, halved])
+    assert calls == ["halved"] * len(grids)
+    for g, P, c, v in zip(got, (poses, other, poses), (CFG, wide, wide), (halved, None, halved)):
+        want = mosaic_mod.mosaic(grids, P, c, 0.1, view=v)
+        assert np.array_equal(g.logodds, want.logodds) and np.array_equal(g.last_scan, want.last_scan)
+        assert g.cfg.l_max == c.l_max
+    with pytest.raises(ValueError, match="2 pose sets, 1 views"):
+        mosaic_mod.mosaics(grids, [poses, other], CFG, 0.1, [halved])

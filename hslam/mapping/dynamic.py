@@ -52,7 +52,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..options import opt
 from .grid import GridConfig, OccupancyGrid
-from .mosaic import mosaic
+from .mosaic import mosaics
 
 
 @dataclass(frozen=True)
@@ -96,22 +96,37 @@ def stationary_view(logodds: np.ndarray, moving: np.ndarray | None, cfg: Dynamic
     return np.where(mask, np.minimum(logodds, np.float32(l0)), logodds)
 
 
+def filtered_layers(grid_cfg: GridConfig, cfg: DynamicConfig, n_grids: int) -> tuple[tuple, tuple]:
+    """The two ``(view, config)`` pairs that :func:`hslam.mapping.mosaic.mosaics` blends for a filtered
+    mosaic of ``n_grids`` submaps: the stationary views, and the moving cells' evidence (``l0 + m``,
+    clamped only by the sum of every submap's ``moving_max``). :func:`filtered` joins the two mosaics."""
+    l0 = np.float32(grid_cfg.l0)
+
+    def stationary(g):
+        return stationary_view(g.logodds, g.moving, cfg, l0)
+
+    def evidence(g):
+        return l0 + np.where(moving_mask(g.logodds, g.moving, cfg), g.moving, 0).astype(np.float32)
+
+    wide = dataclasses.replace(grid_cfg, l_min=grid_cfg.l0, l_max=grid_cfg.l0 + n_grids * cfg.moving_max)
+    return (stationary, grid_cfg), (evidence, wide)
+
+
+def filtered(stationary: OccupancyGrid, moving: OccupancyGrid, cfg: DynamicConfig) -> OccupancyGrid:
+    """The filtered mosaic from the two mosaics of :func:`filtered_layers` (``stationary`` is returned,
+    its ``moving`` set): evidence of a cell that the stationary mosaic calls confidently occupied
+    (another submap saw a wall there) is dropped."""
+    evidence = moving.logodds - np.float32(moving.cfg.l0)
+    stationary.moving = np.where(stationary.logodds > cfg.occupied_above, 0, evidence).astype(np.float32)
+    return stationary
+
+
 def filtered_mosaic(grids, poses, grid_cfg: GridConfig, cfg: DynamicConfig,
                     resolution: float | None = None, extents=None) -> OccupancyGrid:
-    """The mosaic of the stationary views; its ``moving`` holds the summed evidence of the moving cells.
-
-    Evidence of a cell that the stationary mosaic calls confidently occupied
-    (another submap saw a wall there) is dropped.
-    """
-    l0 = np.float32(grid_cfg.l0)
-    out = mosaic(grids, poses, grid_cfg, resolution, view=lambda g: stationary_view(g.logodds, g.moving, cfg, l0),
-                 extents=extents)
-    wide = dataclasses.replace(grid_cfg, l_min=grid_cfg.l0, l_max=grid_cfg.l0 + len(grids) * cfg.moving_max)
-    moving = mosaic(grids, poses, wide, resolution, extents=extents,
-                    view=lambda g: l0 + np.where(moving_mask(g.logodds, g.moving, cfg), g.moving, 0).astype(np.float32))
-    evidence = moving.logodds - l0
-    out.moving = np.where(out.logodds > cfg.occupied_above, 0, evidence).astype(np.float32)
-    return out
+    """The mosaic of the stationary views; its ``moving`` holds the summed evidence of the moving cells
+    (:func:`filtered_layers`, :func:`filtered`)."""
+    (sv, sc), (mv, mc) = filtered_layers(grid_cfg, cfg, len(extents) if extents is not None else len(grids))
+    return filtered(*mosaics(grids, [poses, poses], [sc, mc], resolution, [sv, mv], extents), cfg)
 
 
 def moving_cells(grid: OccupancyGrid, cfg: DynamicConfig) -> np.ndarray:

@@ -38,23 +38,31 @@ def mosaic(grids: Sequence[OccupancyGrid], poses, cfg: GridConfig,
     return mosaics(grids, [poses], cfg, resolution, view, extents)[0]
 
 
-def mosaics(grids: Sequence[OccupancyGrid], pose_sets, cfg: GridConfig, resolution: float | None = None,
+def mosaics(grids: Sequence[OccupancyGrid], pose_sets, cfg, resolution: float | None = None,
             view=None, extents=None, visit=None) -> list[OccupancyGrid]:
     """:func:`mosaic` of the same grids at each of several pose sets (``pose_sets[m][k]`` places
     ``grids[k]`` in mosaic ``m``), every grid loaded once for all of them; ``visit(k, grid)``, when
-    given, is called with each grid as it is loaded (the outputs write the submap files there)."""
-    res = float(resolution or cfg.resolution)
+    given, is called with each grid as it is loaded (the outputs write the submap files there).
+
+    ``view`` and ``cfg`` are one for all mosaics, or a sequence with one per pose set (the moving-object
+    layer blends a stationary view and a moving one in the same pass, ``hslam.mapping.dynamic``); a view
+    that several mosaics share is computed once per grid."""
+    res = float(resolution or (cfg if isinstance(cfg, GridConfig) else cfg[0]).resolution)
     pose_sets = [np.asarray(p, float).reshape(-1, 3) for p in pose_sets]
+    views = list(view) if isinstance(view, (list, tuple)) else [view] * len(pose_sets)
+    cfgs = [cfg] * len(pose_sets) if isinstance(cfg, GridConfig) else list(cfg)
+    if not len(views) == len(cfgs) == len(pose_sets):
+        raise ValueError(f"mosaics: {len(pose_sets)} pose sets, {len(views)} views, {len(cfgs)} configs")
     if extents is None:
         extents = [grids[k].extent for k in range(len(grids))]
     plans = []
-    for poses in pose_sets:
+    for poses, c in zip(pose_sets, cfgs):
         boxes = [_footprint(e, T) for e, T in zip(extents, poses)]
         lo = np.min([b[0] for b in boxes], axis=0)
         hi = np.max([b[1] for b in boxes], axis=0)
         origin = np.floor(lo / res) * res
         shape = (int(np.ceil((hi[1] - origin[1]) / res)) + 1, int(np.ceil((hi[0] - origin[0]) / res)) + 1)
-        out = OccupancyGrid(dataclasses.replace(cfg, resolution=res), origin, shape)
+        out = OccupancyGrid(dataclasses.replace(c, resolution=res), origin, shape)
         plans.append((poses, boxes, out, np.zeros(shape, dtype=np.float32), np.zeros(shape, dtype=bool)))
     # one thread per mosaic: the kernel releases the GIL, and each mosaic's sums keep their order, so the
     # result is the same to the bit as one after the other
@@ -64,18 +72,21 @@ def mosaics(grids: Sequence[OccupancyGrid], pose_sets, cfg: GridConfig, resoluti
             g = grids[k]
             if visit is not None:
                 visit(k, g)
-            values = g.logodds if view is None else view(g)
-            jobs = [pool.submit(_blend, acc, seen, out, g, poses[k], *boxes[k], values)
-                    for poses, boxes, out, acc, seen in plans[1:]]  # none without a pool
+            values = {}
+            for v in views:
+                if id(v) not in values:
+                    values[id(v)] = g.logodds if v is None else v(g)
+            jobs = [pool.submit(_blend, acc, seen, out, g, poses[k], *boxes[k], values[id(v)])
+                    for (poses, boxes, out, acc, seen), v in zip(plans[1:], views[1:])]  # none without a pool
             poses, boxes, out, acc, seen = plans[0]
-            _blend(acc, seen, out, g, poses[k], *boxes[k], values)
+            _blend(acc, seen, out, g, poses[k], *boxes[k], values[id(views[0])])
             for job in jobs:
                 job.result()
     finally:
         if pool is not None:
             pool.shutdown(wait=True)
-    for _, _, out, acc, seen in plans:
-        out.logodds[:] = np.clip(cfg.l0 + acc, cfg.l_min, cfg.l_max)
+    for (_, _, out, acc, seen), c in zip(plans, cfgs):
+        out.logodds[:] = np.clip(c.l0 + acc, c.l_min, c.l_max)
         out.last_scan[seen] = 1
     return [plan[2] for plan in plans]
 

@@ -21,8 +21,8 @@ from ..io.g2o import write_g2o
 from ..io.mapfile import write_map_server
 from ..io.submaps import SUBMAPS_DIR, SubmapFile, submap_path, write_submap
 from ..io.trajectory import write_kitti, write_tum
-from ..mapping.dynamic import filtered_mosaic
-from ..mapping.mosaic import mosaic, mosaics
+from ..mapping.dynamic import filtered, filtered_layers
+from ..mapping.mosaic import mosaics
 from ..mapping.render import render_png
 from ..pipeline import RunResult
 from ..types import Trajectory
@@ -161,41 +161,38 @@ def write_trajectories(out: Path, result: RunResult) -> None:
     write_tum(out / "trajectory_open_loop.tum", Trajectory(result.stamps, result.world_poses(open_loop=True)))
 
 
-def write_submaps(out: Path, result: RunResult) -> None:
-    """``submaps/NNNN.npz`` (``hslam.io.submaps``): cropped log-odds, observed mask, origin, resolution,
-    world poses (+ moving layer)."""
-    (out / SUBMAPS_DIR).mkdir(parents=True, exist_ok=True)
-    for k, g in enumerate(result.grids):
-        _write_submap(out, k, g, result)
-
-
 def _write_submap(out: Path, k: int, g, result: RunResult) -> None:
     write_submap(submap_path(out, k), SubmapFile(g.logodds, g.observed, g.origin, g.resolution,
                                                   result.submap_poses[k], result.submap_poses_open_loop[k], g.moving))
 
 
 def write_maps(out: Path, result: RunResult, cfg: Config) -> None:
-    """The mosaic (:func:`write_mosaic`), with figures the open-loop one (``map_open_loop.png``), and with
-    ``output.write_submaps`` the submap files (:func:`write_submaps`), in one pass over the submaps: each is
-    loaded once (a spilled one from disk), blended into both mosaics, and handed to a worker thread that
-    compresses and writes its file while the next ones are blended."""
-    if cfg.dynamic.enabled:  # the filtered mosaic has its own pass
-        if cfg.output.write_submaps:
-            write_submaps(out, result)
-        write_mosaic(out, result, cfg)
-        if cfg.output.figures:
-            write_mosaic(out, result, cfg, name="map_open_loop", open_loop=True, png_only=True)
-        return
-    pose_sets = [result.submap_poses] + ([result.submap_poses_open_loop] if cfg.output.figures else [])
+    """The mosaic (``map.pgm``/``map.yaml`` for map_server, ``map.png`` with a scale bar), with figures
+    the open-loop one (``map_open_loop.png``), and with ``output.write_submaps`` the submap files
+    (``submaps/NNNN.npz``, ``hslam.io.submaps``: cropped log-odds, observed mask, origin, resolution,
+    world poses, moving layer), in one pass over the submaps: each is loaded once (a spilled one from disk), blended into every mosaic, and handed to a worker thread that
+    compresses and writes its file while the next ones are blended. With the moving-object layer the
+    corrected mosaic is the filtered one (its stationary and moving views blended in the same pass) and
+    ``map_moving.png`` draws it; the open-loop figure is the stationary view."""
+    closed, open_loop = result.submap_poses, result.submap_poses_open_loop
+    figures = cfg.output.figures
+    if cfg.dynamic.enabled:
+        (sv, sc), (mv, mc) = filtered_layers(cfg.grid, cfg.dynamic, len(result.grids.meta))
+        layers = [(closed, sv, sc), (closed, mv, mc)] + ([(open_loop, sv, sc)] if figures else [])
+    else:
+        layers = [(closed, None, cfg.grid)] + ([(open_loop, None, cfg.grid)] if figures else [])
     extents = [m.extent for m in result.grids.meta]  # sizes the mosaics without loading a submap
     if cfg.output.write_submaps:
         (out / SUBMAPS_DIR).mkdir(parents=True, exist_ok=True)
     with _Writer() as writer:
         visit = (lambda k, g: writer.submit(_write_submap, out, k, g, result)) if cfg.output.write_submaps else None
-        grids = mosaics(result.grids, pose_sets, cfg.grid, cfg.output.mosaic_resolution, extents=extents,
-                        visit=visit)
+        grids = mosaics(result.grids, [p for p, _, _ in layers], [c for _, _, c in layers],
+                        cfg.output.mosaic_resolution, [v for _, v, _ in layers], extents=extents, visit=visit)
+    if cfg.dynamic.enabled:  # moving objects filtered out of the map, drawn apart (Wang 2004, Figure 3.25)
+        grids = [filtered(grids[0], grids[1], cfg.dynamic)] + grids[2:]
+        render_png(grids[0], out / "map_moving.png", legend="seed", scale_bar=True)
     _save_mosaic(out, grids[0], "map")
-    if cfg.output.figures:
+    if figures:
         _save_mosaic(out, grids[1], "map_open_loop", png_only=True)
 
 
@@ -228,23 +225,6 @@ class _Writer:
         finally:
             self._pool.shutdown(wait=True)
         return False
-
-
-def write_mosaic(out: Path, result: RunResult, cfg: Config, name: str = "map", open_loop: bool = False,
-                 png_only: bool = False):
-    """The mosaic at the corrected (or ``open_loop``) submap poses: ``NAME.pgm``/``NAME.yaml`` (map_server;
-    not with ``png_only``), ``NAME.png`` with a scale bar, and ``NAME_moving.png`` when the moving layer
-    is on (not with ``png_only``)."""
-    poses = result.submap_poses_open_loop if open_loop else result.submap_poses
-    extents = [m.extent for m in result.grids.meta]  # sizes the mosaic without loading a submap
-    if cfg.dynamic.enabled:  # moving objects filtered out of the map, drawn apart (Wang 2004, Figure 3.25)
-        grid = filtered_mosaic(result.grids, poses, cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution, extents)
-        if not png_only:
-            render_png(grid, out / f"{name}_moving.png", legend="seed", scale_bar=True)
-    else:
-        grid = mosaic(result.grids, poses, cfg.grid, cfg.output.mosaic_resolution, extents=extents)
-    _save_mosaic(out, grid, name, png_only)
-    return grid
 
 
 def _save_mosaic(out: Path, grid, name: str, png_only: bool = False) -> None:
