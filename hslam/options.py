@@ -180,7 +180,7 @@ def _loader_class():
     (naming the key path), each as a ``ConfigError``."""
     import yaml
     from yaml.events import AliasEvent
-    from yaml.nodes import MappingNode, ScalarNode
+    from yaml.nodes import ScalarNode
 
     class BoundedLoader(yaml.SafeLoader):
         def __init__(self, stream, path):

@@ -67,6 +67,12 @@ def test_crop_returns_observed_box_with_moved_origin():
     assert c.observed.sum() == 2 and not c.growable
     m = g.crop(margin=100)
     assert m.shape == g.shape and np.array_equal(m.origin, g.origin)
+    g.moving = np.zeros(g.shape, np.float32)
+    v, c = g.crop(copy=False), g.crop()  # views for a picture of a city's mosaic; copies by default
+    for a, b, whole in ((v.logodds, c.logodds, g.logodds), (v.last_scan, c.last_scan, g.last_scan),
+                        (v.moving, c.moving, g.moving)):
+        assert np.array_equal(a, b) and np.shares_memory(a, whole) and not np.shares_memory(b, whole)
+    assert np.array_equal(v.origin, c.origin)
     # nothing observed (a stretch of scans without returns): the centre cell, unobserved
     e = OccupancyGrid(GridConfig(), (0, 0), (3, 5)).crop(margin=0)
     assert e.shape == (1, 1) and not e.observed.any()

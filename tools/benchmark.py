@@ -89,11 +89,11 @@ def run_suite(args) -> int:
     return 0
 
 
-def dynamic_config(base: Path | None, out: Path) -> Path:
-    """``base`` (or the defaults) with the moving-object layer on, written under ``out``."""
+def dynamic_config(base: Path | None, out: Path, enabled: bool) -> Path:
+    """``base`` (or the defaults) with the moving-object layer on or off, written under ``out``."""
     cfg = yaml.safe_load(base.read_text()) if base else {}
     cfg = cfg or {}
-    cfg.setdefault("dynamic", {})["enabled"] = True
+    cfg.setdefault("dynamic", {})["enabled"] = enabled
     out.mkdir(parents=True, exist_ok=True)
     path = out / "dynamic.yaml"
     path.write_text(yaml.safe_dump(cfg))
@@ -111,8 +111,9 @@ def main(argv=None) -> int:
                     help="wheel odometry ignored: constant_velocity (the default for logs without odometry) or "
                          "kiss_icp (the kiss-icp baseline)")
     ap.add_argument("--config", type=Path)
-    ap.add_argument("--dynamic", action="store_true",
-                    help="the moving-object layer on (dynamic.enabled: true on top of --config; issue 15)")
+    ap.add_argument("--dynamic", nargs="?", const="on", choices=["on", "off"],
+                    help="the moving-object layer on or off (dynamic.enabled on top of --config; default: as the "
+                         "config says, on by default); off measures what the layer costs")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
     ap.add_argument("--suite", action="store_true", help="the generalization suite (issue 11)")
     ap.add_argument("--jobs", type=int, default=2, help="suite: parallel hslam runs (default: 2)")
@@ -137,7 +138,7 @@ def main(argv=None) -> int:
     extra = (["--no-loops"] if args.no_loops else []) + (["--odometry", args.lidar_only] if args.lidar_only else [])
     config = args.config
     if args.dynamic:
-        config = dynamic_config(args.config, args.out)
+        config = dynamic_config(args.config, args.out, args.dynamic == "on")
     extra += ["-c", str(config)] if config else []
     rows = []
     for name in args.only:
@@ -150,7 +151,7 @@ def main(argv=None) -> int:
         floor = lattice_report(odometry_residuals(odom, relations, max_span=10.0)).floor
         rows.append({"dataset": name, **r, "all": full, "span10": local, "reference_floor_span10": floor})
     mode = ("no loops" if args.no_loops else "loops") + (f", lidar only ({args.lidar_only})" if args.lidar_only else "")
-    mode += ", moving-object layer" if args.dynamic else ""
+    mode += f", moving-object layer {args.dynamic}" if args.dynamic else ""
     print(f"hslam benchmark ({mode}); relations metric: mean abs error, n, missing")
     print(f"{'dataset':<10} {'all relations':>24} {'relations <= 10 s':>24} {'missing':>7} "
           f"{'wall s':>7} {'scans/s':>8} {'peak MB':>8} {'loops':>6} {'ref floor':>10}")

@@ -114,10 +114,12 @@ def filtered_layers(grid_cfg: GridConfig, cfg: DynamicConfig, n_grids: int) -> t
 
 def filtered(stationary: OccupancyGrid, moving: OccupancyGrid, cfg: DynamicConfig) -> OccupancyGrid:
     """The filtered mosaic from the two mosaics of :func:`filtered_layers` (``stationary`` is returned,
-    its ``moving`` set): evidence of a cell that the stationary mosaic calls confidently occupied
+    its ``moving`` set to ``moving``'s array, overwritten): evidence of a cell that the stationary mosaic calls confidently occupied
     (another submap saw a wall there) is dropped."""
-    evidence = moving.logodds - np.float32(moving.cfg.l0)
-    stationary.moving = np.where(stationary.logodds > cfg.occupied_above, 0, evidence).astype(np.float32)
+    evidence = moving.logodds  # reused in place: the moving mosaic is spent
+    np.subtract(evidence, np.float32(moving.cfg.l0), out=evidence)
+    evidence[stationary.logodds > cfg.occupied_above] = 0
+    stationary.moving = evidence
     return stationary
 
 

@@ -229,9 +229,10 @@ class OccupancyGrid:
         self.origin = self.origin - np.array([pad[2], pad[0]]) * self.resolution
         return True
 
-    def crop(self, margin: int = 0) -> "OccupancyGrid":
+    def crop(self, margin: int = 0, copy: bool = True) -> "OccupancyGrid":
         """A new fixed-extent grid holding the bounding box of the observed cells plus ``margin`` cells;
-        a grid that observed nothing (a stretch of scans without returns) keeps its centre cell."""
+        a grid that observed nothing (a stretch of scans without returns) keeps its centre cell. With
+        ``copy=False`` its arrays are views into this grid's (to read only: a mosaic's picture)."""
         observed = self.observed
         iy, ix = np.flatnonzero(observed.any(axis=1)), np.flatnonzero(observed.any(axis=0))  # the box's rows, columns
         if iy.size == 0:
@@ -239,9 +240,10 @@ class OccupancyGrid:
         ny, nx = self.shape
         y0, y1 = max(0, iy.min() - margin), min(ny, iy.max() + 1 + margin)
         x0, x1 = max(0, ix.min() - margin), min(nx, ix.max() + 1 + margin)
+        take = np.copy if copy else (lambda a: a)
         out = OccupancyGrid.from_arrays(self.cfg, self.origin + np.array([x0, y0]) * self.resolution,
-                                        self.logodds[y0:y1, x0:x1].copy(), self.last_scan[y0:y1, x0:x1].copy())
-        out.moving = None if self.moving is None else self.moving[y0:y1, x0:x1].copy()
+                                        take(self.logodds[y0:y1, x0:x1]), take(self.last_scan[y0:y1, x0:x1]))
+        out.moving = None if self.moving is None else take(self.moving[y0:y1, x0:x1])
         out.scans_inserted = self.scans_inserted
         return out
 

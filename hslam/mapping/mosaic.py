@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from .. import se2
-from .grid import GridConfig, OccupancyGrid, world_corners
+from .grid import GridConfig, OccupancyGrid, check_grid_memory, world_corners
 
 
 def _footprint(extent, T_world_submap) -> tuple[np.ndarray, np.ndarray]:
@@ -62,8 +62,12 @@ def mosaics(grids: Sequence[OccupancyGrid], pose_sets, cfg, resolution: float | 
         hi = np.max([b[1] for b in boxes], axis=0)
         origin = np.floor(lo / res) * res
         shape = (int(np.ceil((hi[1] - origin[1]) / res)) + 1, int(np.ceil((hi[0] - origin[0]) / res)) + 1)
-        out = OccupancyGrid(dataclasses.replace(c, resolution=res), origin, shape)
-        plans.append((poses, boxes, out, np.zeros(shape, dtype=np.float32), np.zeros(shape, dtype=bool)))
+        # the grid's own arrays accumulate: the sums of ``values - l0`` in its log-odds (offset and clamped
+        # at the end), the cells seen in its last_scan -- no second grid-sized array per mosaic
+        check_grid_memory(shape[1] * res, shape[0] * res, res, "mosaic", "raise output.mosaic_resolution")
+        out = OccupancyGrid.from_arrays(dataclasses.replace(c, resolution=res), origin,
+                                        np.zeros(shape, dtype=np.float32), np.zeros(shape, dtype=np.int32))
+        plans.append((poses, boxes, out, out.logodds, out.last_scan))
     # one thread per mosaic: the kernel releases the GIL, and each mosaic's sums keep their order, so the
     # result is the same to the bit as one after the other
     pool = ThreadPoolExecutor(max_workers=len(plans) - 1, thread_name_prefix="hslam-mosaic") if len(plans) > 1 else None
@@ -85,9 +89,9 @@ def mosaics(grids: Sequence[OccupancyGrid], pose_sets, cfg, resolution: float | 
     finally:
         if pool is not None:
             pool.shutdown(wait=True)
-    for (_, _, out, acc, seen), c in zip(plans, cfgs):
-        out.logodds[:] = np.clip(c.l0 + acc, c.l_min, c.l_max)
-        out.last_scan[seen] = 1
+    for (_, _, out, acc, _), c in zip(plans, cfgs):
+        np.add(acc, np.float32(c.l0), out=acc)
+        np.clip(acc, c.l_min, c.l_max, out=acc)
     return [plan[2] for plan in plans]
 
 
@@ -108,7 +112,7 @@ def _blend(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi, values)
 def _blend_kernel(acc, seen, cx0, cy0, cx1, cy1, ox, oy, res, tx, ty, c, s, gx, gy, gres, last_scan, values, l0):
     """For every mosaic cell ``[cx0, cx1) x [cy0, cy1)``: map its centre into the submap
     (``T_submap_world = (tx, ty, atan2(s, c))``), and where that submap cell was observed add
-    ``values - l0`` to ``acc`` and mark ``seen``. The arithmetic is :func:`_blend_reference`'s,
+    ``values - l0`` to ``acc`` and set ``seen`` to 1. The arithmetic is :func:`_blend_reference`'s,
     operation for operation, so the mosaic is the same to the bit."""
     h, w = values.shape
     for iy in range(cy0, cy1):
@@ -119,7 +123,7 @@ def _blend_kernel(acc, seen, cx0, cy0, cx1, cy1, ox, oy, res, tx, ty, c, s, gx, 
             sy = math.floor(((ty + s * wx + c * wy) - gy) / gres)
             if 0 <= sx < w and 0 <= sy < h and last_scan[sy, sx] > 0:
                 acc[iy, ix] += values[sy, sx] - l0
-                seen[iy, ix] = True
+                seen[iy, ix] = 1
 
 
 def _blend_reference(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bhi, values, rows: int = 256) -> None:
@@ -139,4 +143,4 @@ def _blend_reference(acc, seen, out: OccupancyGrid, g: OccupancyGrid, T, blo, bh
         obs = g.last_scan[sy, sx] > 0
         ox, oy = ix[inside][obs], iy[inside][obs]
         acc[oy, ox] += values[sy[obs], sx[obs]] - l0
-        seen[oy, ox] = True
+        seen[oy, ox] = 1

@@ -133,7 +133,7 @@ def render_png(grid: OccupancyGrid, path, margin_m: float = 0.5, scale: int = 1,
     from PIL import Image
 
     margin = int(round(margin_m / grid.resolution))
-    view = grid.crop() if grid.observed.any() else grid
+    view = grid.crop(copy=False) if grid.observed.any() else grid  # views: a city's mosaic is not copied
     pixels = np.pad(shading(view)[::-1], margin, constant_values=UNKNOWN_GRAY)  # beyond the crop is unseen
     img = Image.fromarray(np.ascontiguousarray(pixels))
     if scale > 1:

@@ -191,9 +191,9 @@ def write_maps(out: Path, result: RunResult, cfg: Config) -> None:
     if cfg.dynamic.enabled:  # moving objects filtered out of the map, drawn apart (Wang 2004, Figure 3.25)
         grids = [filtered(grids[0], grids[1], cfg.dynamic)] + grids[2:]
         render_png(grids[0], out / "map_moving.png", legend="seed", scale_bar=True)
-    _save_mosaic(out, grids[0], "map")
+    _save_mosaic(out, grids.pop(0), "map")  # each mosaic freed once written: a city's are large
     if figures:
-        _save_mosaic(out, grids[1], "map_open_loop", png_only=True)
+        _save_mosaic(out, grids.pop(0), "map_open_loop", png_only=True)
 
 
 class _Writer:
