@@ -85,7 +85,7 @@ submaps:  # submap extent and lifecycle
   drift_rot_deg_per_rad: 0.25  # rotation std between consecutive submaps per radian turned (deg/rad)
   drift_floor: 0.01  # floor of the translation std between consecutive submaps (m)
 dynamic:  # moving-object layer (Wang 2004, sec. 3.5, Figure 3.25)
-  enabled: false  # keep a moving-object layer per submap (map_moving.png); map.png leaves moving cells out
+  enabled: true  # keep a moving-object layer per submap (map_moving.png); map.png leaves moving cells out. It only watches: the trajectory is the same without it
   free_below: -0.3  # a cell whose log-odds is below this is free (one beam through an unseen cell makes it -0.41): a return there moved in
   occupied_above: 0.8  # a cell whose log-odds is above this is confidently occupied (one return in an unseen cell makes it 0.85): a beam through it moved out
   moving_max: 10.0  # upper clamp of a cell's moving evidence (events)

@@ -75,9 +75,11 @@ def test_rerun_into_an_old_output_folder(log, tmp_path, capsys):
     (out / "notes.txt").write_text("mine\n")
     (out / "mine").mkdir()
     (out / "mine" / "report.json").write_text("{}\n")
-    (out / "map_moving.png").write_bytes(b"old")          # written only with dynamic.enabled
+    (out / "map_moving.png").write_bytes(b"old")          # written only with dynamic.enabled, off in this re-run
     (out / ".trajectory.tum.x1y2.tmp").write_text("cut")  # a killed run's temporary file
-    assert main(["run", str(log), "-o", str(out), "--quiet", "--overwrite"]) == 0
+    layer_off = tmp_path / "layer_off.yaml"
+    layer_off.write_text("dynamic: {enabled: false}\n")
+    assert main(["run", str(log), "-o", str(out), "--quiet", "--overwrite", "-c", str(layer_off)]) == 0
     report = json.loads((out / "report.json").read_text())
     assert len(list((out / "submaps").glob("*.npz"))) == report["submaps"] < 34
     assert (out / "submaps" / "my_notes.txt").read_text() == "mine\n"

@@ -68,7 +68,6 @@ def _simulate(out: Path, scans: int, seed: int, bar: bool):
 
 
 def main(args: argparse.Namespace) -> int:
-    import dataclasses
     import time
 
     from ..config import Config
@@ -86,7 +85,6 @@ def main(args: argparse.Namespace) -> int:
     check_unlocked(out)
     check_output_dir(out, args.overwrite)
     cfg = Config()
-    cfg = dataclasses.replace(cfg, dynamic=dataclasses.replace(cfg.dynamic, enabled=True))
     show = wanted(args.quiet, cfg.output.progress)
     t0 = time.perf_counter()
     with held_output(out, "hslam demo") as started:  # the simulated log and the run: one lock, one marker

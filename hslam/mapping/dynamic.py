@@ -59,8 +59,8 @@ from .mosaic import mosaics
 class DynamicConfig:
     """The moving-object layer (section ``dynamic``)."""
 
-    enabled: bool = opt(False, "keep a moving-object layer per submap (map_moving.png); map.png leaves moving "
-                               "cells out")
+    enabled: bool = opt(True, "keep a moving-object layer per submap (map_moving.png); map.png leaves moving "
+                              "cells out. It only watches: the trajectory is the same without it")
     free_below: float = opt(-0.3, "a cell whose log-odds is below this is free (one beam through an unseen cell "
                                   "makes it -0.41): a return there moved in")
     occupied_above: float = opt(0.8, "a cell whose log-odds is above this is confidently occupied (one return in an "
