@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from .. import se2
 
@@ -83,8 +83,12 @@ def _joseph_fused(P, K, PHt, KS, tile=64):
 
 @functools.lru_cache(maxsize=16)
 def chi2_bound(probability: float, dof: int = 3) -> float:
-    """The chi-square gate for ``probability`` (cached: every loop check asks for the same few)."""
-    return float(chi2.ppf(probability, dof))
+    """The chi-square gate for ``probability`` (cached: every loop check asks for the same few): the
+    quantile ``2 P^-1(dof / 2, probability)`` of the regularised lower incomplete gamma function, which is
+    ``scipy.stats.chi2.ppf``'s own formula to the bit; scipy.stats itself takes a second to import."""
+    if not 0.0 < probability < 1.0:
+        raise ValueError(f"chi2_bound: probability must lie in (0, 1), got {probability}")
+    return float(2.0 * gammaincinv(dof / 2.0, probability))
 
 
 def _residual(z, hx):
