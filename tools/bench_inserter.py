@@ -4,7 +4,9 @@ Ranges come from casting each beam against the room's walls (so up to about
 10 m, as indoors); a fraction of beams are no-returns, freed up to the cap.
 Prints scans/s and beams/s after JIT warm-up, on one core.
 
-    python tools/bench_inserter.py [--scans 5000] [--resolution 0.05] [--no-return 0.05]
+    python tools/bench_inserter.py [--scans 5000] [--resolution 0.05] [--no-return 0.05] [--dynamic]
+
+``--dynamic`` also updates the moving-object layer (``hslam.mapping.dynamic``, its defaults).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import time
 
 import numpy as np
 
+from hslam.mapping.dynamic import DynamicConfig
 from hslam.mapping.grid import GridConfig, OccupancyGrid
 from hslam.mapping.inserter import insert_scan
 
@@ -50,17 +53,19 @@ def main():
     ap.add_argument("--resolution", type=float, default=0.05)
     ap.add_argument("--no-return", type=float, default=0.05, help="fraction of no-return beams")
     ap.add_argument("--cap", type=float, default=10.0, help="free-space cap of no-return beams (m)")
+    ap.add_argument("--dynamic", action="store_true", help="with the moving-object layer")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     scans = make_scans(args.scans, rng, args.no_return, args.cap)
     grid = OccupancyGrid(GridConfig(resolution=args.resolution), (-12.0, -12.0), (int(40 / args.resolution),) * 2)
-    insert_scan(grid, *scans[0])  # JIT warm-up (or load from cache)
+    dynamic = DynamicConfig() if args.dynamic else None
+    insert_scan(grid, *scans[0], dynamic=dynamic)  # JIT warm-up (or load from cache)
     t0 = time.perf_counter()
     for s in scans:
-        insert_scan(grid, *s)
+        insert_scan(grid, *s, dynamic=dynamic)
     dt = time.perf_counter() - t0
     beams = sum(h.shape[0] + m.shape[0] for _, h, m in scans)
-    print(f"{len(scans)} scans, {beams} beams, {args.resolution} m cells: "
+    print(f"{'with' if args.dynamic else 'without'} the moving-object layer, {len(scans)} scans, {beams} beams, {args.resolution} m cells: "
           f"{len(scans) / dt:.0f} scans/s, {beams / dt:.3g} beams/s ({dt * 1e6 / len(scans):.0f} us/scan)")
 
 

@@ -166,7 +166,7 @@ class LoopCloser:
     def _matcher(self, i: int) -> BranchBoundMatcher:
         m = self._matchers.pop(i, None)
         if m is None:
-            g = self.store[i]
+            g = self.store.get(i, moving=False)  # the matcher scores the log-odds only
             lik = LikelihoodGrid.from_log_odds(g.logodds, g.origin, g.resolution, self.matcher_cfg.smoothing_sigma)
             m = BranchBoundMatcher(lik, self.matcher_cfg)
         self._matchers[i] = m

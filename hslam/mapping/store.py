@@ -6,7 +6,10 @@ cell instead of 8), holds up to ``budget_mb`` of them in memory (least
 recently used first out) and spills the rest to ``directory``, loading them
 back on demand (loop verification, mosaic, outputs). The observed mask
 of every submap (one bit a cell) stays in memory so loop candidates can be screened without
-loading anything.
+loading anything. A submap's moving-object evidence (``hslam.mapping.dynamic``) is kept sparse,
+the flat indices and float16 values of its nonzero cells: a few percent of the cells, so the layer
+barely counts against the budget, and the loop closer, which matches the log-odds only, never
+expands it (:meth:`SubmapStore.get` with ``moving=False``).
 
 With a persistent ``directory`` (checkpointing), every submap is written
 there once when added, so a checkpoint only has to name the directory.
@@ -163,6 +166,11 @@ class SubmapStore:
         return len(self.meta)
 
     def __getitem__(self, k: int) -> OccupancyGrid:
+        return self.get(k)
+
+    def get(self, k: int, moving: bool = True) -> OccupancyGrid:
+        """Submap ``k``'s grid (float32 log-odds, ``last_scan`` 1 where observed), with its moving-object
+        layer unless ``moving`` is false (the loop closer's matching needs the log-odds only)."""
         if k < 0:
             k += len(self.meta)
         if not 0 <= k < len(self.meta):
@@ -171,8 +179,10 @@ class SubmapStore:
         m = self.meta[k]
         g = OccupancyGrid.from_arrays(self.grid_cfg, m.origin, arrays["logodds"].astype(np.float32),
                                       arrays["observed"].astype(np.int32))
-        if "moving" in arrays:
-            g.moving = arrays["moving"].astype(np.float32)
+        if moving and "moving_idx" in arrays:
+            dense = np.zeros(m.shape[0] * m.shape[1], np.float32)
+            dense[arrays["moving_idx"]] = arrays["moving_val"]
+            g.moving = dense.reshape(m.shape)
         return g
 
     def __iter__(self):
@@ -183,8 +193,8 @@ class SubmapStore:
         """Store a finished (cropped) grid; returns its index."""
         k = len(self.meta)
         arrays = {"logodds": grid.logodds.astype(np.float16), "observed": grid.observed}
-        if grid.moving is not None:  # moving-object evidence (hslam.mapping.dynamic): small counts
-            arrays["moving"] = grid.moving.astype(np.float16)
+        if grid.moving is not None:  # moving-object evidence (hslam.mapping.dynamic): small counts, few cells
+            arrays.update(_sparse(grid.moving))
         self.meta.append(SubmapMeta(grid.origin.copy(), grid.shape, grid.resolution,
                                     np.packbits(arrays["observed"], axis=1)))
         if self.persistent:
@@ -238,9 +248,16 @@ class SubmapStore:
                 arrays = {name: z[name] for name in z.files}
         except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
             raise HslamError(f"{path}: unreadable submap ({str(e)[:120]})") from None
-        want = {"logodds": np.float16, "observed": np.bool_, "moving": np.float16}
-        if (not {"logodds", "observed"} <= set(arrays) <= set(want)
-                or any(a.dtype != want[name] or a.shape != m.shape for name, a in arrays.items())):
+        if "moving" in arrays and arrays["moving"].dtype == np.float16 and arrays["moving"].shape == m.shape:
+            arrays.update(_sparse(arrays.pop("moving")))  # a checkpoint written before the layer was sparse
+        want = {"logodds": (np.float16, m.shape), "observed": (np.bool_, m.shape)}
+        n = arrays["moving_idx"].shape if "moving_idx" in arrays else None
+        if n is not None:
+            want.update(moving_idx=(np.int64, n), moving_val=(np.float16, n))
+        if (not {"logodds", "observed"} <= set(arrays) <= set(want) or ("moving_val" in arrays) != (n is not None)
+                or any(a.dtype != want[name][0] or a.shape != want[name][1] for name, a in arrays.items())
+                or (n is not None and n[0] and not 0 <= arrays["moving_idx"].min() <= arrays["moving_idx"].max()
+                                               < m.shape[0] * m.shape[1])):
             raise HslamError(f"{path}: not submap {k} as this run stored it (arrays, dtypes or shape {m.shape})")
         return arrays
 
@@ -274,6 +291,13 @@ class SubmapStore:
         self._bytes = 0
         self._on_disk = set(range(len(self.meta)))
         self.spills, self.loads = f.integer("spills"), f.integer("loads")
+
+
+def _sparse(moving: np.ndarray) -> dict[str, np.ndarray]:
+    """A moving-object layer as the flat indices (int64) and float16 values of its nonzero cells."""
+    flat = moving.reshape(-1)
+    idx = np.flatnonzero(flat)
+    return {"moving_idx": idx.astype(np.int64), "moving_val": flat[idx].astype(np.float16)}
 
 
 @dataclass(frozen=True)
