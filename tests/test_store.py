@@ -37,6 +37,34 @@ def test_spilled_submaps_come_back_the_same():
         else:
             np.testing.assert_array_equal(back.moving, grids[k].moving)
     assert store.loads > 0
+    assert store.get(0, moving=False).moving is None  # the loop closer's load: log-odds only
+    np.testing.assert_array_equal(store.get(0, moving=False).logodds, store[0].logodds)
+
+
+def test_a_sparse_moving_layer_counts_little_against_the_budget():
+    """A moving layer with evidence in a few cells costs their indices and values, not a dense grid."""
+    g = _grid(1)
+    g.moving = np.zeros(g.shape, np.float32)
+    g.moving[5, 7], g.moving[100, 149] = 3.0, 10.0
+    store = SubmapStore(GridConfig(), budget_mb=10.0)
+    store.append(g)
+    plain = g.logodds.size * 3  # float16 log-odds + observed mask
+    assert store.resident_nbytes <= plain + 2 * 10
+    np.testing.assert_array_equal(store[0].moving, g.moving)
+
+
+def test_a_checkpointed_dense_moving_layer_is_read(tmp_path):
+    """Submap files of a checkpoint written while the layer was stored dense still load."""
+    g = _grid(2)
+    store = SubmapStore(GridConfig(), budget_mb=10.0, directory=tmp_path)
+    store.append(g)
+    path = tmp_path / "00000.npz"
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in ("logodds", "observed")}
+    np.savez(path, **arrays, moving=g.moving.astype(np.float16))
+    store._mem.clear()  # forget the resident copy: the next read is the file's
+    store._bytes = 0
+    np.testing.assert_array_equal(store[0].moving, g.moving)
 
 
 def test_observed_queries_without_loading():
