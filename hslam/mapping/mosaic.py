@@ -38,8 +38,8 @@ def mosaic(grids: Sequence[OccupancyGrid], poses, cfg: GridConfig,
     return mosaics(grids, [poses], cfg, resolution, view, extents)[0]
 
 
-def mosaics(grids: Sequence[OccupancyGrid], pose_sets, cfg, resolution: float | None = None,
-            view=None, extents=None, visit=None) -> list[OccupancyGrid]:
+def mosaics(grids: Sequence[OccupancyGrid], pose_sets, cfg: GridConfig | Sequence[GridConfig],
+            resolution: float | None = None, view=None, extents=None, visit=None) -> list[OccupancyGrid]:
     """:func:`mosaic` of the same grids at each of several pose sets (``pose_sets[m][k]`` places
     ``grids[k]`` in mosaic ``m``), every grid loaded once for all of them; ``visit(k, grid)``, when
     given, is called with each grid as it is loaded (the outputs write the submap files there).
