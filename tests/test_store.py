@@ -3,8 +3,10 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from hslam.config import Config
+from hslam.errors import HslamError
 from hslam.io import open_log
 from hslam.mapping.grid import GridConfig, OccupancyGrid
 from hslam.mapping.store import SubmapStore
@@ -56,15 +58,20 @@ def test_a_sparse_moving_layer_counts_little_against_the_budget():
 def test_a_checkpointed_dense_moving_layer_is_read(tmp_path):
     """Submap files of a checkpoint written while the layer was stored dense still load."""
     g = _grid(2)
-    store = SubmapStore(GridConfig(), budget_mb=10.0, directory=tmp_path)
+    store = SubmapStore(GridConfig(), budget_mb=0.0, directory=tmp_path)
     store.append(g)
+    store.append(_grid(4))  # pushes grid 0 out of memory: the next read of it is its file's
     path = tmp_path / "00000.npz"
     with np.load(path) as z:
         arrays = {k: z[k] for k in ("logodds", "observed")}
     np.savez(path, **arrays, moving=g.moving.astype(np.float16))
-    store._mem.clear()  # forget the resident copy: the next read is the file's
-    store._bytes = 0
+    loads = store.loads
     np.testing.assert_array_equal(store[0].moving, g.moving)
+    assert store.loads == loads + 1
+    np.savez(path, **arrays, moving=g.moving.astype(np.float32))  # not as any hslam stored it
+    store.append(_grid(6))
+    with pytest.raises(HslamError, match="not submap 0 as this run stored it"):
+        store[0]
 
 
 def test_observed_queries_without_loading():

@@ -113,9 +113,9 @@ def filtered_layers(grid_cfg: GridConfig, cfg: DynamicConfig, n_grids: int) -> t
 
 
 def filtered(stationary: OccupancyGrid, moving: OccupancyGrid, cfg: DynamicConfig) -> OccupancyGrid:
-    """The filtered mosaic from the two mosaics of :func:`filtered_layers` (``stationary`` is returned,
-    its ``moving`` set to ``moving``'s array, overwritten): evidence of a cell that the stationary mosaic calls confidently occupied
-    (another submap saw a wall there) is dropped."""
+    """The filtered mosaic from the two mosaics of :func:`filtered_layers`: ``stationary``, its ``moving``
+    set to ``moving``'s array (overwritten in place). Evidence of a cell that the stationary mosaic calls
+    confidently occupied (another submap saw a wall there) is dropped."""
     evidence = moving.logodds  # reused in place: the moving mosaic is spent
     np.subtract(evidence, np.float32(moving.cfg.l0), out=evidence)
     evidence[stationary.logodds > cfg.occupied_above] = 0

@@ -248,16 +248,18 @@ class SubmapStore:
                 arrays = {name: z[name] for name in z.files}
         except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
             raise HslamError(f"{path}: unreadable submap ({str(e)[:120]})") from None
-        if "moving" in arrays and arrays["moving"].dtype == np.float16 and arrays["moving"].shape == m.shape:
-            arrays.update(_sparse(arrays.pop("moving")))  # a checkpoint written before the layer was sparse
+        dense = arrays.pop("moving", None)  # a checkpoint's layer written before the store kept it sparse
+        if dense is not None and dense.dtype == np.float16 and dense.shape == m.shape:
+            arrays.update(_sparse(dense))
         want = {"logodds": (np.float16, m.shape), "observed": (np.bool_, m.shape)}
-        n = arrays["moving_idx"].shape if "moving_idx" in arrays else None
-        if n is not None:
-            want.update(moving_idx=(np.int64, n), moving_val=(np.float16, n))
-        if (not {"logodds", "observed"} <= set(arrays) <= set(want) or ("moving_val" in arrays) != (n is not None)
-                or any(a.dtype != want[name][0] or a.shape != want[name][1] for name, a in arrays.items())
-                or (n is not None and n[0] and not 0 <= arrays["moving_idx"].min() <= arrays["moving_idx"].max()
-                                               < m.shape[0] * m.shape[1])):
+        idx = arrays.get("moving_idx")
+        if idx is not None:
+            want.update(moving_idx=(np.int64, idx.shape), moving_val=(np.float16, idx.shape))
+        fits = (dense is None or "moving_idx" in arrays) and set(arrays) == set(want) and all(
+            arrays[name].dtype == dtype and arrays[name].shape == shape for name, (dtype, shape) in want.items())
+        if fits and idx is not None and idx.size:
+            fits = 0 <= idx.min() and idx.max() < m.shape[0] * m.shape[1]
+        if not fits:
             raise HslamError(f"{path}: not submap {k} as this run stored it (arrays, dtypes or shape {m.shape})")
         return arrays
 

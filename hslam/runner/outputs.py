@@ -170,8 +170,9 @@ def write_maps(out: Path, result: RunResult, cfg: Config) -> None:
     """The mosaic (``map.pgm``/``map.yaml`` for map_server, ``map.png`` with a scale bar), with figures
     the open-loop one (``map_open_loop.png``), and with ``output.write_submaps`` the submap files
     (``submaps/NNNN.npz``, ``hslam.io.submaps``: cropped log-odds, observed mask, origin, resolution,
-    world poses, moving layer), in one pass over the submaps: each is loaded once (a spilled one from disk), blended into every mosaic, and handed to a worker thread that
-    compresses and writes its file while the next ones are blended. With the moving-object layer the
+    world poses, moving layer), in one pass over the submaps: each is loaded once (a spilled one from
+    disk), blended into every mosaic, and handed to a worker thread that compresses and writes its file
+    while the next ones are blended. With the moving-object layer the
     corrected mosaic is the filtered one (its stationary and moving views blended in the same pass) and
     ``map_moving.png`` draws it; the open-loop figure is the stationary view."""
     closed, open_loop = result.submap_poses, result.submap_poses_open_loop
