@@ -769,6 +769,30 @@ def test_every_key_of_every_section_with_a_run(tiny_log, tmp_path):
     check()
 
 
+@pytest.mark.parametrize("key, value, refused", [("grid.l_max", 1e-300, False), ("grid.l_min", -1e-300, False),
+                                                  ("grid.l_max", 1e308, True), ("grid.l_min", -1e308, True)])
+def test_log_odds_clamps_at_the_edges_of_float(tiny_log, tmp_path, key, value, refused):
+    """Clamps a hair from l0 (the legend's shade has no span to divide) run and draw without one
+    RuntimeWarning; clamps beyond float32, the grid's storage, are refused naming the key."""
+    import warnings
+
+    from hslam.config import Config
+    from hslam.io import open_log
+    from hslam.options import from_dict
+    from hslam.runner.outputs import write_all
+    from hslam.runner.slam import run_slam
+
+    if refused:
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.") + ".*float32"):
+            from_dict(Config, _nested(key, value))
+        return
+    cfg = from_dict(Config, _nested(key, value))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        write_all(tmp_path / "o", run_slam(open_log(tiny_log, cfg.reader), cfg), cfg)
+    assert (tmp_path / "o" / "map.png").is_file()
+
+
 def test_section_values_through_the_cli(tmp_path, log):
     for name, text, needles in (
             ("range.yaml", "local: {match_range: -1}\n", ("local.match_range", "(0, 1e+09]", "-1")),

@@ -62,8 +62,11 @@ def seed_legend(grid: OccupancyGrid) -> np.ndarray:
     p_hi = 1.0 / (1.0 + np.exp(-cfg.l_max))
     p0 = 1.0 / (1.0 + np.exp(-cfg.l0))
 
+    span = p_hi - p0  # 0 when l_max is so near l0 that float64 cannot tell them apart: then only p_hi is dark
+
     def shade(p, observed, moving):
-        s = UNKNOWN_GRAY * (1.0 - np.clip((p - p0) / (p_hi - p0), 0.0, 1.0))
+        dark = np.clip((p - p0) / span, 0.0, 1.0) if span > 0 else (p >= p_hi).astype(np.float64)
+        s = UNKNOWN_GRAY * (1.0 - dark)
         if moving is not None:
             mov = np.clip(moving.astype(np.float64) / MOVING_FULL, 0.0, 1.0)
             s = np.where(mov > 0, UNKNOWN_GRAY + 40 + (215 - UNKNOWN_GRAY) * mov, s)
