@@ -57,11 +57,11 @@ class _Msgs:
     def tf(self, t, parent, child, p):
         return self.T["tf2_msgs/msg/TFMessage"](transforms=[self.transform(t, parent, child, p)])
 
-    def odom(self, t, p):
+    def odom(self, t, p, speed=0.0):
         T = self.T
         pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=0.0),
                                            orientation=self.quat(p[2]))
-        twist = T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+        twist = T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=speed, y=0.0, z=0.0),
                                              angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0))
         return T["nav_msgs/msg/Odometry"](
             header=self.header(t, "odom"), child_frame_id="base_link",
@@ -364,7 +364,7 @@ def test_fr_clinic_laser_ahead_of_base(datasets):
     np.testing.assert_allclose(first.T_base_laser, [0.22, 0.0, 0.0], atol=1e-9)
 
 
-@pytest.mark.parametrize("bag", ["intel", "fr-clinic"])
+@pytest.mark.parametrize("bag", ["intel", "fr-clinic", "fr079"])
 def test_ros1_decoders_equal_rosbags(datasets, bag):
     """hslam's LaserScan and Odometry decoders give what rosbags gives, field for field, on a real bag;
     a cut message raises, and a connection with another definition is left to rosbags."""
@@ -395,9 +395,48 @@ def test_ros1_decoders_equal_rosbags(datasets, bag):
                     assert getattr(got.pose.pose.position, k) == getattr(want.pose.pose.position, k)
                 for k in "xyzw":
                     assert getattr(got.pose.pose.orientation, k) == getattr(want.pose.pose.orientation, k)
+                for part in ("linear", "angular"):
+                    for k in "xyz":
+                        assert getattr(getattr(got.twist.twist, part), k) == getattr(getattr(want.twist.twist, part), k)
             last = (ros1.decoder(c), raw)
     decode, raw = last
     for cut in (raw[:-1], raw[:10], raw + b"\0"):
         with pytest.raises((ValueError, struct.error)):
             decode(cut)
     assert ros1.decoder(SimpleNamespace(digest="0" * 32)) is None
+
+
+def _odom_bag(path, ros1, pose, speed, n=40):
+    """Odometry at 20 Hz from t = 100 s, ``pose(t)`` and ``speed(t)`` (twist.linear.x) at t since then,
+    and a scan every other message."""
+    ts = _store(ros1)
+    m = _Msgs(ts)
+    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    with (Writer1(path) if ros1 else Writer2(path, version=9)) as w:
+        scan_c = w.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=ts)
+        odom_c = w.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ts)
+        for k in range(n):
+            t = 0.05 * k
+            w.write(odom_c, int(round((100 + t) * 1e9)), ser(m.odom(100 + t, pose(t), speed(t)),
+                                                             "nav_msgs/msg/Odometry"))
+            if k % 2 == 1:
+                w.write(scan_c, int(round((100 + t) * 1e9)) + 1, ser(m.scan(100 + t, np.full(N_BEAMS, 5.0)),
+                                                                     "sensor_msgs/msg/LaserScan"))
+    return path
+
+
+@pytest.mark.parametrize("ros1", [True, False])
+def test_odometry_driving_forward_while_reversing_warns(tmp_path, ros1):
+    """An Odometry pose that moves forward while its twist says the robot backs up (a driver integrating
+    |speed|, as fr079's) is flagged, message by message, and kept as given; a pose that backs up with its
+    twist, or a twist barely below zero (standstill noise), is not flagged."""
+    # forward at 0.3 m/s for 0.5 s, a twist of -0.01 m/s for 0.5 s, then 1 s reported backing up
+    speed = lambda t: 0.3 if t < 0.5 else (-0.01 if t < 1.0 else -0.3)  # noqa: E731
+    suffix = ".bag" if ros1 else ""
+    cases = {"magnitude": (lambda t: [0.3 * t, 0.0, 0.0], 20),
+             "signed": (lambda t: [0.3 * min(t, 0.5) - 0.3 * max(t - 1.0, 0.0), 0.0, 0.0], 0)}
+    for name, (pose, flagged) in cases.items():
+        reader = open_log(_odom_bag(tmp_path / f"{name}{suffix}", ros1, pose, speed))
+        last = list(reader.scans())[-1]
+        assert reader.stats.notes["odometry drives forward while reversing"] == flagged, name
+        np.testing.assert_allclose(last.odom, pose(last.stamp - 100.0), atol=1e-6)  # kept as given

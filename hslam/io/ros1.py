@@ -19,7 +19,7 @@ _HEADER = struct.Struct("<III")       # seq, stamp sec, stamp nsec
 _SCAN = struct.Struct("<7fI")         # angle_min .. range_max, len(ranges)
 _POSE = struct.Struct("<7d")          # position x y z, orientation x y z w
 _COVARIANCE = 36 * 8
-_TWIST = 6 * 8
+_TWIST = struct.Struct("<6d")         # linear x y z, angular x y z
 
 
 def _string(b: bytes, o: int) -> tuple[str, int]:
@@ -58,15 +58,19 @@ def laser_scan(b: bytes) -> SimpleNamespace:
 
 
 def odometry(b: bytes) -> SimpleNamespace:
-    """A ROS1 ``nav_msgs/Odometry``: header, child_frame_id and pose.pose (position, orientation);
-    the covariances and the twist are skipped, their size checked."""
+    """A ROS1 ``nav_msgs/Odometry``: header, child_frame_id, pose.pose (position, orientation) and
+    twist.twist (linear, angular); the covariances are skipped, their size checked."""
     header, o = _header(b)
     child, o = _string(b, o)
     px, py, pz, qx, qy, qz, qw = _POSE.unpack_from(b, o)
-    _end(b, o + _POSE.size + _COVARIANCE + _TWIST + _COVARIANCE, "nav_msgs/Odometry")
+    o += _POSE.size + _COVARIANCE
+    _end(b, o + _TWIST.size + _COVARIANCE, "nav_msgs/Odometry")
+    vx, vy, vz, wx, wy, wz = _TWIST.unpack_from(b, o)
     pose = SimpleNamespace(position=SimpleNamespace(x=px, y=py, z=pz),
                            orientation=SimpleNamespace(x=qx, y=qy, z=qz, w=qw))
-    return SimpleNamespace(header=header, child_frame_id=child, pose=SimpleNamespace(pose=pose))
+    twist = SimpleNamespace(linear=SimpleNamespace(x=vx, y=vy, z=vz), angular=SimpleNamespace(x=wx, y=wy, z=wz))
+    return SimpleNamespace(header=header, child_frame_id=child, pose=SimpleNamespace(pose=pose),
+                           twist=SimpleNamespace(twist=twist))
 
 
 # by the md5 sum of the message definition a ROS1 connection declares: a bag recorded with another

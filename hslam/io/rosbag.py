@@ -24,6 +24,7 @@ from ..errors import LogFormatError
 from ..types import Scan
 from . import ros1
 from .base import AngleCache, LogReader, OdomSync, ReadStats, ScanGuard
+from .. import se2
 from .tftree import StaticTree, chain_text, compose, frame_name
 
 SCAN_TYPES = ("sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan")
@@ -61,6 +62,36 @@ def _open_anyreader(path: Path):
     return AnyReader([path], default_typestore=get_typestore(store))
 
 
+class ReversingCheck:
+    """Warns about nav_msgs/Odometry whose pose moves forward while the message's own twist says the robot
+    backs up (``twist.linear.x`` below ``-MIN_SPEED``): a driver that integrates the speed's magnitude.
+    fr079's odometry does so in all 320 of its messages below -0.05 m/s, and local SLAM, searching around
+    the odometry, then follows it part of the way (a 0.2-0.3 m, 3-4 deg inconsistency inside the submap
+    where it happens). The pose is kept as given: taking those steps backward fixes fr079's odometry
+    (relations <= 10 s, 0.056 -> 0.037 m) but its loop closing then went wrong elsewhere (all relations
+    0.045 -> 0.16 m), so it is not done until that is understood. Messages whose twist is all zero (most
+    logs fill only the pose) are never flagged."""
+
+    MIN_SPEED = 0.05  # m/s: below this backward the twist is noise about a standstill
+
+    def __init__(self, reader: LogReader):
+        self.reader = reader
+        self._last = None  # the last pose
+
+    def check(self, p, msg, where: str) -> None:
+        twist = getattr(msg, "twist", None)
+        speed = float(twist.twist.linear.x) if twist is not None else 0.0
+        last, self._last = self._last, p
+        if last is None or not speed < -self.MIN_SPEED:
+            return
+        forward = se2.between(np.asarray(last, float), np.asarray(p, float))[0]
+        if forward > 0.0:
+            self.reader.note(where, "odometry drives forward while reversing",
+                             f"odometry pose moves {forward:.3f} m forward while its twist says {speed:.2f} m/s "
+                             "(backing up): the pose integrates the speed's magnitude; local SLAM follows it "
+                             "part of the way there")
+
+
 class BagReader(LogReader):
     """Streams the LaserScan topic of a ROS1/ROS2 bag as ``Scan``s."""
 
@@ -91,6 +122,7 @@ class BagReader(LogReader):
         self._offsets: dict[str, dict] = {}   # scan frame -> its offset entry (see _offset)
         self._odom_frames: dict[str, np.ndarray | None] = {}  # odometry child frame -> T_child_base
         self._limits: set = set()             # the messages' (range_min, range_max)
+        self._reversing = ReversingCheck(self)  # nav_msgs/Odometry driving forward while the twist backs up
         sync = OdomSync(self.config.odom_time_offset, self.config.max_pending)
         angles, guard, i = AngleCache(self.config), ScanGuard(self), -1
         wanted = {c.id for c in scan_c}
@@ -230,6 +262,7 @@ class BagReader(LogReader):
             return []
         pose = msg.pose.pose
         p = (pose.position.x, pose.position.y, _yaw(pose.orientation))
+        self._reversing.check(p, msg, where)
         T = self._child_to_base(msg.child_frame_id, tf=False)
         if T is not None and T.any():
             p = compose(p, T)
