@@ -52,7 +52,7 @@ local:  # local SLAM: search windows, match acceptance
   max_window_xy: 0.5  # largest search half-width in x and y (m)
   min_window_deg: 3.0  # smallest angular search half-width (deg)
   max_window_deg: 15.0  # largest angular search half-width (deg)
-  match_range: 20.0  # only the part of the submap within this distance of the robot is matched against, and only the returns within it go into the loop closer's query cloud (m)
+  match_range: 20.0  # only the part of the submap within this distance of the robot is matched against, and only the returns within it go into the loop closer's query cloud and (lidar-only) are scored by the real-time matches (m)
   refresh_distance: 0.1  # rebuild the likelihood grid after the scans inserted since cover this path (m) ...
   refresh_angle_deg: 10.0  # ... or this much turning (deg)
   min_points: 20  # scans with fewer hit points are not matched (the prior is kept)
