@@ -42,8 +42,8 @@ class LocalConfig:
     min_window_deg: float = opt(3.0, "smallest angular search half-width (deg)")
     max_window_deg: float = opt(15.0, "largest angular search half-width (deg)")
     match_range: float = opt(20.0, "only the part of the submap within this distance of the robot is matched against, "
-                                   "and only the returns within it go into the loop closer's query cloud and (lidar-only) are scored by the "
-                                   "real-time matches (m)")
+                                   "and only the returns within it go into the loop closer's query cloud and "
+                                   "(lidar-only) are scored by the real-time matches (m)")
     refresh_distance: float = opt(0.1, "rebuild the likelihood grid after the scans inserted since cover this path (m) ...")
     refresh_angle_deg: float = opt(10.0, "... or this much turning (deg)")
     min_points: int = opt(20, "scans with fewer hit points are not matched (the prior is kept)")
@@ -371,10 +371,11 @@ class LocalSLAM:
         centrally wins if it scores ``lidar_hypothesis_margin`` higher.
 
         The real-time matches (and so ``min_score`` and the margins) score only the returns within
-        ``match_range``: the grid they read is the submap's square within it, so farther returns mostly fall off
-        it, score 0 at every pose and only scale the mean down. In an open hall most returns are that far (fr-clinic: median ranges of 30-40 m),
-        and with a fifth of them within reach a mean of 0.05 is one of 0.25 over the ones the map can judge: a
-        right heading lost to the prior's for less than the margin, and good matches were rejected as failures."""
+        ``match_range``: the grid they read is the submap's square within it, so farther returns mostly fall
+        off it, score 0 at every pose and only scale the mean down. In an open hall most returns are that far
+        (fr-clinic: median ranges of 30-40 m in 904 scans), and with a fifth of them within reach a mean of 0.05
+        is one of 0.25 over the ones the map can judge: a right heading lost to the prior's for less than the
+        margin, and good matches were rejected as failures."""
         lik = self._likelihood()
         judged = mpts[np.hypot(mpts[:, 0], mpts[:, 1]) <= self.cfg.match_range]
         mpts = judged if judged.shape[0] >= self.cfg.min_points else mpts
