@@ -120,7 +120,7 @@ loops:  # loop detection and the global EKF
   min_window_deg: 5.0  # smallest loop search half-width in heading (deg); at most 180
   confirm_xy: 1.0  # a match found in a window wider than this (m) ...
   confirm_deg: 10.0  # ... or than this (deg) is applied only when a later, independent query cloud matches the same relative pose (a wide window offers more chances for a wrong peak)
-  confirm_within: 5.0  # a pending match waits at most this many query-cloud lengths of path for its confirmation
+  confirm_within: 5.0  # a pending match waits at most this many query-cloud lengths of path for its confirmation, and a match the gate refused as long for an independent one that agrees with it
   min_score: 0.4  # accept a loop only when the mean likelihood of the cloud is at least this (a match in a narrow window, a wide one, or one confirming a pending match)
   min_score_wide: 0.55  # a match in a window wider than confirm_xy or confirm_deg scoring at least this waits for one confirmation ...
   wide_confirmations: 2  # ... and one scoring between min_score and min_score_wide for this many: a wide window holds more wrong peaks, so a weaker match needs more independent clouds agreeing on it

@@ -110,3 +110,38 @@ def test_the_query_cloud_keeps_only_returns_within_the_range():
     # in the current frame: (0, 0), (18, 0), (-1, -21) -> 21.02 m, (29, 30), (18.5, 0)
     np.testing.assert_allclose(np.sort(near[:, 0]), [0.0, 18.0, 18.5])
     assert len(query_cloud(recent, T_now, cfg)) == 5  # no range: every point
+
+
+def _offset_match(closer, ekf, i: int, offset: float, path: float):
+    """A narrow-window match of submap ``i`` that finds the robot (1 m into submap 3) ``offset`` metres
+    farther along x than the chain predicts, with a cloud taken after ``path`` metres."""
+    cfg = closer.cfg
+    T_j_laser = np.array([1.0, 0.0, 0.0])
+    predicted = ekf.predict_relative(i, 3)[0] + T_j_laser  # the chain runs along x: no rotation
+    closer._matcher = lambda k: _Stub(0.6, predicted + [offset, 0.0, 0.0])
+    window = (cfg.min_window_xy, cfg.min_window_xy, np.radians(cfg.min_window_deg))
+    return closer._verify(int(10 * path), i, 3, predicted, window, np.zeros((50, 2)), T_j_laser, ekf,
+                          np.zeros((3, 3)), None, path)
+
+
+def test_a_gated_match_is_applied_when_an_independent_cloud_agrees_with_it():
+    """Two query clouds, cloud_path apart, that put the robot at the same place 0.6 m from where the
+    filter predicts it (submaps 0 and 1 seeing it): the filter is wrong, and both are applied."""
+    cfg, closer, ekf = _closer_and_ekf()
+    assert _offset_match(closer, ekf, 0, 0.6, 0.0).reason == "gate"
+    assert _offset_match(closer, ekf, 1, 0.6, 0.5 * cfg.cloud_path).reason == "gate"  # the same cloud, mostly
+    a = _offset_match(closer, ekf, 1, 0.6, 1.5 * cfg.cloud_path)
+    assert a.reason == "accepted" and a.accepted
+    assert [b.reason for b in closer.attempts] == ["joint"] and closer.attempts[0].i == 0
+    assert len(closer._applied) == 1 and closer._joined == [closer._applied[0]]
+    assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.6, abs=0.05)
+
+
+def test_gated_matches_that_disagree_or_are_stale_stay_refused():
+    cfg, closer, ekf = _closer_and_ekf()
+    assert _offset_match(closer, ekf, 0, 0.6, 0.0).reason == "gate"
+    assert _offset_match(closer, ekf, 1, -0.6, 1.5 * cfg.cloud_path).reason == "gate"  # elsewhere
+    late = (cfg.confirm_within + 1) * cfg.cloud_path
+    assert _offset_match(closer, ekf, 1, 0.6, late).reason == "gate"  # the first is too old by then
+    assert not closer.attempts and not closer._applied
+    assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.0, abs=1e-9)

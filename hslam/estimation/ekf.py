@@ -238,7 +238,7 @@ class SubmapEKF:
         return GateResult(d2 <= thr, d2, thr, y)
 
     def update_relative(self, i: int, j: int, z, R, probability: float = 0.999,
-                        iterations: int = 10, tolerance: float = 1e-6, keep=None) -> GateResult:
+                        iterations: int = 10, tolerance: float = 1e-6, keep=None, gated: bool = True) -> GateResult:
         """Gate, then (if accepted) apply the iterated EKF update (Bell & Cathey 1993) for ``z = T_i_j``.
 
         One linearised update with a heading error of several degrees bends the submap chain
@@ -250,9 +250,12 @@ class SubmapEKF:
         ``keep = (i, j, z, R)`` arrays of measurements applied before: the update is applied only if
         none of those that pass their gate now would fail it at the posterior (``broken`` counts them
         otherwise), checked on the posterior's 3x3 blocks before anything is written, so a refused
-        update costs no copy of ``P``.
+        update costs no copy of ``P``. ``gated=False`` applies ``z`` whatever its own gate says (the
+        earlier measurements are still checked).
         """
         g = self.gate(i, j, z, R, probability)
+        if not gated:
+            g = dataclasses.replace(g, accepted=True)
         if not g.accepted:
             return g
         n = self._n

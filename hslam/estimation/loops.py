@@ -54,7 +54,9 @@ class LoopConfig:
     confirm_xy: float = opt(1.0, "a match found in a window wider than this (m) ...")
     confirm_deg: float = opt(10.0, "... or than this (deg) is applied only when a later, independent query cloud "
                                    "matches the same relative pose (a wide window offers more chances for a wrong peak)")
-    confirm_within: float = opt(5.0, "a pending match waits at most this many query-cloud lengths of path for its confirmation")
+    confirm_within: float = opt(5.0, "a pending match waits at most this many query-cloud lengths of path for its "
+                                     "confirmation, and a match the gate refused as long for an independent one "
+                                     "that agrees with it")
     min_score: float = opt(0.4, "accept a loop only when the mean likelihood of the cloud is at least this (a match in "
                                 "a narrow window, a wide one, or one confirming a pending match)")
     min_score_wide: float = opt(0.55, "a match in a window wider than confirm_xy or confirm_deg scoring at least "
@@ -87,7 +89,8 @@ class LoopAttempt:
     saliency: float
     mahalanobis2: float
     accepted: bool
-    reason: str                # "accepted" or why not ("pending": waits for a confirming match)
+    reason: str                # "accepted", "joint" (a gated match applied once an independent one agreed),
+    #                            or why not ("pending": waits for a confirming match; "gate": the filter disagrees)
     window: tuple = (0.0, 0.0, 0.0)  # search half-widths (x m, y m, theta rad)
 
 
@@ -155,6 +158,8 @@ class LoopCloser:
         self._last_try = np.zeros(2)  # local.travelled at the last try
         self._last_tried: dict[tuple[int, int], float] = {}  # pair -> path (m) at its last verification
         self._pending: dict[int, _Pending] = {}  # old submap -> a wide-window match awaiting confirmation
+        self._gated: list[_Gated] = []  # recent matches the gate refused (see _joint)
+        self._joined: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # applied by _joint, for step's return
         self._applied: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # loops in the EKF: (i, j, z, R)
         self._drift: dict[int, np.ndarray] = {}
 
@@ -243,6 +248,8 @@ class LoopCloser:
                 continue
             drift = self._drift[i] + local.submap.successor_covariance()
             attempt = self._verify(rec.index, i, j, T_i_laser, window, cloud, T_j_laser, ekf, drift, pending, path)
+            accepted += self._joined
+            self._joined = []
             self.attempts.append(attempt)
             if attempt.accepted:
                 self._last_accepted[(i, j)] = path
@@ -312,7 +319,52 @@ class LoopCloser:
         if g.broken:  # the loops accepted before would no longer fit: the new one is the suspect
             log.info("loop %d -> %d refused: it breaks %d earlier loops", i, j, g.broken)
             return attempt(g.mahalanobis2, False, "inconsistent")
+        if not g.accepted and self._joint(scan, i, j, z, R, ekf, path, res.score, saliency):
+            # the two agree: this one too, whatever its own gate says after the first (each alone moves the
+            # chain by its own share only), the loops accepted before still checked
+            g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays(), gated=False)
+            if g.broken:
+                return attempt(g.mahalanobis2, False, "inconsistent")
+            return attempt(g.mahalanobis2, True, "accepted")
         return attempt(g.mahalanobis2, g.accepted, "accepted" if g.accepted else "gate")
+
+    def _joint(self, scan, i, j, z, R, ekf: SubmapEKF, path: float, score: float, saliency: float) -> bool:
+        """A match the gate refused, and an earlier refused one from an independent query cloud (at least
+        ``cloud_path`` of path before, at most ``confirm_within`` cloud lengths) that puts the robot at the
+        same place, say together that the filter's prediction is wrong, not the matches (a wrong match
+        rarely repeats from another cloud): the earlier one is applied without its gate (the loops accepted
+        before still checked), and then this one. Else this one is kept for a later match."""
+        cfg = self.cfg
+        self._gated = [q for q in self._gated if path - q.path <= cfg.confirm_within * cfg.cloud_path]
+        for q in self._gated:
+            if path - q.path < cfg.cloud_path:
+                continue
+            zq, Rq = q.z, q.R
+            if q.j != j:  # carried along the chain, with its uncertainty
+                z_chain, S_chain = ekf.predict_relative(q.j, j)
+                J1, J2 = se2.compose_jacobians(q.z, z_chain)
+                zq, Rq = se2.compose(q.z, z_chain), J1 @ q.R @ J1.T + J2 @ S_chain @ J2.T
+            if q.i != i:  # where it puts the robot, seen from submap i
+                T_i_q, S_iq = ekf.predict_relative(i, q.i)
+                J1, J2 = se2.compose_jacobians(T_i_q, zq)
+                zi, Ri = se2.compose(T_i_q, zq), J1 @ S_iq @ J1.T + J2 @ Rq @ J2.T
+            else:
+                zi, Ri = zq, Rq
+            if not _agree(z, R, zi, Ri, cfg.gate_probability):
+                continue
+            g = ekf.update_relative(q.i, j, zq, Rq, cfg.gate_probability, keep=self._applied_arrays(), gated=False)
+            if g.broken:
+                continue
+            self._gated.remove(q)
+            self._applied.append((q.i, j, zq, Rq))
+            self._joined.append((q.i, j, zq, Rq))
+            self.attempts.append(LoopAttempt(scan, q.i, j, zq, Rq, q.score, q.saliency, g.mahalanobis2, True,
+                                             "joint"))
+            log.info("loop %d -> %d accepted at scan %d with %d -> %d: the two agree, the filter did not",
+                     q.i, j, scan, i, j)
+            return True
+        self._gated.append(_Gated(i, j, z, R, path, score, saliency))
+        return False
 
 
     # --- checkpoints (hslam.runner.checkpoint); the matchers are a cache, rebuilt from the store on demand ---
@@ -326,6 +378,13 @@ class LoopCloser:
                             "j": np.array([p.j for p in self._pending.values()], dtype=np.int64),
                             "path": np.array([p.path for p in self._pending.values()], dtype=np.float64),
                             "left": np.array([p.left for p in self._pending.values()], dtype=np.int64)},
+                "gated": {"i": np.array([q.i for q in self._gated], dtype=np.int64),
+                          "j": np.array([q.j for q in self._gated], dtype=np.int64),
+                          "z": np.array([q.z for q in self._gated], dtype=np.float64).reshape(-1, 3),
+                          "R": np.array([q.R for q in self._gated], dtype=np.float64).reshape(-1, 3, 3),
+                          "path": np.array([q.path for q in self._gated], dtype=np.float64),
+                          "score": np.array([q.score for q in self._gated], dtype=np.float64),
+                          "saliency": np.array([q.saliency for q in self._gated], dtype=np.float64)},
                 "applied": dict(zip("ijzR", self._applied_arrays())),
                 "drift": {"i": np.array(list(self._drift), dtype=np.int64),
                           "R": np.array(list(self._drift.values()), dtype=np.float64).reshape(-1, 3, 3)},
@@ -354,6 +413,14 @@ class LoopCloser:
         p.check((left >= 1).all(), "left", "a pending match wanting fewer than 1 confirmation")
         self._pending = {int(i[k]): _Pending(z[k], R[k], int(j[k]), float(path[k]), int(left[k]))
                          for k in range(len(i))}
+        p = f.section("gated")
+        i = _indices(p, "i", None, n_submaps)
+        j, z, R = _indices(p, "j", len(i), n_submaps), p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
+        path, score = p.array("path", np.float64, (len(i),)), p.array("score", np.float64, (len(i),))
+        saliency = p.array("saliency", np.float64, (len(i),))
+        self._gated = [_Gated(int(i[k]), int(j[k]), z[k], R[k], float(path[k]), float(score[k]), float(saliency[k]))
+                       for k in range(len(i))]
+        self._joined = []
         p = f.section("applied")
         i = _indices(p, "i", None, n_submaps)
         j, z, R = _indices(p, "j", len(i), n_submaps), p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
@@ -404,6 +471,19 @@ class _Pending:
     j: int          # the active submap when it was found
     path: float     # local.travelled path when it was found or last confirmed (m)
     left: int       # confirmations still wanted
+
+
+@dataclass(eq=False)
+class _Gated:
+    """A match the gate refused, kept a while in case an independent one agrees with it."""
+
+    i: int
+    j: int          # the active submap when it was found
+    z: np.ndarray   # T_i_j
+    R: np.ndarray
+    path: float     # local.travelled path when it was found (m)
+    score: float
+    saliency: float
 
 
 def _agree(z1, R1, z2, R2, probability: float) -> bool:
