@@ -145,19 +145,23 @@ def main(argv=None) -> int:
         log, rel = args.datasets / f"{name}.bag", args.datasets / f"{name}.relations"
         r = run_one(log, args.out / name, extra)
         traj, relations = read_tum(args.out / name / "trajectory.tum"), read_relations(rel)
+        odom, _ = odometry_trajectory(log)
+        # scored in the frame the relations describe, as the suite scores them (fr079's: the laser's)
+        frame, odom, traj = suite.reference_frame(log, relations, traj, odom)
         full = relations_error(traj, relations).to_json()
         local = relations_error(traj, relations, max_span=10.0).to_json()
-        odom, _ = odometry_trajectory(log)
         floor = lattice_report(odometry_residuals(odom, relations, max_span=10.0)).floor
-        rows.append({"dataset": name, **r, "all": full, "span10": local, "reference_floor_span10": floor})
+        rows.append({"dataset": name, **r, "frame": frame, "all": full, "span10": local,
+                     "reference_floor_span10": floor})
     mode = ("no loops" if args.no_loops else "loops") + (f", lidar only ({args.lidar_only})" if args.lidar_only else "")
     mode += f", moving-object layer {args.dynamic}" if args.dynamic else ""
     print(f"hslam benchmark ({mode}); relations metric: mean abs error, n, missing")
-    print(f"{'dataset':<10} {'all relations':>24} {'relations <= 10 s':>24} {'missing':>7} "
+    print(f"{'dataset':<10} {'frame':<5} {'all relations':>24} {'relations <= 10 s':>24} {'missing':>7} "
           f"{'wall s':>7} {'scans/s':>8} {'peak MB':>8} {'loops':>6} {'ref floor':>10}")
     for r in rows:
         a, s = r["all"], r["span10"]
-        print(f"{r['dataset']:<10} {a['trans_abs_mean']:>9.4f} m {a['rot_abs_mean_deg']:>6.3f} deg n={a['n']:<4}"
+        print(f"{r['dataset']:<10} {r['frame']:<5} {a['trans_abs_mean']:>9.4f} m {a['rot_abs_mean_deg']:>6.3f} deg"
+              f" n={a['n']:<4}"
               f" {s['trans_abs_mean']:>7.4f} m {s['rot_abs_mean_deg']:>6.3f} deg n={s['n']:<4}"
               f" {a['missing']:>5} {r['wall_s']:>8.1f} {r['scans_per_s']:>8.0f} {r['peak_rss_mb']:>8.0f}"
               f" {r['loops_accepted']:>6} {floor_text(r['reference_floor_span10']):>10}")
