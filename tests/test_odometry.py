@@ -125,8 +125,8 @@ def test_velocity_candidate_auto(source, mode):
 def test_lidar_only_mit_csail(datasets):
     """The default config with the wheel odometry ignored (constant velocity, the lidar-only default), loops on.
 
-    Issue 15: all relations within 1.5x of the wheel-odometry run (0.0391 m; <= 10 s 0.0290 m). Measured
-    0.0269 m, <= 10 s 0.0251 m."""
+    Issue 15: all relations within 1.5x of the wheel-odometry run (0.0305 m; <= 10 s 0.0275 m). Measured
+    at 96266ee: 0.0272 m, <= 10 s 0.0253 m."""
     cfg = Config()
     cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source="constant_velocity"))
     folder = datasets / "freiburg"
@@ -137,7 +137,7 @@ def test_lidar_only_mit_csail(datasets):
     every = relations_error(traj, relations)
     assert local.missing == 0 and every.missing == 0
     assert local.trans_abs_mean <= 0.032, local.to_json()
-    assert every.trans_abs_mean <= 1.5 * 0.0391, every.to_json()
+    assert every.trans_abs_mean <= 1.5 * 0.0305, every.to_json()
 
 
 def _room_scan(i: int, pose, segs) -> Scan:
