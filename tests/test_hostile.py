@@ -770,10 +770,14 @@ def test_every_key_of_every_section_with_a_run(tiny_log, tmp_path):
 
 
 @pytest.mark.parametrize("key, value, refused", [("grid.l_max", 1e-300, False), ("grid.l_min", -1e-300, False),
-                                                  ("grid.l_max", 1e308, True), ("grid.l_min", -1e308, True)])
+                                                  ("grid.l_max", 1e308, True), ("grid.l_min", -1e308, True),
+                                                  ("grid.l_max", 1e5, True), ("dynamic.occupied_above", 1e308, True),
+                                                  ("dynamic.free_below", -1e308, True),
+                                                  ("dynamic.moving_max", 1e5, True)])
 def test_log_odds_clamps_at_the_edges_of_float(tiny_log, tmp_path, key, value, refused):
     """Clamps a hair from l0 (the legend's shade has no span to divide) run and draw without one
-    RuntimeWarning; clamps beyond float32, the grid's storage, are refused naming the key."""
+    RuntimeWarning; log-odds clamps and moving-layer thresholds beyond float16, the stored submaps'
+    storage, are refused naming the key."""
     import warnings
 
     from hslam.config import Config
@@ -783,7 +787,7 @@ def test_log_odds_clamps_at_the_edges_of_float(tiny_log, tmp_path, key, value, r
     from hslam.runner.slam import run_slam
 
     if refused:
-        with pytest.raises(ConfigError, match=key.replace(".", r"\.") + ".*float32"):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.") + ".*float16"):
             from_dict(Config, _nested(key, value))
         return
     cfg = from_dict(Config, _nested(key, value))

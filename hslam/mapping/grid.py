@@ -107,11 +107,11 @@ class GridConfig:
             raise ConfigError(f"grid: need 0 < p_miss < p0 < p_hit < 1, got {self.p_miss}, {self.p0}, {self.p_hit}")
         if not self.l_min < self.l0 < self.l_max:
             raise ConfigError(f"grid: need l_min < l0 < l_max, got {self.l_min}, {self.l0:.3f}, {self.l_max}")
-        limit = float(np.finfo(np.float32).max)  # the grid keeps its log-odds in float32
+        limit = float(np.finfo(np.float16).max)  # the submap store keeps finished grids' log-odds in float16
         for key in ("l_min", "l_max"):
             if not abs(getattr(self, key)) <= limit:
-                raise ConfigError(f"grid.{key}: {getattr(self, key)} does not fit the grid's float32 log-odds "
-                                  f"(|value| <= {limit:.3g})")
+                raise ConfigError(f"grid.{key}: {getattr(self, key)} does not fit the stored submaps' float16 "
+                                  f"log-odds (|value| <= {limit:g})")
         if not 0 <= self.hit_margin <= 1000:
             raise ConfigError(f"grid.hit_margin must be in [0, 1000] m, got {self.hit_margin}")
         if self.grow_chunk <= 0:
