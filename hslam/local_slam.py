@@ -377,8 +377,10 @@ class LocalSLAM:
         is one of 0.25 over the ones the map can judge: a right heading lost to the prior's for less than the
         margin, and good matches were rejected as failures."""
         lik = self._likelihood()
-        judged = mpts[np.hypot(mpts[:, 0], mpts[:, 1]) <= self.cfg.match_range]
-        mpts = judged if judged.shape[0] >= self.cfg.min_points else mpts
+        ranges = np.hypot(mpts[:, 0], mpts[:, 1])
+        judged = ranges <= self.cfg.match_range
+        if np.count_nonzero(judged) >= self.cfg.min_points:
+            mpts, ranges = mpts[judged], ranges[judged]
         cfg = self.odometry.cfg
         still = self._window(velocity_covariance(np.zeros(3), cfg))[0]
         steps, wxy = [delta, np.zeros(3)], [self._window(cov)[0], still]
@@ -397,7 +399,7 @@ class LocalSLAM:
         hi = np.array([(centers[:, 0] + wxy).max(), (centers[:, 1] + wxy).max(), turn.max() + wide])
         mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
         reach = self.cfg.lidar_search_range
-        near = mpts[np.hypot(mpts[:, 0], mpts[:, 1]) <= reach] if reach > 0 else mpts
+        near = mpts[ranges <= reach] if reach > 0 else mpts
         if near.shape[0] < self.cfg.min_points:
             near, need = mpts, None
         else:  # the search reads only cells within reach of the box: pool those alone

@@ -301,9 +301,7 @@ class LoopCloser:
             del self._pending[i]
             z_then, R_then = pending.z, pending.R
             if pending.j != j:  # carried along the chain, with its uncertainty
-                z_chain, S_chain = ekf.predict_relative(pending.j, j)
-                J1, J2 = se2.compose_jacobians(pending.z, z_chain)
-                z_then, R_then = se2.compose(pending.z, z_chain), J1 @ pending.R @ J1.T + J2 @ S_chain @ J2.T
+                z_then, R_then = _composed(pending.z, pending.R, *ekf.predict_relative(pending.j, j))
             if not _agree(z, R, z_then, R_then, cfg.gate_probability):
                 return attempt(np.nan, False, "unconfirmed")
             if pending.left > 1:  # confirmed once more, and more confirmations are wanted
@@ -339,17 +337,9 @@ class LoopCloser:
         for q in self._gated:
             if path - q.path < cfg.cloud_path:
                 continue
-            zq, Rq = q.z, q.R
-            if q.j != j:  # carried along the chain, with its uncertainty
-                z_chain, S_chain = ekf.predict_relative(q.j, j)
-                J1, J2 = se2.compose_jacobians(q.z, z_chain)
-                zq, Rq = se2.compose(q.z, z_chain), J1 @ q.R @ J1.T + J2 @ S_chain @ J2.T
-            if q.i != i:  # where it puts the robot, seen from submap i
-                T_i_q, S_iq = ekf.predict_relative(i, q.i)
-                J1, J2 = se2.compose_jacobians(T_i_q, zq)
-                zi, Ri = se2.compose(T_i_q, zq), J1 @ S_iq @ J1.T + J2 @ Rq @ J2.T
-            else:
-                zi, Ri = zq, Rq
+            # carried along the chain to submap j, then seen from submap i, with their uncertainty
+            zq, Rq = (q.z, q.R) if q.j == j else _composed(q.z, q.R, *ekf.predict_relative(q.j, j))
+            zi, Ri = (zq, Rq) if q.i == i else _composed(*ekf.predict_relative(i, q.i), zq, Rq)
             if not _agree(z, R, zi, Ri, cfg.gate_probability):
                 continue
             g = ekf.update_relative(q.i, j, zq, Rq, cfg.gate_probability, keep=self._applied_arrays(), gated=False)
@@ -484,6 +474,12 @@ class _Gated:
     path: float     # local.travelled path when it was found (m)
     score: float
     saliency: float
+
+
+def _composed(a, Sa, b, Sb) -> tuple[np.ndarray, np.ndarray]:
+    """``a (+) b`` and its first-order covariance, ``a`` and ``b`` independent with covariances ``Sa``, ``Sb``."""
+    J1, J2 = se2.compose_jacobians(a, b)
+    return se2.compose(a, b), J1 @ Sa @ J1.T + J2 @ Sb @ J2.T
 
 
 def _agree(z1, R1, z2, R2, probability: float) -> bool:

@@ -20,11 +20,11 @@ from typing import Iterator
 
 import numpy as np
 
+from .. import se2
 from ..errors import LogFormatError
 from ..types import Scan
 from . import ros1
 from .base import AngleCache, LogReader, OdomSync, ReadStats, ScanGuard
-from .. import se2
 from .tftree import StaticTree, chain_text, compose, frame_name
 
 SCAN_TYPES = ("sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan")
@@ -68,8 +68,8 @@ class ReversingCheck:
     fr079's odometry does so in all 320 of its messages below -0.05 m/s, and local SLAM, searching around
     the odometry, then follows it part of the way (a 0.2-0.3 m, 3-4 deg inconsistency inside the submap
     where it happens). The pose is kept as given: taking those steps backward fixes fr079's odometry
-    (relations <= 10 s, 0.056 -> 0.037 m) but its loop closing then went wrong elsewhere (all relations
-    0.045 -> 0.16 m), so it is not done until that is understood. Messages whose twist is all zero (most
+    (relations <= 10 s, 0.056 -> 0.037 m) but its loop closing then went wrong elsewhere (all relations,
+    laser frame, 0.045 -> 0.141 m), so it is not done until that is understood. Messages whose twist is all zero (most
     logs fill only the pose) are never flagged."""
 
     MIN_SPEED = 0.05  # m/s: below this backward the twist is noise about a standstill
