@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from hslam.runner import suite
 
 
@@ -18,6 +20,11 @@ def test_rows_in_a_fixed_order_and_only():
     assert [c.key for c in suite.all_cases(["edmonton", "city"])] == \
         [f"radish/edmonton-s{s}" for s in range(3)] + [f"sim/city-s{s}" for s in range(5)]
     assert len(suite.all_cases(["freiburg"])) == 4
+    held_out = suite.all_cases(["seattle", "office"], seeds=[7, 5])
+    assert [c.key for c in held_out] == ["radish/seattle-s7", "radish/seattle-s5", "sim/office-s7", "sim/office-s5"]
+    assert len(suite.all_cases(seeds=[9])) == 4 + 5 + 3
+    with pytest.raises(ValueError, match="seeds"):
+        suite.all_cases(seeds=[-1])
 
 
 def test_commands(tmp_path):
@@ -50,6 +57,9 @@ def test_table_json_and_compare(tmp_path):
     cmp = suite.compare(back, back[:1])
     assert cmp.splitlines()[2].startswith("| freiburg/intel | 0.0229 | 0.0300 | 0.0300 |")
     assert "| sim/city-s0 |" in cmp and "sim/city-s0 before: failed: boom" in cmp
+    held_out = [suite.Row("sim", "office", 7, status="failed: x"), suite.Row("radish", "seattle", 5, status="failed: y")]
+    keys = [line.split(" | ")[0] for line in suite.compare(held_out, rows).splitlines()[2:6]]
+    assert keys == ["| freiburg/intel", "| radish/seattle-s5", "| sim/office-s7", "| sim/city-s0"]
 
 
 def test_reuse_scores_a_finished_run_without_running_it(tmp_path, monkeypatch):

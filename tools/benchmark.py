@@ -77,7 +77,10 @@ def run_suite(args) -> int:
         datasets=args.datasets.resolve().parent, out=out, cache=(args.cache or out / "cache").resolve(),
         config=args.config.resolve() if args.config else None,
         city_config=(args.city_config or (base or REPO) / "configs" / "city.yaml").resolve(), hslam_path=base)
-    cases = suite.all_cases(args.only)
+    try:
+        cases = suite.all_cases(args.only, args.seeds)
+    except ValueError as e:
+        raise SystemExit(f"benchmark: {e}") from None
     if not cases:
         raise SystemExit(f"benchmark: --only {' '.join(args.only)} matches no suite row")
     rows = suite.run_suite(cases, settings, args.jobs, reuse=args.reuse_runs, log=lambda line: print(line, file=sys.stderr, flush=True))
@@ -116,6 +119,8 @@ def main(argv=None) -> int:
                          "config says, on by default); off measures what the layer costs")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
     ap.add_argument("--suite", action="store_true", help="the generalization suite (issue 11)")
+    ap.add_argument("--seeds", type=int, nargs="+", metavar="N",
+                    help="suite: the generated rows' seeds instead of Radish 0-2 and sims 0-4 (held-out seeds)")
     ap.add_argument("--jobs", type=int, default=2, help="suite: parallel hslam runs (default: 2)")
     ap.add_argument("--city-config", type=Path,
                     help="suite: config of the city sims (default: configs/city.yaml of the hslam that runs)")

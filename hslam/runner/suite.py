@@ -70,11 +70,14 @@ class Case:
         return f"{self.group}/{self.name}" + ("" if self.seed is None else f"-s{self.seed}")
 
 
-def all_cases(only: list[str] | None = None) -> list[Case]:
-    """The suite's rows in table order; ``only`` keeps the rows whose group or name it lists."""
+def all_cases(only: list[str] | None = None, seeds: list[int] | None = None) -> list[Case]:
+    """The suite's rows in table order; ``only`` keeps the rows whose group or name it lists; ``seeds``
+    replaces the generated rows' seeds (Radish 0-2, sims 0-4): held-out seeds, never tuned on."""
+    if seeds is not None and any(s < 0 for s in seeds):
+        raise ValueError(f"suite seeds must be >= 0, got {seeds}")
     cases = [Case("freiburg", n) for n in FREIBURG]
-    cases += [Case("radish", n, s) for n in RADISH for s in RADISH_SEEDS]
-    cases += [Case("sim", n, s) for n in SIMS for s in SIM_SEEDS]
+    cases += [Case("radish", n, s) for n in RADISH for s in (RADISH_SEEDS if seeds is None else seeds)]
+    cases += [Case("sim", n, s) for n in SIMS for s in (SIM_SEEDS if seeds is None else seeds)]
     return [c for c in cases if not only or c.group in only or c.name in only]
 
 
@@ -317,7 +320,9 @@ COMPARED = {"error m": lambda r: _f(r.rel_all if r.group == "freiburg" else r.at
 def compare(before: list[Row], after: list[Row]) -> str:
     """One table, before and after side by side per row (rows of either, in suite order)."""
     b, a = {r.key: r for r in before}, {r.key: r for r in after}
-    order = [c.key for c in all_cases() if c.key in a or c.key in b]
+    rank = {(c.group, c.name): i for i, c in enumerate(all_cases())}  # suite order; any seeds
+    rows = {r.key: r for r in before + after}
+    order = sorted(rows, key=lambda k: (rank.get((rows[k].group, rows[k].name), len(rank)), rows[k].seed or 0, k))
     header = ["row", "target m"] + [f"{h} {when}" for h in COMPARED for when in ("before", "after")]
     body = []
     for key in order:
