@@ -105,6 +105,26 @@ def test_score_volume_matches_numpy():
                 assert got[a, j, k] == pytest.approx(ref, abs=1e-12)
 
 
+def test_score_volume_sums_points_in_order_inside_and_at_the_edges():
+    """Bit for bit the mean of the points in their given order (exhaustive search and branch and
+    bound rely on it), whether a point's patch lies inside the grid (the unchecked path) or not."""
+    rng = np.random.default_rng(11)
+    values = (rng.random((30, 40)) * 3.7).astype(np.float32)
+    cells = rng.integers(-5, 45, (4, 60, 2)).astype(np.int32)
+    cells[:, :30] = rng.integers(3, 26, (4, 30, 2))  # half well inside
+    nx, ny = 3, 2
+    got = _kernels._score_volume(values, cells, nx, ny)
+    for a in range(4):
+        for j, oy in enumerate(range(-ny, ny + 1)):
+            for k, ox in enumerate(range(-nx, nx + 1)):
+                acc = 0.0
+                for cx, cy in cells[a]:
+                    r, c = int(cy) + oy, int(cx) + ox
+                    if 0 <= r < 30 and 0 <= c < 40:
+                        acc += float(values[r, c])
+                assert got[a, j, k] == acc / cells.shape[1]
+
+
 def test_discretize_kernel_matches_numpy():
     rng = np.random.default_rng(14)
     pts = rng.uniform(-5, 5, (50, 2))
