@@ -70,6 +70,7 @@ BOUNDS: dict[str, tuple] = {
     "local.min_score": _UNIT, "local.skip_first_scans": _NONNEG, "local.still_trans": _NONNEG,
     "local.still_rot_deg": _DEG, "local.lidar_heading_window_deg": _DEG,
     "local.lidar_hypothesis_margin": _UNIT, "local.lidar_back_path": _NONNEG, "local.lidar_search_range": _NONNEG,
+    "local.lidar_fill_gap": _NONNEG, "local.lidar_fill_turn_deg": _DEG,
     "local.lidar_heading_step": _POS,
     "local.lidar_back_turn_deg": _DEG, "local.edge_fraction": (0, 1, False, True), "local.edge_searches": (0, 100, True, True),
     "local.disagreement_path": _POS, "local.edge_min_disagreement": _NONNEG,

@@ -28,7 +28,7 @@ from .matching.likelihood import LikelihoodCache, LikelihoodGrid
 from .matching.search import MatcherConfig, step_moving_farthest, window_from_covariance
 from .odometry import OdometrySource, velocity_covariance
 from .options import opt
-from .preprocess import PreprocessConfig, ScanPoints, scan_points, subsample
+from .preprocess import PreprocessConfig, ScanPoints, fill_gaps, scan_points, subsample
 from .types import Scan
 
 log = logging.getLogger(__name__)
@@ -74,6 +74,15 @@ class LocalConfig:
         0.5, "... the hypotheses include being back where each scan of the last this many metres of path was "
         "(Intel delivers bursts of scans late, stamped up to 0.4 m after where they were taken) ...")
     lidar_back_turn_deg: float = opt(45.0, "... and of the last this much turning (deg)")
+    lidar_fill_gap: float = opt(
+        1.0, "lidar-only: the map is also given points along the segment between the returns of two adjacent beams "
+        "less than this far apart (m; 0 = off): a wall seen at a grazing angle is otherwise a dotted line whose dots "
+        "a scan taken anywhere along the wall lands on again, so matches hold the robot still in a corridor (sim "
+        "office and corridor, starting at speed, stood still along their whole first corridor); the matches and "
+        "the loop closer's query cloud still score the returns alone) ...")
+    lidar_fill_turn_deg: float = opt(
+        10.0, "... and whose segment turns by at most this much (deg) from the one before or after: a surface's "
+        "returns line up, the two sides of a depth edge do not")
     edge_fraction: float = opt(0.8, "a wheel-odometry match this close to its search window's heading edge (fraction "
                                     "of the half-width) ...")
     edge_searches: int = opt(
@@ -283,7 +292,11 @@ class LocalSLAM:
                                       c.min_window_deg, c.max_window_deg)
 
     def _insert(self, T_submap_laser, pts, step=None) -> None:
-        x0, y0, x1, y1 = insert_scan(self.submap.grid, T_submap_laser, pts.hits, pts.misses, self.dynamic)
+        hits = pts.hits
+        if self._wide_heading and self.cfg.lidar_fill_gap > 0:  # lidar-only: the map's walls without gaps
+            hits = fill_gaps(hits, self.cfg.lidar_fill_gap, self.grid_cfg.resolution,
+                             math.radians(self.cfg.lidar_fill_turn_deg))
+        x0, y0, x1, y1 = insert_scan(self.submap.grid, T_submap_laser, hits, pts.misses, self.dynamic)
         if x1 > x0 and y1 > y0:
             c = self._lik_changed
             self._lik_changed = (x0, y0, x1, y1) if c is _NO_CELLS else (min(c[0], x0), min(c[1], y0),
@@ -410,6 +423,8 @@ class LocalSLAM:
             return match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
         narrow = np.radians(self.cfg.min_window_deg)
         heading = found[0][2]
+        if self.n_scans == self.n_unmatched + self.n_still:  # no match yet: no motion known, no guess to keep
+            return match(lik, mpts, found[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
         res = match(lik, mpts, centers[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
         margin = self.cfg.lidar_hypothesis_margin
         if abs(se2.wrap(heading - centers[0, 2])) > narrow:  # the best heading is not the prior's: match there too

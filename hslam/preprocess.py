@@ -129,6 +129,49 @@ def _endpoints(r, cos_a, sin_a, hit, miss, cap):
     return hits, misses
 
 
+def fill_gaps(hits: np.ndarray, max_gap: float, spacing: float, max_turn: float = math.pi) -> np.ndarray:
+    """``hits`` (n, 2, in beam order, as :func:`scan_points` gives them), then points every ``spacing`` metres
+    on the segment between each two consecutive ones less than ``max_gap`` apart whose direction turns by at
+    most ``max_turn`` (rad) from the segment before or the one after (a surface's returns line up; the two
+    sides of a depth edge do not). A surface seen at a grazing angle is a dotted line in the map otherwise
+    (beams 1 deg apart hit a wall 1.5 m to the side every 0.8 m at 8 m along it), and a scan taken anywhere
+    along that wall puts its own returns on the same dots, so a map of one or a few scans holds the robot
+    still in a corridor."""
+    hits = np.ascontiguousarray(np.asarray(hits, dtype=np.float64).reshape(-1, 2))
+    return _filled(hits, float(max_gap), float(spacing), math.cos(min(max(max_turn, 0.0), math.pi)))
+
+
+@njit(cache=True)
+def _lined_up(hits, i, j, cos_turn):
+    """Whether segments ``(i, i + 1)`` and ``(j, j + 1)`` point within the turn whose cosine is ``cos_turn``."""
+    ax, ay = hits[i + 1, 0] - hits[i, 0], hits[i + 1, 1] - hits[i, 1]
+    bx, by = hits[j + 1, 0] - hits[j, 0], hits[j + 1, 1] - hits[j, 1]
+    na, nb = math.hypot(ax, ay), math.hypot(bx, by)
+    return na > 0 and nb > 0 and ax * bx + ay * by >= cos_turn * na * nb
+
+
+@njit(cache=True)
+def _filled(hits, max_gap, spacing, cos_turn):
+    n = hits.shape[0]
+    extra = np.zeros(max(n - 1, 0), np.int64)
+    for i in range(n - 1):
+        g = math.hypot(hits[i + 1, 0] - hits[i, 0], hits[i + 1, 1] - hits[i, 1])
+        if g <= max_gap and g > spacing and (cos_turn <= -1.0 or (i > 0 and _lined_up(hits, i - 1, i, cos_turn))
+                                            or (i + 2 < n and _lined_up(hits, i, i + 1, cos_turn))):
+            extra[i] = int(math.ceil(g / spacing)) - 1
+    out = np.empty((n + extra.sum(), 2))
+    out[:n] = hits
+    j = n
+    for i in range(n - 1):
+        m = extra[i]
+        for k in range(1, m + 1):
+            t = k / (m + 1)
+            out[j, 0] = hits[i, 0] + t * (hits[i + 1, 0] - hits[i, 0])
+            out[j, 1] = hits[i, 1] + t * (hits[i + 1, 1] - hits[i, 1])
+            j += 1
+    return out
+
+
 def subsample(points: np.ndarray, cell: float) -> np.ndarray:
     """Keep the first point of each ``cell`` x ``cell`` voxel, in input order (``cell <= 0``: all)."""
     points = np.asarray(points, dtype=float).reshape(-1, 2)
