@@ -74,6 +74,16 @@ class LocalConfig:
         0.5, "... the hypotheses include being back where each scan of the last this many metres of path was "
         "(Intel delivers bursts of scans late, stamped up to 0.4 m after where they were taken) ...")
     lidar_back_turn_deg: float = opt(45.0, "... and of the last this much turning (deg)")
+    lidar_reach: float = opt(
+        1.5, "lidar-only: the wide search also covers every position within this distance (m) of the last pose "
+        "(at most lidar_max_speed times the time since the last scan), and a best pose outside every hypothesis's "
+        "window is matched again where it is and wins by the hypothesis margin: Radish's scans are a metre apart and "
+        "their step jumps between 0 and 1 m, beyond every guess's window; 0 = off ...")
+    lidar_max_speed: float = opt(1.5, "... the robot's top speed (m/s) ...")
+    lidar_reach_saliency: float = opt(
+        0.05, "... and only a pose that stands this much (mean likelihood) above the wide search's best distinct other "
+        "peak (matcher.saliency_*): along a corridor the poses a metre apart score alike, and a jump there is a guess "
+        "(fr-clinic: the search's wins had a median saliency of 0.04, Radish's 0.2)")
     lidar_fill_gap: float = opt(
         1.0, "lidar-only: the map is also given points along the segment between the returns of two adjacent beams "
         "less than this far apart (m; 0 = off): a wall seen at a grazing angle is otherwise a dotted line whose dots "
@@ -82,7 +92,10 @@ class LocalConfig:
         "the loop closer's query cloud still score the returns alone) ...")
     lidar_fill_turn_deg: float = opt(
         10.0, "... and whose segment turns by at most this much (deg) from the one before or after: a surface's "
-        "returns line up, the two sides of a depth edge do not")
+        "returns line up, the two sides of a depth edge do not) ...")
+    lidar_fill_incidence_deg: float = opt(
+        70.0, "... and that the beams see at least this far from its normal (deg): only a grazing surface is sampled "
+        "more sparsely than the beams are spaced, and its dots are what a scan taken further along lands on")
     edge_fraction: float = opt(0.8, "a wheel-odometry match this close to its search window's heading edge (fraction "
                                     "of the half-width) ...")
     edge_searches: int = opt(
@@ -243,6 +256,7 @@ class LocalSLAM:
         self._wide = None  # (likelihood grid, crop box, BranchBoundMatcher) of the wide search
         self._recent = RecentScans(max(submap_cfg.seed_path, loop_cloud_path))
         self._disagreement = Disagreement(cfg.disagreement_path)
+        self._stamp: float | None = None  # the last scan's stamp (lidar-only: how far the robot can have gone)
         self._lik: LikelihoodGrid | None = None
         self._lik_cache = LikelihoodCache(grid_cfg.resolution, matcher_cfg.smoothing_sigma)  # derived, not state
         self._lik_changed = _NO_CELLS  # the box of the cells inserted into since the last rebuild
@@ -255,6 +269,7 @@ class LocalSLAM:
         self.n_still = 0
         self.n_velocity = 0  # scans whose accepted match came from the constant-velocity candidate
         self.n_edge = 0  # searches again around a match at its window's edge that were kept
+        self.n_reach = 0  # lidar-only: matches won outside every hypothesis's window (the lidar_reach search)
         self._velocity_mode = self._resolve_velocity_mode()
         self._wide_heading = odometry.lidar_only and cfg.lidar_heading_window_deg > 0
 
@@ -295,7 +310,7 @@ class LocalSLAM:
         hits = pts.hits
         if self._wide_heading and self.cfg.lidar_fill_gap > 0:  # lidar-only: the map's walls without gaps
             hits = fill_gaps(hits, self.cfg.lidar_fill_gap, self.grid_cfg.resolution,
-                             math.radians(self.cfg.lidar_fill_turn_deg))
+                             math.radians(self.cfg.lidar_fill_turn_deg), math.radians(self.cfg.lidar_fill_incidence_deg))
         x0, y0, x1, y1 = insert_scan(self.submap.grid, T_submap_laser, hits, pts.misses, self.dynamic)
         if x1 > x0 and y1 > y0:
             c = self._lik_changed
@@ -316,7 +331,8 @@ class LocalSLAM:
         pose, score, matched = prior, 0.0, False
         if self.n_scans >= self.cfg.skip_first_scans and mpts.shape[0] >= self.cfg.min_points:
             if self._wide_heading:
-                res = self._match_wide_heading(mpts, delta, cov)
+                dt = None if self._stamp is None else max(scan.stamp - self._stamp, 0.0)
+                res = self._match_wide_heading(mpts, delta, cov, dt)
             else:
                 window = self._window(cov)
                 res = self._follow_edge(mpts, prior, cov, match(self._likelihood(), mpts, prior, self.matcher_cfg,
@@ -344,6 +360,7 @@ class LocalSLAM:
             self._remember_back(step)
         self.submap.record(scan.index, step)
         self.pose = pose
+        self._stamp = float(scan.stamp)
         self.travelled += (np.hypot(step[0], step[1]), abs(step[2]))
         self._insert(pose, pts, step)
         self._recent.append(pose, pts, float(self.travelled[0]))
@@ -373,7 +390,7 @@ class LocalSLAM:
             self.n_edge += 1
         return res
 
-    def _match_wide_heading(self, mpts: np.ndarray, delta: np.ndarray, cov: np.ndarray):
+    def _match_wide_heading(self, mpts: np.ndarray, delta: np.ndarray, cov: np.ndarray, dt: float | None = None):
         """Lidar-only: the prior says little about heading. Branch and bound (pure score) over
         ``lidar_heading_window_deg`` around every motion hypothesis, its translation window from that
         hypothesis's covariance: one search over the box around all their windows (they mostly overlap;
@@ -410,15 +427,18 @@ class LocalSLAM:
         turn = steps[:, 2]  # headings relative to the pose's, no wrap
         lo = np.array([(centers[:, 0] - wxy).min(), (centers[:, 1] - wxy).min(), turn.min() - wide])
         hi = np.array([(centers[:, 0] + wxy).max(), (centers[:, 1] + wxy).max(), turn.max() + wide])
+        reach = self._reach(dt)
+        if reach > 0:  # anywhere the robot can have got to
+            lo[:2], hi[:2] = np.minimum(lo[:2], self.pose[:2] - reach), np.maximum(hi[:2], self.pose[:2] + reach)
         mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        reach = self.cfg.lidar_search_range
-        near = mpts[ranges <= reach] if reach > 0 else mpts
+        srange = self.cfg.lidar_search_range
+        near = mpts[ranges <= srange] if srange > 0 else mpts
         if near.shape[0] < self.cfg.min_points:
             near, need = mpts, None
         else:  # the search reads only cells within reach of the box: pool those alone
-            need = (lo[:2] - reach - lik.resolution, hi[:2] + reach + lik.resolution) if reach > 0 else None
-        found = self._wide_matcher(lik, need).best(near, [mid[0], mid[1], self.pose[2] + mid[2]], half,
-                                                   self._wide_cfg(near))
+            need = (lo[:2] - srange - lik.resolution, hi[:2] + srange + lik.resolution) if srange > 0 else None
+        wide_center, wide_cfg = [mid[0], mid[1], self.pose[2] + mid[2]], self._wide_cfg(near)
+        found = self._wide_matcher(lik, need).best(near, wide_center, half, wide_cfg)
         if found is None:
             return match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
         narrow = np.radians(self.cfg.min_window_deg)
@@ -435,12 +455,25 @@ class LocalSLAM:
         off = np.abs(found[0][:2] - centers[:, :2]).max(axis=1) / wxy  # <= 1: the best pose is in k's window
         if off[0] > 1.0:  # elsewhere than the source's prior: match there too
             k = int(np.argmin(off))
-            other = match(lik, mpts, [centers[k, 0], centers[k, 1], heading], self.matcher_cfg,
-                          window=(wxy[k], wxy[k], narrow))
+            if off[k] <= 1.0:
+                at, w = centers[k, :2], wxy[k]
+            else:  # outside every hypothesis's window, within the reach: where it is
+                k, at, w = -2, found[0][:2], still
+            other = match(lik, mpts, [at[0], at[1], heading], self.matcher_cfg, window=(w, w, narrow))
+            if (other.score > res.score + margin and k == -2 and self._wide_matcher(lik, need).distinct(
+                    near, wide_center, half, wide_cfg) < self.cfg.lidar_reach_saliency):
+                other = res  # an unexplained jump to a pose that does not stand out: keep the hypotheses' match
             if other.score > res.score + margin:
                 res = other
                 self.n_velocity += k == velocity and res.score >= self.cfg.min_score
+                self.n_reach += k == -2 and res.score >= self.cfg.min_score
         return res
+
+    def _reach(self, dt: float | None) -> float:
+        """How far (m) the robot can have got since the last scan: ``lidar_reach``, at most ``lidar_max_speed``
+        times the time ``dt`` since (None: unknown)."""
+        reach = self.cfg.lidar_reach
+        return reach if dt is None else min(reach, self.cfg.lidar_max_speed * dt)
 
     def _wide_matcher(self, lik: LikelihoodGrid, need) -> BranchBoundMatcher:
         """A branch-and-bound matcher over ``lik``, or over its cells in the box ``need`` (``(lo, hi)``, world x, y).
@@ -513,13 +546,14 @@ class LocalSLAM:
         return {"submap": self.submap.to_state(), "pose": self.pose, "motion": self._motion,
                 "back": self._back, "back_travel": self._back_travel,
                 "recent": self._recent.to_state(), "disagreement": self._disagreement.to_state(),
+                "stamp": self._stamp,
                 "odometry": self.odometry.to_state(),
                 "lik": None if lik is None else {"values": lik.values, "origin": lik.origin,
                                                  "resolution": lik.resolution},
                 "since_refresh": self._since_refresh, "lik_center": self._lik_center,
                 "travelled": self.travelled,
                 **{k: getattr(self, k) for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity",
-                                                 "n_edge")}}
+                                                 "n_edge", "n_reach")}}
 
     def restore(self, f) -> None:
         """Take back the state of :meth:`to_state` (``f``: a ``hslam.runner.checkpoint.Fields``)."""
@@ -530,6 +564,7 @@ class LocalSLAM:
         self._back_travel = f.array("back_travel", np.float64, (len(self._back), 2))
         self._recent.restore(f.section("recent"))
         self._disagreement.restore(f.section("disagreement"))
+        self._stamp = f.number("stamp", optional=True) if f.has("stamp") else None  # older checkpoints: none
         self.odometry.restore(f.section("odometry"))
         self._lik = None
         self._lik_cache.reset()
@@ -543,4 +578,5 @@ class LocalSLAM:
         self.travelled = f.array("travelled", np.float64, (2,))
         for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity", "n_edge"):
             setattr(self, k, f.integer(k))
+        self.n_reach = f.integer("n_reach") if f.has("n_reach") else 0
 

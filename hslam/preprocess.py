@@ -129,16 +129,20 @@ def _endpoints(r, cos_a, sin_a, hit, miss, cap):
     return hits, misses
 
 
-def fill_gaps(hits: np.ndarray, max_gap: float, spacing: float, max_turn: float = math.pi) -> np.ndarray:
+def fill_gaps(hits: np.ndarray, max_gap: float, spacing: float, max_turn: float = math.pi,
+              min_incidence: float = 0.0) -> np.ndarray:
     """``hits`` (n, 2, in beam order, as :func:`scan_points` gives them), then points every ``spacing`` metres
     on the segment between each two consecutive ones less than ``max_gap`` apart whose direction turns by at
     most ``max_turn`` (rad) from the segment before or the one after (a surface's returns line up; the two
-    sides of a depth edge do not). A surface seen at a grazing angle is a dotted line in the map otherwise
+    sides of a depth edge do not), and that the beams see at ``min_incidence`` (rad) or more from its normal
+    (its length at least the beams' arc there over the cosine: only a grazing surface is sampled more
+    sparsely than the beams are spaced). A surface seen at a grazing angle is a dotted line in the map otherwise
     (beams 1 deg apart hit a wall 1.5 m to the side every 0.8 m at 8 m along it), and a scan taken anywhere
     along that wall puts its own returns on the same dots, so a map of one or a few scans holds the robot
     still in a corridor."""
     hits = np.ascontiguousarray(np.asarray(hits, dtype=np.float64).reshape(-1, 2))
-    return _filled(hits, float(max_gap), float(spacing), math.cos(min(max(max_turn, 0.0), math.pi)))
+    return _filled(hits, float(max_gap), float(spacing), math.cos(min(max(max_turn, 0.0), math.pi)),
+                   math.cos(min(max(min_incidence, 0.0), 0.5 * math.pi)))
 
 
 @njit(cache=True)
@@ -151,13 +155,23 @@ def _lined_up(hits, i, j, cos_turn):
 
 
 @njit(cache=True)
-def _filled(hits, max_gap, spacing, cos_turn):
+def _arc(hits, i):
+    """The arc between the beams of hits ``i`` and ``i + 1`` at the nearer one's range (m)."""
+    ri, rj = math.hypot(hits[i, 0], hits[i, 1]), math.hypot(hits[i + 1, 0], hits[i + 1, 1])
+    cross = hits[i, 0] * hits[i + 1, 1] - hits[i, 1] * hits[i + 1, 0]
+    dot = hits[i, 0] * hits[i + 1, 0] + hits[i, 1] * hits[i + 1, 1]
+    return min(ri, rj) * abs(math.atan2(cross, dot))
+
+
+@njit(cache=True)
+def _filled(hits, max_gap, spacing, cos_turn, cos_incidence):
     n = hits.shape[0]
     extra = np.zeros(max(n - 1, 0), np.int64)
     for i in range(n - 1):
         g = math.hypot(hits[i + 1, 0] - hits[i, 0], hits[i + 1, 1] - hits[i, 1])
-        if g <= max_gap and g > spacing and (cos_turn <= -1.0 or (i > 0 and _lined_up(hits, i - 1, i, cos_turn))
-                                            or (i + 2 < n and _lined_up(hits, i, i + 1, cos_turn))):
+        if (g <= max_gap and g > spacing and g * cos_incidence >= _arc(hits, i)
+                and (cos_turn <= -1.0 or (i > 0 and _lined_up(hits, i - 1, i, cos_turn))
+                     or (i + 2 < n and _lined_up(hits, i, i + 1, cos_turn)))):
             extra[i] = int(math.ceil(g / spacing)) - 1
     out = np.empty((n + extra.sum(), 2))
     out[:n] = hits

@@ -138,6 +138,17 @@ class BranchBoundMatcher:
             return None
         return lattice_pose(center, win, (int(a), int(oy) + win.ny, int(ox) + win.nx)), float(score)
 
+    def distinct(self, points, center, window, cfg: MatcherConfig | None = None) -> float:
+        """How far the best lattice pose of :meth:`best` (same arguments; ``cfg`` sets the heading step, the
+        distinct-peak rule is the matcher's) stands above the best distinct other peak, at most
+        ``saliency_margin``; 0 when nothing scores."""
+        cfg = self.cfg if cfg is None else cfg
+        pts = as_points(points)
+        center = np.asarray(center, dtype=float).reshape(3)
+        win = search_window(pts, self.grid.resolution, cfg, window)
+        found = self._search(scan_cells(pts, center, win, self.grid.origin, self.grid.resolution), win, 0.0)
+        return 0.0 if found is None else found[0] - found[1]
+
     def _top(self, cells: np.ndarray, win, depth: int | None = None) -> tuple:
         """The arguments of ``_kernels._bnb`` up to its threshold: the levels (at most ``depth``, default the
         config's), the window and the coarsest nodes."""
