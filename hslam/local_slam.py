@@ -443,7 +443,13 @@ class LocalSLAM:
             return match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
         narrow = np.radians(self.cfg.min_window_deg)
         heading = found[0][2]
+        margin_first = self.cfg.lidar_hypothesis_margin
         if self.n_scans == self.n_unmatched + self.n_still:  # no match yet: no motion known, no guess to keep
+            # nor a heading: every one within the box's reach (csail turns 45 deg before its first scan's successor)
+            every = self._wide_matcher(lik, need).best(near, [mid[0], mid[1], self.pose[2]],
+                                                       [half[0], half[1], math.pi], wide_cfg)
+            if every is not None and every[1] > found[1] + margin_first:
+                found = every
             return match(lik, mpts, found[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
         res = match(lik, mpts, centers[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
         margin = self.cfg.lidar_hypothesis_margin
