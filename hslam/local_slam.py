@@ -89,10 +89,10 @@ class LocalConfig:
         "less than this far apart (m; 0 = off): a wall seen at a grazing angle is otherwise a dotted line whose dots "
         "a scan taken anywhere along the wall lands on again, so matches hold the robot still in a corridor (sim "
         "office and corridor, starting at speed, stood still along their whole first corridor); the matches and "
-        "the loop closer's query cloud still score the returns alone) ...")
+        "the loop closer's query cloud still score the returns alone ...")
     lidar_fill_turn_deg: float = opt(
         10.0, "... and whose segment turns by at most this much (deg) from the one before or after: a surface's "
-        "returns line up, the two sides of a depth edge do not) ...")
+        "returns line up, the two sides of a depth edge do not ...")
     lidar_fill_incidence_deg: float = opt(
         70.0, "... and that the beams see at least this far from its normal (deg): only a grazing surface is sampled "
         "more sparsely than the beams are spaced, and its dots are what a scan taken further along lands on")
