@@ -90,6 +90,8 @@ def _check(value, tp, where: str, allow_inf: bool = False):
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where}: expected an integer, got {short(value)}")
+        if not -2**63 <= value < 2**63:  # beyond int64: no count or index is that large (and later messages stay short)
+            raise ConfigError(f"{where}: {short(value)} is too large for an integer")
         return value
     if tp is bool:
         if not isinstance(value, bool):

@@ -859,3 +859,15 @@ def test_map_and_demo_hold_their_folder_as_run_does(tmp_path, monkeypatch, capsy
     out = tmp_path / "demo-full"
     assert main(["demo", "--scans", "2", "-o", str(out), "--quiet"]) == 2
     assert (out / ".incomplete").is_file() and not (out / ".lock").exists()
+
+
+@pytest.mark.parametrize("key", ["matcher.bnb_depth", "loops.max_candidates", "submaps.max_scans"])
+def test_an_integer_beyond_int64_is_refused_in_one_short_line(key):
+    """CI's random draw found bnb_depth = a 360-digit integer echoed whole in its range error."""
+    from hslam.config import Config
+    from hslam.options import from_dict
+
+    for value in (10 ** 400, -(2 ** 63) - 1, 2 ** 63):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.") + ".*too large for an integer") as e:
+            from_dict(Config, _nested(key, value))
+        assert "\n" not in str(e.value) and len(str(e.value)) < 200
