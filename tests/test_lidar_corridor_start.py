@@ -14,6 +14,7 @@ from hslam.mapping.submaps import SubmapConfig
 from hslam.matching.search import MatcherConfig
 from hslam.odometry import OdometryConfig, make_odometry
 from hslam.preprocess import PreprocessConfig
+from hslam.sim.raycast import SegmentGrid, cast
 from hslam.types import Scan
 
 ANGLES = np.radians(np.arange(-90.0, 90.0))  # 180 beams, 1 deg
@@ -38,21 +39,13 @@ def corridor():
 
 
 def scan_at(i: int, pose, segs) -> Scan:
-    ang = pose[2] + ANGLES
-    d = np.stack([np.cos(ang), np.sin(ang)], axis=1)[:, None, :]
-    a, e = segs[None, :, 0], segs[None, :, 1] - segs[None, :, 0]
-    w = a - pose[:2]
-    den = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = (w[..., 0] * e[..., 1] - w[..., 1] * e[..., 0]) / den
-        s = (w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]) / den
-    r = np.where((np.abs(den) > 1e-12) & (r > 0) & (s >= 0) & (s <= 1), r, np.inf).min(axis=1)
-    r = np.where(r < MAX_RANGE, r, MAX_RANGE)  # no return: at the laser's range
-    return Scan(i, 0.25 * i, r, ANGLES, MAX_RANGE)
+    """The scan at ``pose``, cast by the simulator's own ray caster (no noise; no return at the laser's range)."""
+    r, _ = cast(segs, pose, ANGLES, MAX_RANGE)
+    return Scan(i, 0.25 * i, np.where(np.isfinite(r), r, MAX_RANGE), ANGLES, MAX_RANGE)
 
 
 def run(n: int, step: float, cfg: LocalConfig) -> LocalSLAM:
-    segs = corridor()
+    segs = SegmentGrid.build(corridor().reshape(-1, 4), cell=2.0, pad=MAX_RANGE)
     local = LocalSLAM(cfg, SubmapConfig(), GridConfig(), MatcherConfig(), PreprocessConfig(),
                       make_odometry(OdometryConfig(source="constant_velocity"), has_odometry=False))
     for i in range(n):
