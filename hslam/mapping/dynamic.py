@@ -51,7 +51,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..options import opt
-from .grid import GridConfig, OccupancyGrid
+from .grid import GridConfig, OccupancyGrid, check_stored_float16
 from .mosaic import mosaics
 
 
@@ -79,11 +79,7 @@ class DynamicConfig:
                               f"{self.occupied_above}")
         if not 0 < self.mark_min <= self.moving_max:
             raise ConfigError(f"dynamic: need 0 < mark_min <= moving_max, got {self.mark_min}, {self.moving_max}")
-        limit = float(np.finfo(np.float16).max)  # the submap store keeps log-odds and moving evidence in float16
-        for key in ("free_below", "occupied_above", "moving_max"):
-            if not abs(getattr(self, key)) <= limit:
-                raise ConfigError(f"dynamic.{key}: {getattr(self, key)} does not fit the stored submaps' float16 "
-                                  f"layers (|value| <= {limit:g})")
+        check_stored_float16(self, "dynamic", ("free_below", "occupied_above", "moving_max"))
 
 
 def moving_mask(logodds: np.ndarray, moving: np.ndarray | None, cfg: DynamicConfig) -> np.ndarray:

@@ -87,6 +87,17 @@ def cells_of(xy, origin, resolution: float) -> np.ndarray:
     return np.floor((np.asarray(xy, dtype=float).reshape(-1, 2) - origin) / resolution).astype(np.int64)
 
 
+STORED_FLOAT_MAX = float(np.finfo(np.float16).max)  # the submap store keeps log-odds and moving evidence in float16
+
+
+def check_stored_float16(cfg, section: str, keys) -> None:
+    """Refuse a value of ``cfg`` under ``keys`` that the submap store's float16 layers cannot hold."""
+    for key in keys:
+        if not abs(getattr(cfg, key)) <= STORED_FLOAT_MAX:
+            raise ConfigError(f"{section}.{key}: {getattr(cfg, key)} does not fit the stored submaps' float16 "
+                              f"layers (|value| <= {STORED_FLOAT_MAX:g})")
+
+
 @dataclass(frozen=True)
 class GridConfig:
     """Occupancy grid cells and inverse sensor model (section ``grid``)."""
@@ -107,11 +118,7 @@ class GridConfig:
             raise ConfigError(f"grid: need 0 < p_miss < p0 < p_hit < 1, got {self.p_miss}, {self.p0}, {self.p_hit}")
         if not self.l_min < self.l0 < self.l_max:
             raise ConfigError(f"grid: need l_min < l0 < l_max, got {self.l_min}, {self.l0:.3f}, {self.l_max}")
-        limit = float(np.finfo(np.float16).max)  # the submap store keeps finished grids' log-odds in float16
-        for key in ("l_min", "l_max"):
-            if not abs(getattr(self, key)) <= limit:
-                raise ConfigError(f"grid.{key}: {getattr(self, key)} does not fit the stored submaps' float16 "
-                                  f"log-odds (|value| <= {limit:g})")
+        check_stored_float16(self, "grid", ("l_min", "l_max"))
         if not 0 <= self.hit_margin <= 1000:
             raise ConfigError(f"grid.hit_margin must be in [0, 1000] m, got {self.hit_margin}")
         if self.grow_chunk <= 0:
