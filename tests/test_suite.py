@@ -27,6 +27,20 @@ def test_rows_in_a_fixed_order_and_only():
         suite.all_cases(seeds=[-1])
 
 
+def test_control_rows_come_last_and_carry_perfect_odometry(tmp_path):
+    plain, with_controls = suite.all_cases(), suite.all_cases(controls=True)
+    assert with_controls[:len(plain)] == plain
+    assert [c.key for c in with_controls[len(plain):]] == [f"control/{n}" for n in suite.RADISH]
+    assert [c.key for c in suite.all_cases(["edmonton"], controls=True)] == \
+        [f"radish/edmonton-s{s}" for s in range(3)] + ["control/edmonton"]
+    gen = suite.generate_command(suite.Case("control", "csail"), settings(tmp_path))
+    assert gen[4:6] == ["perturb", str(tmp_path / "datasets" / "radish" / "csail-corrected.log.gz")]
+    flags = dict(zip(gen[8::2], gen[9::2]))  # after "-o DIR": every noise term of the model at zero
+    assert flags == {k: "0" for k in ("--trans", "--xy-per-rad", "--rot", "--walk-deg", "--bias-deg", "--scale")}
+    assert suite.inputs(suite.Case("control", "csail"), settings(tmp_path))[0] == \
+        tmp_path / "cache" / "control" / "csail" / "log.clf.gz"
+
+
 def test_commands(tmp_path):
     s = settings(tmp_path)
     city, intel = suite.Case("sim", "city", 3), suite.Case("freiburg", "intel")

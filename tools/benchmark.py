@@ -78,7 +78,7 @@ def run_suite(args) -> int:
         config=args.config.resolve() if args.config else None,
         city_config=(args.city_config or (base or REPO) / "configs" / "city.yaml").resolve(), hslam_path=base)
     try:
-        cases = suite.all_cases(args.only, args.seeds)
+        cases = suite.all_cases(args.only, args.seeds, controls=args.controls)
     except ValueError as e:
         raise SystemExit(f"benchmark: {e}") from None
     if not cases:
@@ -121,6 +121,9 @@ def main(argv=None) -> int:
     ap.add_argument("--suite", action="store_true", help="the generalization suite (issue 11)")
     ap.add_argument("--seeds", type=int, nargs="+", metavar="N",
                     help="suite: the generated rows' seeds instead of Radish 0-2 and sims 0-4 (held-out seeds)")
+    ap.add_argument("--controls", action="store_true",
+                    help="suite: also a control row per Radish log, its odometry the reference path itself (no "
+                         "noise): where hslam and the reference disagree whatever the odometry")
     ap.add_argument("--jobs", type=int, default=2, help="suite: parallel hslam runs (default: 2)")
     ap.add_argument("--city-config", type=Path,
                     help="suite: config of the city sims (default: configs/city.yaml of the hslam that runs)")

@@ -16,6 +16,10 @@ Rows, in this order:
 * ``sim``: ``hslam sim office|corridor|city`` at seeds 0-4 (the scenarios' scan
   counts; city with the city config): ATE and loop precision / recall
   (``hslam run --ground-truth``).
+* ``control`` (``--controls``, after the others): each Radish log with odometry equal to its
+  reference path, no noise (``PERFECT_ODOMETRY``), scored as the Radish rows: what remains there is
+  where the laser, as hslam matches it, and the reference path disagree; its ``met`` is for comparison,
+  no target of the suite.
 
 Every row has the wall time, scans/s and peak memory of its own fresh
 ``python -m hslam run`` process, and ``met``: whether the row meets the
@@ -54,6 +58,10 @@ FREIBURG = {"intel": 0.0229, "fr079": 0.0452, "mit-csail": 0.0319, "fr-clinic": 
 RADISH = ["freiburg-campus", "edmonton", "freiburg-101", "seattle", "csail"]
 SIMS = {"office": 0.05, "corridor": 0.05, "city": 2.5}  # issue 11's ATE targets, m
 RADISH_SEEDS, SIM_SEEDS = range(3), range(5)
+# control rows (``--controls``): each Radish log with odometry equal to its reference path, no noise at all;
+# what hslam scores there is where the laser, as hslam matches it, and the reference disagree
+PERFECT_ODOMETRY = ["--trans", "0", "--xy-per-rad", "0", "--rot", "0", "--walk-deg", "0", "--bias-deg", "0",
+                    "--scale", "0"]
 CITY_MIN_PRECISION = 0.95
 
 
@@ -70,14 +78,17 @@ class Case:
         return f"{self.group}/{self.name}" + ("" if self.seed is None else f"-s{self.seed}")
 
 
-def all_cases(only: list[str] | None = None, seeds: list[int] | None = None) -> list[Case]:
+def all_cases(only: list[str] | None = None, seeds: list[int] | None = None, controls: bool = False) -> list[Case]:
     """The suite's rows in table order; ``only`` keeps the rows whose group or name it lists; ``seeds``
-    replaces the generated rows' seeds (Radish 0-2, sims 0-4): held-out seeds, never tuned on."""
+    replaces the generated rows' seeds (Radish 0-2, sims 0-4): held-out seeds, never tuned on; ``controls``
+    adds a ``control`` row per Radish log (odometry = the reference path, see ``PERFECT_ODOMETRY``)."""
     if seeds is not None and any(s < 0 for s in seeds):
         raise ValueError(f"suite seeds must be >= 0, got {seeds}")
     cases = [Case("freiburg", n) for n in FREIBURG]
     cases += [Case("radish", n, s) for n in RADISH for s in (RADISH_SEEDS if seeds is None else seeds)]
     cases += [Case("sim", n, s) for n in SIMS for s in (SIM_SEEDS if seeds is None else seeds)]
+    if controls:
+        cases += [Case("control", n) for n in RADISH]
     return [c for c in cases if not only or c.group in only or c.name in only]
 
 
@@ -107,8 +118,10 @@ def generate_command(case: Case, s: Settings) -> list[str] | None:
     if case.group == "freiburg" or (log.exists() and truth.exists()):
         return None
     out = str(s.cache / case.key)
-    if case.group == "radish":
+    if case.group in ("radish", "control"):
         src = s.datasets / "radish" / f"{case.name}-corrected.log.gz"
+        if case.group == "control":
+            return [sys.executable, "-m", "hslam", "sim", "perturb", str(src), "-o", out, *PERFECT_ODOMETRY]
         return [sys.executable, "-m", "hslam", "sim", "perturb", str(src), "-o", out, "--seed", str(case.seed)]
     return [sys.executable, "-m", "hslam", "sim", case.name, "-o", out, "--seed", str(case.seed),
             "--format", "carmen", "--no-progress"]
@@ -218,7 +231,7 @@ def _fill(row: Row, case: Case, proc: Proc, s: Settings) -> None:
     row.path_m = float(np.hypot(*np.diff(truth.poses[:, :2], axis=0).T).sum())
     loops = report["ground_truth"]["loops"]
     row.precision, row.recall = loops["precision"], loops["recall"]
-    if case.group == "radish":
+    if case.group in ("radish", "control"):  # a control row: the Radish target, for comparison only
         row.target_m = max(0.10, 0.0003 * row.path_m)
         row.ok = row.ate <= row.target_m
     else:
@@ -320,7 +333,7 @@ COMPARED = {"error m": lambda r: _f(r.rel_all if r.group == "freiburg" else r.at
 def compare(before: list[Row], after: list[Row]) -> str:
     """One table, before and after side by side per row (rows of either, in suite order)."""
     b, a = {r.key: r for r in before}, {r.key: r for r in after}
-    rank = {(c.group, c.name): i for i, c in enumerate(all_cases())}  # suite order; any seeds
+    rank = {(c.group, c.name): i for i, c in enumerate(all_cases(controls=True))}  # suite order; any seeds
     rows = {r.key: r for r in before + after}
     order = sorted(rows, key=lambda k: (rank.get((rows[k].group, rows[k].name), len(rank)), rows[k].seed or 0, k))
     header = ["row", "target m"] + [f"{h} {when}" for h in COMPARED for when in ("before", "after")]
