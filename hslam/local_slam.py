@@ -34,6 +34,12 @@ from .types import Scan
 log = logging.getLogger(__name__)
 
 
+def _local_match(lik, points, prior, cfg: MatcherConfig, window=None):
+    """The real-time match (:func:`hslam.matching.correlative.match`) without the score surface's covariance:
+    local SLAM uses a match's pose and score only."""
+    return match(lik, points, prior, cfg, window=window, covariance=False)
+
+
 @dataclass(frozen=True)
 class LocalConfig:
     window_sigmas: float = opt(3.0, "search window half-width in standard deviations of the motion prior")
@@ -335,14 +341,14 @@ class LocalSLAM:
                 res = self._match_wide_heading(mpts, delta, cov, dt)
             else:
                 window = self._window(cov)
-                res = self._follow_edge(mpts, prior, cov, match(self._likelihood(), mpts, prior, self.matcher_cfg,
-                                                                window=window), window)
+                res = _local_match(self._likelihood(), mpts, prior, self.matcher_cfg, window=window)
+                res = self._follow_edge(mpts, prior, cov, res, window)
             mode = self._velocity_mode
             if (not self._wide_heading and self._motion is not None
                     and (mode == "always" or (mode == "on_failure" and res.score < self.cfg.min_score))):
                 cv_prior = se2.compose(self.pose, self._motion)
                 cv_cov = velocity_covariance(self._motion, self.odometry.cfg)
-                cv = match(self._likelihood(), mpts, cv_prior, self.matcher_cfg, window=self._window(cv_cov))
+                cv = _local_match(self._likelihood(), mpts, cv_prior, self.matcher_cfg, window=self._window(cv_cov))
                 if cv.score > res.score:
                     res = cv
                     self.n_velocity += res.score >= self.cfg.min_score
@@ -383,7 +389,7 @@ class LocalSLAM:
             if (scale is None or scale < self.cfg.edge_min_disagreement
                     or window[2] >= self.cfg.window_sigmas * scale * math.sqrt(cov[2, 2])):
                 break
-            again = match(self._likelihood(), mpts, res.pose, self.matcher_cfg, window=window)
+            again = _local_match(self._likelihood(), mpts, res.pose, self.matcher_cfg, window=window)
             if again.score <= res.score:
                 break
             center, res = res.pose, again
@@ -440,7 +446,7 @@ class LocalSLAM:
         wide_center, wide_cfg = [mid[0], mid[1], self.pose[2] + mid[2]], self._wide_cfg(near)
         found = self._wide_matcher(lik, need).best(near, wide_center, half, wide_cfg)
         if found is None:
-            return match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
+            return _local_match(lik, mpts, se2.compose(self.pose, delta), self.matcher_cfg, window=self._window(cov))
         narrow = np.radians(self.cfg.min_window_deg)
         heading = found[0][2]
         margin_first = self.cfg.lidar_hypothesis_margin
@@ -450,11 +456,11 @@ class LocalSLAM:
                                                        [half[0], half[1], math.pi], wide_cfg)
             if every is not None and every[1] > found[1] + margin_first:
                 found = every
-            return match(lik, mpts, found[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
-        res = match(lik, mpts, centers[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
+            return _local_match(lik, mpts, found[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
+        res = _local_match(lik, mpts, centers[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
         margin = self.cfg.lidar_hypothesis_margin
         if abs(se2.wrap(heading - centers[0, 2])) > narrow:  # the best heading is not the prior's: match there too
-            turned = match(lik, mpts, [centers[0, 0], centers[0, 1], heading], self.matcher_cfg,
+            turned = _local_match(lik, mpts, [centers[0, 0], centers[0, 1], heading], self.matcher_cfg,
                            window=(wxy[0], wxy[0], narrow))
             if turned.score > res.score + margin:
                 res = turned
@@ -465,7 +471,7 @@ class LocalSLAM:
                 at, w = centers[k, :2], wxy[k]
             else:  # outside every hypothesis's window, within the reach: where it is
                 k, at, w = -2, found[0][:2], still
-            other = match(lik, mpts, [at[0], at[1], heading], self.matcher_cfg, window=(w, w, narrow))
+            other = _local_match(lik, mpts, [at[0], at[1], heading], self.matcher_cfg, window=(w, w, narrow))
             if (other.score > res.score + margin and k == -2 and self._wide_matcher(lik, need).distinct(
                     near, wide_center, half, wide_cfg) < self.cfg.lidar_reach_saliency):
                 other = res  # an unexplained jump to a pose that does not stand out: keep the hypotheses' match

@@ -71,7 +71,7 @@ class MatchResult:
 
     pose: np.ndarray        # (3,) pose of the scan in the grid's frame
     score: float            # mean likelihood of the endpoints at ``pose``, in [0, 1]
-    covariance: np.ndarray  # (3, 3) from the score surface (Olson 2009)
+    covariance: np.ndarray | None  # (3, 3) from the score surface (Olson 2009); None when not asked for
     n_points: int           # endpoints used
 
 

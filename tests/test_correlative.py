@@ -264,6 +264,16 @@ def test_covariance_of_a_room_is_floored_and_small(room):
     assert np.all(std[:2] >= 0.5 * RES - 1e-9) and np.all(std[:2] < 1.5 * RES)
 
 
+def test_a_match_without_its_covariance_is_the_same_match(room):
+    segs, grid = room
+    truth = np.array([3.3, 3.1, 0.4])
+    scan, prior = ray_cast(segs, truth), truth + [0.07, -0.04, 0.02]
+    full = match(grid, scan, prior, MatcherConfig(), window=(0.2, 0.2, 0.05))
+    bare = match(grid, scan, prior, MatcherConfig(), window=(0.2, 0.2, 0.05), covariance=False)
+    assert bare.covariance is None and full.covariance.shape == (3, 3)
+    assert np.array_equal(bare.pose, full.pose) and bare.score == full.score and bare.n_points == full.n_points
+
+
 def test_floor_covariance_raises_small_eigenvalues_only():
     sigma = np.diag([4.0, 1e-8, 1e-8])
     out = floor_covariance(sigma, np.array([0.1, 0.1, 0.01]))

@@ -29,9 +29,12 @@ from .likelihood import LikelihoodGrid
 from .search import MatcherConfig, SearchWindow, as_points, log_prior, scan_cells, search_window
 
 
-def match(grid: LikelihoodGrid, points, prior, cfg: MatcherConfig, window=None) -> MatchResult:
+def match(grid: LikelihoodGrid, points, prior, cfg: MatcherConfig, window=None,
+          covariance: bool = True) -> MatchResult:
     """Match scan ``points`` ``(n, 2)`` (scan frame) against ``grid`` around pose ``prior``
-    (grid frame); ``window`` = half-widths ``(x m, y m, theta rad)``, default from ``cfg``."""
+    (grid frame); ``window`` = half-widths ``(x m, y m, theta rad)``, default from ``cfg``.
+    ``covariance=False`` leaves the score surface's covariance out (``MatchResult.covariance`` None):
+    local SLAM uses the pose and score only, and the covariance was a twentieth of its time."""
     pts = as_points(points)
     prior = np.asarray(prior, dtype=float).reshape(3)
     win = search_window(pts, grid.resolution, cfg, window)
@@ -39,7 +42,8 @@ def match(grid: LikelihoodGrid, points, prior, cfg: MatcherConfig, window=None) 
     best = np.unravel_index(int(np.argmax(total)), total.shape)
     lattice = lattice_pose(prior, win, best)
     pose = refine(grid, pts, lattice, win, cfg, prior if cfg.motion_prior else None) if cfg.refine else lattice
-    return MatchResult(pose, float(score[best]), surface_covariance(total, win, best, cfg), pts.shape[0])
+    cov = surface_covariance(total, win, best, cfg) if covariance else None
+    return MatchResult(pose, float(score[best]), cov, pts.shape[0])
 
 
 def score_surface(grid: LikelihoodGrid, pts: np.ndarray, center, win: SearchWindow, cfg: MatcherConfig,
