@@ -15,6 +15,7 @@ from scipy.ndimage import binary_dilation
 
 from hslam.config import Config
 from hslam.eval.metrics import relations_error
+from hslam.eval.transient import coverage, walking_tracks
 from hslam.io import open_log
 from hslam.io.relations import read_relations
 from hslam.mapping.dynamic import filtered_mosaic, moving_cells
@@ -40,12 +41,34 @@ FRAME = {"fr079": "laser"}
 MARKED = (5000, 0.05, 0.5)
 
 
+# the layer-free check of what walked through (hslam.eval.transient) on these logs: at least this many
+# walking tracks, and at least this share of their cells near a cell the layer marks moving (measured at
+# 866275b: fr079 61 tracks, 1230 of 1280 cells; fr-clinic 14 tracks, 184 of 199)
+WALKED = {"fr079": (20, 0.9), "fr-clinic": (8, 0.9)}
+
+
+@pytest.fixture(scope="module")
+def runs(datasets):
+    """``runs(name) -> (config, RunResult)`` of a log with the default config, run once for this module; the
+    logs the moving-object check uses again are kept, the others dropped after their test."""
+    kept: dict = {}
+
+    def run(name):
+        if name not in kept:
+            cfg = Config()
+            result = run_slam(open_log(datasets / "freiburg" / f"{name}.bag", cfg.reader), cfg)
+            if name not in WALKED:
+                return cfg, result
+            kept[name] = (cfg, result)
+        return kept[name]
+    return run
+
+
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", sorted(LIMITS))
-def test_relations_accuracy(datasets, name):
-    cfg = Config()
+def test_relations_accuracy(datasets, runs, name):
+    cfg, result = runs(name)
     folder = datasets / "freiburg"
-    result = run_slam(open_log(folder / f"{name}.bag", cfg.reader), cfg)
     relations = read_relations(folder / f"{name}.relations")
     frame = FRAME.get(name, "base")
     closed = relations_error(Trajectory(result.stamps, result.world_poses(frame=frame)), relations)
@@ -86,3 +109,23 @@ def test_moving_object_layer_keeps_the_accuracy(datasets):
           (moving & by_wall).sum())
     assert MARKED[0] <= moving.sum() <= MARKED[1] * free
     assert (moving & by_wall).sum() <= MARKED[2] * moving.sum()
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("name", sorted(WALKED))
+def test_the_moving_object_layer_marks_what_walked_through(datasets, runs, name):
+    """Issue 15: ``map_moving.png`` of fr079 and fr-clinic shows the people who walked through. No truth of
+    them exists, so they are found without the layer (``hslam.eval.transient``: returns whose place the scans
+    a second before and after both see through, linked into tracks that travel a metre or more), and the
+    layer must mark the cells of nearly all of them."""
+    cfg, result = runs(name)
+    at = {round(float(t), 6): k for k, t in enumerate(result.stamps)}
+    scans = [s for s in open_log(datasets / "freiburg" / f"{name}.bag", cfg.reader).scans() if round(s.stamp, 6) in at]
+    laser = result.world_poses(frame="laser")[[at[round(s.stamp, 6)] for s in scans]]
+    tracks = walking_tracks(scans, laser)
+    grid = filtered_mosaic(result.grids, result.submap_poses, cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution,
+                           [m.extent for m in result.grids.meta])
+    cov = coverage(tracks, grid, moving_cells(grid, cfg.dynamic))
+    print(name, cov.to_json())
+    least, share = WALKED[name]
+    assert cov.tracks >= least and cov.share >= share, cov.to_json()
