@@ -69,6 +69,11 @@ class LocalConfig:
         0.05, "... the match at another hypothesis's position (standing still, back at the scan before) replaces the "
         "one at the source's prior only when its score (mean likelihood) is higher by this much: in a featureless "
         "corridor the best pose is anywhere along it and the prior's speed is the only evidence")
+    lidar_ambiguity: bool = opt(
+        True, "... and when matches at several hypotheses score within that margin of the best of them, the scan "
+        "cannot tell those poses apart: their spread from the one kept is added to the covariance of the next "
+        "submap's pose, so loops can move the chain where local SLAM had to guess (fr-clinic's corridors, where "
+        "something walking ahead holds the scans still: all relations 0.397 -> 0.133 m)")
     lidar_search_range: float = opt(
         10.0, "... the wide search uses the scan's points within this range (m; all when fewer than min_points are): "
         "it only has to find the right basin, and its heading step and the grid it pools grow with the range; "
@@ -197,6 +202,21 @@ class RecentScans:
                                         maxlen=self.CAP)
 
 
+def ambiguity(kept, tried, margin: float) -> np.ndarray | None:
+    """The spread of the poses a scan cannot tell apart: the largest squared offset ``(d^2, d^2, dtheta^2)``,
+    ``d`` the distance, from the ``kept`` match to each of the others ``tried`` that scored within ``margin``
+    of the best of them; None when no other did."""
+    best = max(t.score for t in tried)
+    var = np.zeros(3)
+    for t in tried:
+        if t is kept or t.score < best - margin:
+            continue
+        d = se2.between(kept.pose, t.pose)
+        dd = float(d[0] ** 2 + d[1] ** 2)
+        var = np.maximum(var, [dd, dd, float(se2.wrap(d[2])) ** 2])
+    return var if var.any() else None
+
+
 class Disagreement:
     """How far the matches turned the odometry's prior over the last ``keep`` metres of path, in units of
     the prior's heading std: the robust std (1.4826 x median absolute value) of the heading corrections,
@@ -278,6 +298,8 @@ class LocalSLAM:
         self.n_reach = 0  # lidar-only: matches won outside every hypothesis's window (the lidar_reach search)
         self._velocity_mode = self._resolve_velocity_mode()
         self._wide_heading = odometry.lidar_only and cfg.lidar_heading_window_deg > 0
+        self.n_ambiguous = 0  # lidar-only: scans whose match was one of several poses within the hypothesis margin
+        self._ambiguity: np.ndarray | None = None  # this scan's spread of those poses (set by the wide search)
 
     def _resolve_velocity_mode(self) -> str:
         if self.odometry.repeats_last_motion:
@@ -365,6 +387,10 @@ class LocalSLAM:
         if self._wide_heading:
             self._remember_back(step)
         self.submap.record(scan.index, step)
+        if matched and self._ambiguity is not None:
+            self.submap.add_ambiguity(self._ambiguity)
+            self.n_ambiguous += 1
+        self._ambiguity = None
         self.pose = pose
         self._stamp = float(scan.stamp)
         self.travelled += (np.hypot(step[0], step[1]), abs(step[2]))
@@ -459,9 +485,11 @@ class LocalSLAM:
             return _local_match(lik, mpts, found[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
         res = _local_match(lik, mpts, centers[0], self.matcher_cfg, window=(wxy[0], wxy[0], narrow))
         margin = self.cfg.lidar_hypothesis_margin
+        tried = [res]
         if abs(se2.wrap(heading - centers[0, 2])) > narrow:  # the best heading is not the prior's: match there too
             turned = _local_match(lik, mpts, [centers[0, 0], centers[0, 1], heading], self.matcher_cfg,
                            window=(wxy[0], wxy[0], narrow))
+            tried.append(turned)
             if turned.score > res.score + margin:
                 res = turned
         off = np.abs(found[0][:2] - centers[:, :2]).max(axis=1) / wxy  # <= 1: the best pose is in k's window
@@ -472,6 +500,7 @@ class LocalSLAM:
             else:  # outside every hypothesis's window, within the reach: where it is
                 k, at, w = -2, found[0][:2], still
             other = _local_match(lik, mpts, [at[0], at[1], heading], self.matcher_cfg, window=(w, w, narrow))
+            tried.append(other)
             if (other.score > res.score + margin and k == -2 and self._wide_matcher(lik, need).distinct(
                     near, wide_center, half, wide_cfg) < self.cfg.lidar_reach_saliency):
                 other = res  # an unexplained jump to a pose that does not stand out: keep the hypotheses' match
@@ -479,6 +508,8 @@ class LocalSLAM:
                 res = other
                 self.n_velocity += k == velocity and res.score >= self.cfg.min_score
                 self.n_reach += k == -2 and res.score >= self.cfg.min_score
+        if self.cfg.lidar_ambiguity:
+            self._ambiguity = ambiguity(res, tried, margin)
         return res
 
     def _reach(self, dt: float | None) -> float:
@@ -565,7 +596,7 @@ class LocalSLAM:
                 "since_refresh": self._since_refresh, "lik_center": self._lik_center,
                 "travelled": self.travelled,
                 **{k: getattr(self, k) for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity",
-                                                 "n_edge", "n_reach")}}
+                                                 "n_edge", "n_reach", "n_ambiguous")}}
 
     def restore(self, f) -> None:
         """Take back the state of :meth:`to_state` (``f``: a ``hslam.runner.checkpoint.Fields``)."""
@@ -591,4 +622,5 @@ class LocalSLAM:
         for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity", "n_edge"):
             setattr(self, k, f.integer(k))
         self.n_reach = f.integer("n_reach") if f.has("n_reach") else 0
+        self.n_ambiguous = f.integer("n_ambiguous") if f.has("n_ambiguous") else 0
 

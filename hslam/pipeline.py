@@ -248,7 +248,7 @@ class Pipeline:
             edges=state.edges, loops=list(attempts),
             counts={"scans": n, "submaps": len(store), "unmatched": local.n_unmatched,
                     "velocity_matches": local.n_velocity, "edge_searches": local.n_edge,
-                    "reach_searches": local.n_reach,
+                    "reach_searches": local.n_reach, "ambiguous_matches": local.n_ambiguous,
                     "loops_accepted": sum(a.accepted for a in attempts),
                     "loops_rejected": sum(not a.accepted for a in attempts),
                     "submaps_spilled": store.spills, "submaps_loaded": store.loads,

@@ -64,6 +64,7 @@ class Submap:
         self.n_scans = 0          # scans localised in this submap
         self.distance = 0.0       # path length travelled in it (m)
         self.rotation = 0.0       # absolute rotation turned in it (rad)
+        self.ambiguity = np.zeros(3)  # variance (m^2, m^2, rad^2) of the poses local SLAM could not tell apart
         self.first_scan = -1
         self.last_scan = -1
 
@@ -88,19 +89,26 @@ class Submap:
             return self.distance >= c.max_distance
         return self.n_scans >= c.max_scans
 
+    def add_ambiguity(self, variance) -> None:
+        """A scan's match was one of several poses the scan could not tell apart: their spread ``variance``
+        (x, y, theta) joins the drift to the next submap."""
+        self.ambiguity += np.asarray(variance, dtype=float).reshape(3)
+
     def successor_covariance(self) -> np.ndarray:
-        """Covariance of the next submap's pose in this one's frame (drift over the path)."""
+        """Covariance of the next submap's pose in this one's frame: the drift over the path, plus the spread
+        of the poses local SLAM could not tell apart on the way (:meth:`add_ambiguity`)."""
         c = self.cfg
         root = np.sqrt(self.distance)
         st = max(c.drift_trans_per_sqrt_m * root, c.drift_floor)
         sr = np.radians(c.drift_rot_deg_per_sqrt_m * root + c.drift_rot_deg_per_rad * self.rotation)
         sr = max(sr, np.radians(0.05))
-        return np.diag([st * st, st * st, sr * sr])
+        return np.diag([st * st, st * st, sr * sr]) + np.diag(self.ambiguity)
 
     # --- checkpoints (hslam.runner.checkpoint) ---------------------------------------------------
     def to_state(self) -> dict:
         return {"index": self.index, "grid": self.grid.to_state(), "n_scans": self.n_scans,
-                "distance": self.distance, "rotation": self.rotation, "first_scan": self.first_scan,
+                "distance": self.distance, "rotation": self.rotation, "ambiguity": self.ambiguity,
+                "first_scan": self.first_scan,
                 "last_scan": self.last_scan}
 
     @classmethod
@@ -110,6 +118,9 @@ class Submap:
         sub.grid = OccupancyGrid.from_state(grid_cfg, f.section("grid"))
         sub.n_scans = f.integer("n_scans")
         sub.distance, sub.rotation = f.number("distance"), f.number("rotation")
+        sub.ambiguity = f.array("ambiguity", np.float64, (3,)) if f.has("ambiguity") else np.zeros(3)  # older: none
+        f.check(bool(np.all(np.isfinite(sub.ambiguity)) and np.all(sub.ambiguity >= 0)), "ambiguity",
+                "a negative or non-finite variance")
         sub.first_scan, sub.last_scan = f.integer("first_scan", low=-1), f.integer("last_scan", low=-1)
         return sub
 
