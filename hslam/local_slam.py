@@ -70,10 +70,11 @@ class LocalConfig:
         "one at the source's prior only when its score (mean likelihood) is higher by this much: in a featureless "
         "corridor the best pose is anywhere along it and the prior's speed is the only evidence")
     lidar_ambiguity: bool = opt(
-        True, "... and when matches at several hypotheses score within that margin of the best of them, the scan "
-        "cannot tell those poses apart: their spread from the one kept is added to the covariance of the next "
-        "submap's pose, so loops can move the chain where local SLAM had to guess (fr-clinic's corridors, where "
-        "something walking ahead holds the scans still: all relations 0.397 -> 0.133 m)")
+        True, "... and when the match at another hypothesis scores within that margin of the one kept, the scan "
+        "cannot tell the two positions apart: their spread (weighted by the other's chance, from the scores) is "
+        "added to the covariance of the next submap's pose, so loops can move the chain where local SLAM had to "
+        "guess (fr-clinic's corridors, where something walking ahead holds the scans still: all relations "
+        "0.397 -> 0.147 m)")
     lidar_search_range: float = opt(
         10.0, "... the wide search uses the scan's points within this range (m; all when fewer than min_points are): "
         "it only has to find the right basin, and its heading step and the grid it pools grow with the range; "
@@ -203,18 +204,21 @@ class RecentScans:
 
 
 def ambiguity(kept, tried, margin: float) -> np.ndarray | None:
-    """The spread of the poses a scan cannot tell apart: the largest squared offset ``(d^2, d^2, dtheta^2)``,
-    ``d`` the distance, from the ``kept`` match to each of the others ``tried`` that scored within ``margin``
-    of the best of them; None when no other did."""
-    best = max(t.score for t in tried)
-    var = np.zeros(3)
+    """The position variance ``(v, v, 0)`` of a scan whose match could have been another: over the other
+    matches ``tried``, the largest ``p d^2``, ``d`` the distance from the ``kept`` match and ``p`` the chance
+    that the other is the right one, 1/2 at the kept one's score and falling linearly to 0 at ``margin``
+    below it (rising to 1 at ``margin`` above: the margin a hypothesis needs to replace the prior's); None
+    when no other is that close. The heading is left out: its spread (the wide search's best heading against
+    the prior's) widened the loop searches' heading windows to tens of degrees and doubled fr-clinic's time
+    for 0.133 against 0.147 m."""
+    v = 0.0
     for t in tried:
-        if t is kept or t.score < best - margin:
+        p = min(max(0.5 + 0.5 * (t.score - kept.score) / margin, 0.0), 1.0)
+        if t is kept or p <= 0.0:
             continue
         d = se2.between(kept.pose, t.pose)
-        dd = float(d[0] ** 2 + d[1] ** 2)
-        var = np.maximum(var, [dd, dd, float(se2.wrap(d[2])) ** 2])
-    return var if var.any() else None
+        v = max(v, p * float(d[0] ** 2 + d[1] ** 2))
+    return np.array([v, v, 0.0]) if v > 0.0 else None
 
 
 class Disagreement:

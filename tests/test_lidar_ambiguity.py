@@ -24,15 +24,19 @@ def _match(x, y, th, score):
     return MatchResult(np.array([x, y, th]), score, None, 100)
 
 
-def test_the_spread_of_the_poses_within_the_margin():
+def test_the_spread_of_the_positions_within_the_margin():
     kept = _match(1.0, 2.0, 0.1, 0.50)
-    close = _match(1.0, 2.3, 0.1, 0.48)          # 0.3 m away, 0.04 below the best: cannot be told apart
-    turned = _match(1.0, 2.0, 0.1 + math.radians(4.0), 0.52)  # 4 deg off, the best score: neither
-    far = _match(3.0, 2.0, 0.1, 0.40)            # 2 m away but 0.12 below the best: told apart
-    var = ambiguity(kept, [kept, close, turned, far], margin=0.05)
-    assert var == pytest.approx([0.09, 0.09, math.radians(4.0) ** 2])
-    assert ambiguity(kept, [kept, far], margin=0.05) is None
+    level = _match(1.0, 2.3, 0.1, 0.50)          # 0.3 m away, the same score: an even chance
+    below = _match(1.0, 2.0 - 0.4, 0.1, 0.475)   # 0.4 m away, half the margin below: a chance of 1/4
+    turned = _match(1.0, 2.0, 0.1 + math.radians(4.0), 0.52)  # the same position, turned: no position spread
+    far = _match(3.0, 2.0, 0.1, 0.44)            # 2 m away but more than the margin below: told apart
+    var = ambiguity(kept, [kept, level, turned, far], margin=0.05)
+    assert var == pytest.approx([0.5 * 0.09, 0.5 * 0.09, 0.0])
+    assert ambiguity(kept, [kept, below], margin=0.05) == pytest.approx([0.25 * 0.16, 0.25 * 0.16, 0.0])
+    assert ambiguity(kept, [kept, far, turned], margin=0.05) is None
     assert ambiguity(kept, [kept], margin=0.05) is None
+    above = _match(1.0, 2.3, 0.1, 0.53)          # higher, by less than the margin (kept by the prior's rule)
+    assert ambiguity(kept, [kept, above], margin=0.05) == pytest.approx([0.8 * 0.09, 0.8 * 0.09, 0.0])
 
 
 def test_ambiguity_joins_the_successor_covariance_and_survives_a_checkpoint(tmp_path):
@@ -55,7 +59,7 @@ def test_lidar_only_fr_clinic(datasets):
     """Issue 15: with the wheel odometry ignored (constant velocity), all relations within 1.5x of the wheel run
     (0.1128 m). In two of its corridors something walking ahead holds the scans still and the guess "back where
     the last scan was" scores as well as the robot's speed; loops could not bend the chain there until that
-    ambiguity widened it. Measured: 0.397 m without it, 0.133 m with it."""
+    ambiguity widened it. Measured: 0.397 m without it, 0.147 m with it."""
     cfg = Config()
     cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source="constant_velocity"))
     folder = datasets / "freiburg"
