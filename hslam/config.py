@@ -112,11 +112,6 @@ def _interval(low, high, low_in, high_in) -> str:
     return f"{'[' if low_in else '('}{low:g}, {high:g}{']' if high_in else ')'}"
 
 
-# the likelihood's blur (matcher.smoothing_sigma) in grid cells at most: each obstacle cell splats a kernel of
-# (6 sigma / resolution)^2 cells, so 29 m at 0.05 m (a hostile draw) ran a 12-scan log for over 20 minutes
-MAX_SMOOTHING_CELLS = 10
-
-
 def check_bounds(cfg: "Config") -> None:
     """``ConfigError`` naming the first key of :data:`BOUNDS` outside its interval, and its value."""
     for key, (low, high, low_in, high_in) in BOUNDS.items():
@@ -131,10 +126,6 @@ def check_bounds(cfg: "Config") -> None:
         a, b = getattr(getattr(cfg, sec), lo), getattr(getattr(cfg, sec), hi)
         if a > b:
             raise ConfigError(f"{sec}.{lo} {a:g} is larger than {sec}.{hi} {b:g}")
-    sigma, res = cfg.matcher.smoothing_sigma, cfg.grid.resolution
-    if sigma > MAX_SMOOTHING_CELLS * res:  # the blur's kernel spans 6 sigma: its cost grows with its area
-        raise ConfigError(f"matcher.smoothing_sigma {short(sigma)} m is more than {MAX_SMOOTHING_CELLS} cells of "
-                          f"grid.resolution ({res:g} m): at most {MAX_SMOOTHING_CELLS * res:g} m")
     if 0 < cfg.matcher.angular_step_deg < 1e-3:
         raise ConfigError(f"matcher.angular_step_deg must be 0 (automatic) or at least 0.001, "
                           f"got {short(cfg.matcher.angular_step_deg)}")

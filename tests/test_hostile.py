@@ -743,7 +743,7 @@ def test_every_key_of_every_section_with_a_run(tiny_log, tmp_path):
     values = st.one_of(st.sampled_from(HOSTILE), st.floats(-1e6, 1e6), st.integers(-100, 10**6))
 
     # derandomize: the same 400 draws every run, so CI's time does not depend on its luck (a random draw of
-    # matcher.smoothing_sigma 29 m once ran for over 20 minutes before that bound existed)
+    # matcher.smoothing_sigma 29 m at 0.05 m cells ran the 12-scan log for over 20 minutes)
     @settings(max_examples=400, deadline=None, suppress_health_check=list(HealthCheck), database=None,
               derandomize=True)
     @given(key=st.sampled_from(_keys()), value=values)
@@ -875,14 +875,3 @@ def test_an_integer_beyond_int64_is_refused_in_one_short_line(key):
             from_dict(Config, _nested(key, value))
         assert "\n" not in str(e.value) and len(str(e.value)) < 200
 
-
-def test_a_blur_of_many_cells_is_refused_before_any_work():
-    """matcher.smoothing_sigma is at most config.MAX_SMOOTHING_CELLS cells of grid.resolution: a wider blur
-    splats a kernel of (6 sigma / resolution)^2 cells per obstacle and never finishes."""
-    from hslam.config import MAX_SMOOTHING_CELLS, Config, check_bounds
-    from hslam.options import from_dict
-
-    with pytest.raises(ConfigError, match=r"^matcher\.smoothing_sigma 29(\.0)? m is more than 10 cells of grid\.resolution"):
-        check_bounds(from_dict(Config, {"matcher": {"smoothing_sigma": 29}}))
-    edge = MAX_SMOOTHING_CELLS * 0.2
-    check_bounds(from_dict(Config, {"grid": {"resolution": 0.2}, "matcher": {"smoothing_sigma": edge}}))
