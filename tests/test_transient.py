@@ -10,12 +10,11 @@ import pytest
 
 from hslam.cli import main
 from hslam.config import load_config
-from hslam.eval.moving import inside_objects, read_objects, submap_grid
+from hslam.eval.moving import inside_objects, read_objects, run_mosaic
 from hslam.eval.transient import Cluster, TransientConfig, coverage, link_tracks, sees_through, walking_tracks
 from hslam.io import open_log
-from hslam.io.submaps import read_submaps
 from hslam.io.trajectory import read_tum
-from hslam.mapping.dynamic import filtered_mosaic, moving_cells
+from hslam.mapping.dynamic import moving_cells
 
 ANGLES = np.radians(np.arange(-90.0, 90.5, 1.0))
 
@@ -80,9 +79,7 @@ def test_what_walked_through_the_simulated_office_is_found_and_marked(office):
     est = read_tum(run / "trajectory.tum")
     tracks = walking_tracks(scans, est.poses)  # the simulated laser sits at the base
     cfg = load_config(run / "config.yaml")
-    subs = read_submaps(run)
-    grid = filtered_mosaic([submap_grid(m, cfg.grid) for m in subs], [m.T_world_submap for m in subs],
-                           cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution)
+    grid = run_mosaic(run, cfg)
     cov = coverage(tracks, grid, moving_cells(grid, cfg.dynamic))
     print(cov.to_json())
     assert cov.tracks >= 4 and cov.share >= 0.95  # measured: 620 of 622 cells

@@ -24,12 +24,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 
 from hslam import se2  # noqa: E402
 from hslam.config import load_config  # noqa: E402
-from hslam.eval.moving import submap_grid  # noqa: E402
+from hslam.eval.moving import run_mosaic  # noqa: E402
 from hslam.eval.transient import TransientConfig, coverage, walking_tracks  # noqa: E402
 from hslam.io import open_log  # noqa: E402
-from hslam.io.submaps import read_submaps  # noqa: E402
 from hslam.io.trajectory import read_tum  # noqa: E402
-from hslam.mapping.dynamic import filtered_mosaic, moving_cells  # noqa: E402
+from hslam.mapping.dynamic import moving_cells  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -51,9 +50,7 @@ def main(argv=None) -> int:
     laser = np.array([se2.compose(est.poses[at[round(s.stamp, 6)]], s.T_base_laser) for s in scans])
     tcfg = dataclasses.replace(TransientConfig(), dt_s=args.dt, max_range=args.max_range)
     tracks = walking_tracks(scans, laser, tcfg)
-    submaps = read_submaps(args.rundir)
-    grid = filtered_mosaic([submap_grid(m, cfg.grid) for m in submaps], [m.T_world_submap for m in submaps],
-                           cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution)
+    grid = run_mosaic(args.rundir, cfg)
     cov = coverage(tracks, grid, moving_cells(grid, cfg.dynamic))
     print(f"{len(scans)} scans; {cov.tracks} walking tracks of transient returns; their {cov.cells} cells, "
           f"{cov.marked} within a cell of a marked-moving one ({cov.share:.3f})")

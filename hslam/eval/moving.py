@@ -139,6 +139,14 @@ def submap_grid(submap: SubmapFile, cfg: GridConfig) -> OccupancyGrid:
     return g
 
 
+def run_mosaic(rundir, cfg) -> OccupancyGrid:
+    """The filtered mosaic (stationary views, moving evidence) of the submap files of the run in ``rundir``,
+    as ``map_moving.png`` draws it; ``cfg`` the run's config."""
+    submaps = read_submaps(rundir)
+    return filtered_mosaic([submap_grid(m, cfg.grid) for m in submaps], [m.T_world_submap for m in submaps],
+                           cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution)
+
+
 def read_objects(path) -> dict[float, np.ndarray]:
     """The simulator's ``moving_objects.csv`` -> ``{stamp (6 decimals): rows}``, rows as in
     :func:`inside_objects`."""
@@ -196,9 +204,7 @@ def score_run(simdir, rundir, band: int = 2, tol: float = 0.1, align: str = "sca
     (``align``, see the module docstring)."""
     simdir, rundir = Path(simdir), Path(rundir)
     cfg = load_config(rundir / "config.yaml")
-    submaps = read_submaps(rundir)
-    grid = filtered_mosaic([submap_grid(m, cfg.grid) for m in submaps], [m.T_world_submap for m in submaps],
-                           cfg.grid, cfg.dynamic, cfg.output.mosaic_resolution)
+    grid = run_mosaic(rundir, cfg)
     est, gt = read_tum(rundir / "trajectory.tum"), read_tum(simdir / "ground_truth.tum")
     ie, ig = associate(est, gt)
     objects = read_objects(simdir / "moving_objects.csv")
