@@ -8,6 +8,7 @@ has never seen (beam angles and ranges come from the log itself).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -55,6 +56,7 @@ class Config:
     def validate(self) -> None:
         check_bounds(self)
         check_memory(self)
+        check_blur(self)
 
 
 # Bounds of the sections whose classes take them as given (local, loops, odometry, store, output):
@@ -145,6 +147,27 @@ def check_memory(cfg: "Config") -> None:
         check_grid_memory(sub.width, sub.height, cfg.output.mosaic_resolution,
                           "output.mosaic_resolution (a mosaic covers one submap at least)",
                           "raise output.mosaic_resolution", per_cell)
+
+
+# The widest likelihood blur a run accepts, in grid cells of sigma: its kernel splats
+# (2 floor(3 sigma / resolution) + 1)^2 cells per obstacle on every refresh (20 cells: 14641 per obstacle,
+# 300 times the default's 49), so a blur of tens of cells runs for hours on a log of seconds.
+MAX_BLUR_CELLS = 20.0
+
+
+def check_blur(cfg: "Config") -> None:
+    """Refuse, before any work, a likelihood blur (``matcher.smoothing_sigma``) so wide in cells of
+    ``grid.resolution`` that every grid refresh would splat tens of thousands of cells per obstacle.
+    Checked after :func:`check_memory`: a grid too fine for the machine is named as that first."""
+    sigma, res = cfg.matcher.smoothing_sigma, cfg.grid.resolution
+    cells = sigma / res
+    if cells > MAX_BLUR_CELLS:
+        radius = int(math.floor(3.0 * cells + 1e-9))
+        raise ConfigError(
+            f"matcher.smoothing_sigma {sigma:g} m is {cells:.3g} cells of grid.resolution {res:g} m: its blur "
+            f"would splat {(2 * radius + 1) ** 2:,} cells per obstacle on every grid refresh (at most "
+            f"{MAX_BLUR_CELLS:g} cells, {(2 * int(3 * MAX_BLUR_CELLS) + 1) ** 2:,}); lower matcher.smoothing_sigma "
+            f"to at most {MAX_BLUR_CELLS * res:g} m or raise grid.resolution")
 
 
 def load_config(path: str | Path | None = None) -> Config:

@@ -829,6 +829,24 @@ def test_a_grid_larger_than_the_machine_is_refused_before_allocating(tmp_path, l
               "output.mosaic_resolution", "needs")
 
 
+def test_a_blur_of_tens_of_cells_is_refused_before_running(tmp_path, log):
+    """matcher.smoothing_sigma 29 m at 0.05 m cells ran a 12-scan log for over 20 minutes: refused up front,
+    naming the key, its size in cells and the bound, and the memory check keeps its place for a grid too fine."""
+    wide = tmp_path / "wide.yaml"
+    wide.write_text("matcher: {smoothing_sigma: 29.0}\n")
+    line = one_error(*hslam("run", log, "-c", wide, "-o", tmp_path / "o", "--quiet", timeout=30), "wide.yaml",
+                     "matcher.smoothing_sigma 29 m is 580 cells of grid.resolution 0.05 m", "at most 20 cells")
+    assert "at most 1 m" in line and len(line) < 400
+    assert not (tmp_path / "o").exists()
+    edge = tmp_path / "edge.yaml"  # exactly the bound runs; a hair above it does not
+    edge.write_text("grid: {resolution: 0.01}\nmatcher: {smoothing_sigma: 0.2}\n")
+    from hslam.config import load_config
+    load_config(edge)
+    edge.write_text("grid: {resolution: 0.01}\nmatcher: {smoothing_sigma: 0.2001}\n")
+    with pytest.raises(ConfigError, match="smoothing_sigma"):
+        load_config(edge)
+
+
 def test_map_and_demo_hold_their_folder_as_run_does(tmp_path, monkeypatch, capsys):
     from hslam.runner import job
     from hslam.cli import main
