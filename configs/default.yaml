@@ -111,6 +111,7 @@ odometry:  # motion prior
   max_time_offset: 0.3  # largest odometry time offset considered (s)
   velocity_timing: auto  # constant_velocity: scale the last motion by the time since the last scan (stamps) or repeat it per scan (scans); auto = stamps while the recent scan intervals are regular, else scans (Intel's stamps jitter from 1 ms to 0.9 s while its scans come at a steady rate)
   velocity_smoothing_s: 3.0  # constant_velocity: the translation guessed is the exponential average of the corrected ones over this time constant (s), the heading the last step's; 0 = the last step alone (in a featureless corridor that is a random walk: fr-clinic lidar-only lost track on 559 scans, 7 with 3 s)
+  scale_warning: 0.05  # wheel odometry: warn when, over the run's straight steps, the matches moved this fraction further or less far than the odometry said (report.json odom_scale: matched metres per odometry metre); the map follows the laser. The Freiburg logs read 0.97 (intel, fr079), 1.01 (fr-clinic), 1.02 (mit-csail); a wrong wheel diameter or a laser range in the wrong unit reads further off; 0 = never
   kiss_voxel_size: 0.1  # kiss-icp voxel size (m)
   kiss_max_range: 30.0  # kiss-icp max range (m)
 loops:  # loop detection and the global EKF

@@ -89,7 +89,7 @@ BOUNDS: dict[str, tuple] = {
     "odometry.trans_noise_per_m": _NONNEG, "odometry.rot_noise_per_rad": _NONNEG, "odometry.rot_noise_per_m": _NONNEG,
     "odometry.min_trans_sigma": _POS, "odometry.min_rot_sigma_deg": _POS, "odometry.calibration_s": _POS,
     "odometry.max_time_offset": _NONNEG, "odometry.kiss_voxel_size": _POS, "odometry.kiss_max_range": _POS,
-    "odometry.velocity_smoothing_s": _NONNEG,
+    "odometry.velocity_smoothing_s": _NONNEG, "odometry.scale_warning": _NONNEG,
     "dynamic.noise_radius": (0, 10, True, True), "dynamic.noise_angle_deg": (0, 10, True, True),
     "preprocess.free_cap": (0, 1000, False, True),  # a beam traced this far, cell by cell
     # the matcher's search volume and numerics: windows a robot can move in one scan, sigmas above a micrometre

@@ -303,6 +303,8 @@ class LocalSLAM:
         self._velocity_mode = self._resolve_velocity_mode()
         self._wide_heading = odometry.lidar_only and cfg.lidar_heading_window_deg > 0
         self.n_ambiguous = 0  # lidar-only: scans whose match was one of several poses within the hypothesis margin
+        # wheel odometry: how far the matched steps went along the odometry's, and how far it said (m)
+        self.odometry_along, self.odometry_told = 0.0, 0.0
         self._ambiguity: np.ndarray | None = None  # this scan's spread of those poses (set by the wide search)
 
     def _resolve_velocity_mode(self) -> str:
@@ -384,6 +386,8 @@ class LocalSLAM:
             self.n_unmatched += 1
         elif not self._wide_heading:
             self._disagreement.add(float(self.travelled[0]), se2.between(prior, pose), cov)
+        if matched and not self.odometry.lidar_only:
+            self._measure_scale(se2.between(self.pose, pose), delta)
         step = se2.between(self.pose, pose)
         # after a rejected match the step is the odometry's guess, not a motion to extrapolate
         # lidar-only, the guess is the last motion: keep it (the robot does not stop when a match fails)
@@ -516,6 +520,27 @@ class LocalSLAM:
             self._ambiguity = ambiguity(res, tried, margin)
         return res
 
+    # steps that say something about the odometry's scale: 1 cm or longer, turning less than 1 deg (a turning
+    # step's laser moves on an arc that the odometry and the match place differently)
+    SCALE_MIN_STEP, SCALE_MAX_TURN = 0.01, math.radians(1.0)
+
+    def _measure_scale(self, step: np.ndarray, told: np.ndarray) -> None:
+        """A matched ``step`` where the odometry said ``told``: how far the match went along the odometry's
+        direction joins :attr:`odometry_along`, the odometry's length :attr:`odometry_told` (straight steps of
+        a centimetre or more only). Measured only: the prior stays the odometry's."""
+        length = math.hypot(told[0], told[1])
+        if length >= self.SCALE_MIN_STEP and abs(told[2]) < self.SCALE_MAX_TURN:
+            self.odometry_along += (step[0] * told[0] + step[1] * told[1]) / length
+            self.odometry_told += length
+
+    @property
+    def odometry_scale(self) -> float | None:
+        """How far the matches moved per metre of wheel odometry, over the run so far (None under 1 m of
+        matched odometry, and lidar-only): above 1, the laser puts the steps further than the wheels do."""
+        if self.odometry_told < 1.0:
+            return None
+        return self.odometry_along / self.odometry_told
+
     def _reach(self, dt: float | None) -> float:
         """How far (m) the robot can have got since the last scan: ``lidar_reach``, at most ``lidar_max_speed``
         times the time ``dt`` since (None: unknown)."""
@@ -600,7 +625,8 @@ class LocalSLAM:
                 "since_refresh": self._since_refresh, "lik_center": self._lik_center,
                 "travelled": self.travelled,
                 **{k: getattr(self, k) for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity",
-                                                 "n_edge", "n_reach", "n_ambiguous")}}
+                                                 "n_edge", "n_reach", "n_ambiguous")},
+                "odometry_along": self.odometry_along, "odometry_told": self.odometry_told}
 
     def restore(self, f) -> None:
         """Take back the state of :meth:`to_state` (``f``: a ``hslam.runner.checkpoint.Fields``)."""
@@ -627,4 +653,6 @@ class LocalSLAM:
             setattr(self, k, f.integer(k))
         self.n_reach = f.integer("n_reach") if f.has("n_reach") else 0
         self.n_ambiguous = f.integer("n_ambiguous") if f.has("n_ambiguous") else 0
+        self.odometry_along = f.number("odometry_along") if f.has("odometry_along") else 0.0
+        self.odometry_told = f.number("odometry_told") if f.has("odometry_told") else 0.0
 

@@ -51,6 +51,11 @@ class OdometryConfig:
         3.0, "constant_velocity: the translation guessed is the exponential average of the corrected ones over this "
              "time constant (s), the heading the last step's; 0 = the last step alone (in a featureless corridor "
              "that is a random walk: fr-clinic lidar-only lost track on 559 scans, 7 with 3 s)")
+    scale_warning: float = opt(
+        0.05, "wheel odometry: warn when, over the run's straight steps, the matches moved this fraction further or "
+        "less far than the odometry said (report.json odom_scale: matched metres per odometry metre); the map "
+        "follows the laser. The Freiburg logs read 0.97 (intel, fr079), 1.01 (fr-clinic), 1.02 (mit-csail); a "
+        "wrong wheel diameter or a laser range in the wrong unit reads further off; 0 = never")
     kiss_voxel_size: float = opt(0.1, "kiss-icp voxel size (m)")
     kiss_max_range: float = opt(30.0, "kiss-icp max range (m)")
 

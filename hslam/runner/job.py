@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import time
 from pathlib import Path
 
@@ -25,6 +26,8 @@ from .checkpoint import remove as remove_checkpoint
 from .outputs import CHECKPOINT_DIR, check_output_dir, clear_outputs, config_hash, log_fingerprint, run_info, \
     write_all, write_report, write_run_info
 from .slam import run_slam
+
+_log = logging.getLogger(__name__)
 
 
 def _read_references(ground_truth, relations):
@@ -146,6 +149,7 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
     result = run_slam(reader, cfg, loops=loops, progress=progress, checkpoint_dir=out / CHECKPOINT_DIR,
                       checkpoint_every=every, resume=resume)
     t_slam = time.perf_counter() - t0
+    _warn_scale(log, result.calibration, cfg.odometry.scale_warning)
     with contextlib.closing(result.grids):  # the run's own spill folder goes at the end
         try:
             write_run_info(out, info)
@@ -175,6 +179,18 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
         with contextlib.suppress(OSError):
             remove_checkpoint(out / CHECKPOINT_DIR)
     return report
+
+
+def _warn_scale(log, calibration: dict, bound: float) -> None:
+    """Warn where the run's matched metres per wheel-odometry metre (``odom_scale``) are further from 1 than
+    ``bound`` (``odometry.scale_warning``; 0 = never)."""
+    scale = calibration.get("odom_scale")
+    if scale is not None and bound > 0 and abs(scale - 1.0) > bound:
+        _log.warning("%s: over %.0f m of straight driving the laser's matched steps are %.1f %% %s than the "
+                     "wheel odometry's (odometry.scale_warning %g): the wheel odometry's scale is off, or the "
+                     "laser's range, or the matches are held back (something moving with the robot, a featureless "
+                     "corridor); the map and the trajectory follow the laser", log, calibration["odom_scale_path_m"],
+                     100 * abs(scale - 1.0), "longer" if scale > 1.0 else "shorter", bound)
 
 
 def _write_failed(out: Path, e: OSError) -> str:
