@@ -8,7 +8,6 @@ has never seen (beam angles and ranges come from the log itself).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -150,8 +149,8 @@ def check_memory(cfg: "Config") -> None:
 
 
 # The widest likelihood blur a run accepts, in grid cells of sigma: its kernel splats
-# (2 floor(3 sigma / resolution) + 1)^2 cells per obstacle on every refresh (20 cells: 14641 per obstacle,
-# 300 times the default's 49), so a blur of tens of cells runs for hours on a log of seconds.
+# (2 splat_radius + 1)^2 cells per obstacle on every refresh (20 cells: 14641 per obstacle, 300 times the
+# default's 49), so a blur of tens of cells runs for hours on a log of seconds.
 MAX_BLUR_CELLS = 20.0
 
 
@@ -159,15 +158,18 @@ def check_blur(cfg: "Config") -> None:
     """Refuse, before any work, a likelihood blur (``matcher.smoothing_sigma``) so wide in cells of
     ``grid.resolution`` that every grid refresh would splat tens of thousands of cells per obstacle.
     Checked after :func:`check_memory`: a grid too fine for the machine is named as that first."""
+    from .matching.likelihood import splat_radius
+
     sigma, res = cfg.matcher.smoothing_sigma, cfg.grid.resolution
     cells = sigma / res
     if cells > MAX_BLUR_CELLS:
-        radius = int(math.floor(3.0 * cells + 1e-9))
+        splat = (2 * splat_radius(res, sigma) + 1) ** 2
+        most = (2 * splat_radius(1.0, MAX_BLUR_CELLS) + 1) ** 2
         raise ConfigError(
             f"matcher.smoothing_sigma {sigma:g} m is {cells:.3g} cells of grid.resolution {res:g} m: its blur "
-            f"would splat {(2 * radius + 1) ** 2:,} cells per obstacle on every grid refresh (at most "
-            f"{MAX_BLUR_CELLS:g} cells, {(2 * int(3 * MAX_BLUR_CELLS) + 1) ** 2:,}); lower matcher.smoothing_sigma "
-            f"to at most {MAX_BLUR_CELLS * res:g} m or raise grid.resolution")
+            f"would splat {splat:,} cells per obstacle on every grid refresh (at most {MAX_BLUR_CELLS:g} cells, "
+            f"{most:,}); lower matcher.smoothing_sigma to at most {MAX_BLUR_CELLS * res:g} m or raise "
+            f"grid.resolution")
 
 
 def load_config(path: str | Path | None = None) -> Config:

@@ -213,8 +213,10 @@ def ambiguity(kept, tried, margin: float) -> np.ndarray | None:
     for 0.133 against 0.147 m."""
     v = 0.0
     for t in tried:
+        if t is kept:
+            continue
         p = min(max(0.5 + 0.5 * (t.score - kept.score) / margin, 0.0), 1.0)
-        if t is kept or p <= 0.0:
+        if p <= 0.0:
             continue
         d = se2.between(kept.pose, t.pose)
         v = max(v, p * float(d[0] ** 2 + d[1] ** 2))
@@ -386,9 +388,9 @@ class LocalSLAM:
             self.n_unmatched += 1
         elif not self._wide_heading:
             self._disagreement.add(float(self.travelled[0]), se2.between(prior, pose), cov)
-        if matched and not self.odometry.lidar_only:
-            self._measure_scale(se2.between(self.pose, pose), delta)
         step = se2.between(self.pose, pose)
+        if matched and not self.odometry.lidar_only:
+            self._measure_scale(step, delta)
         # after a rejected match the step is the odometry's guess, not a motion to extrapolate
         # lidar-only, the guess is the last motion: keep it (the robot does not stop when a match fails)
         self._motion = step if matched or self._wide_heading else None

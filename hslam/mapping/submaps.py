@@ -64,7 +64,8 @@ class Submap:
         self.n_scans = 0          # scans localised in this submap
         self.distance = 0.0       # path length travelled in it (m)
         self.rotation = 0.0       # absolute rotation turned in it (rad)
-        self.ambiguity = np.zeros(3)  # variance (x m^2, y m^2, theta rad^2) of the poses local SLAM could not tell apart (lidar-only: positions only)
+        # variance (x m^2, y m^2, theta rad^2) of the poses local SLAM could not tell apart (lidar-only: positions)
+        self.ambiguity = np.zeros(3)
         self.first_scan = -1
         self.last_scan = -1
 

@@ -156,10 +156,15 @@ class LikelihoodCache:
         _kernels._splat_likelihood(lo, self._kernel, self._radius, self._splat)
 
 
+def splat_radius(resolution: float, sigma: float, cap_sigmas: float = 3.0) -> int:
+    """The radius in cells of the blur's kernel: every obstacle splats ``(2 radius + 1)^2`` cells."""
+    return int(np.floor(cap_sigmas * sigma / resolution + 1e-9))
+
+
 def _splat_kernel(resolution: float, sigma: float, cap_sigmas: float) -> tuple[np.ndarray, int]:
     """The float32 kernel ``exp(-d^2 / (2 sigma^2))`` over ``(2 radius + 1)^2`` cells, 0 beyond ``cap_sigmas * sigma``,
-    and its radius in cells."""
-    radius = int(np.floor(cap_sigmas * sigma / resolution + 1e-9))
+    and its radius in cells (:func:`splat_radius`)."""
+    radius = splat_radius(resolution, sigma, cap_sigmas)
     d = np.arange(-radius, radius + 1) * resolution
     d2 = d[None, :] ** 2 + d[:, None] ** 2
     kernel = np.exp(-0.5 * d2 / sigma ** 2)
