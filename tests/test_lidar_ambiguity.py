@@ -59,13 +59,14 @@ def test_lidar_only_fr_clinic(datasets):
     """Issue 15: with the wheel odometry ignored (constant velocity), all relations within 1.5x of the wheel run
     (0.1128 m). In two of its corridors something walking ahead holds the scans still and the guess "back where
     the last scan was" scores as well as the robot's speed; loops could not bend the chain there until that
-    ambiguity widened it. Measured: 0.397 m without it, 0.147 m with it."""
+    ambiguity widened it. Measured: 0.397 m without it, 0.147 m with it. The figure is fragile: four changes to
+    the wide search measured in the eleventh session each ended this run metres off (README), so a failure here
+    after a change to the lidar-only search is a real regression, not noise."""
     cfg = Config()
     cfg = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, source="constant_velocity"))
     folder = datasets / "freiburg"
     result = run_slam(open_log(folder / "fr-clinic.bag", cfg.reader), cfg)
     every = relations_error(Trajectory(result.stamps, result.world_poses()), read_relations(folder / "fr-clinic.relations"))
-    print(every.to_json(), result.counts["ambiguous_matches"])
     assert every.missing == 0
     assert result.counts["ambiguous_matches"] > 0
     assert every.trans_abs_mean <= 1.5 * 0.1128, every.to_json()
