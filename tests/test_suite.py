@@ -14,7 +14,7 @@ def settings(tmp_path, base=None) -> suite.Settings:
 
 def test_rows_in_a_fixed_order_and_only():
     cases = suite.all_cases()
-    assert len(cases) == 4 + 5 * 3 + 3 * 5
+    assert len(cases) == 4 + 5 * 3 + 2 * 3 + 3 * 5
     assert [c.key for c in cases[:5]] == ["freiburg/intel", "freiburg/fr079", "freiburg/mit-csail",
                                           "freiburg/fr-clinic", "radish/freiburg-campus-s0"]
     assert [c.key for c in suite.all_cases(["edmonton", "city"])] == \
@@ -22,7 +22,9 @@ def test_rows_in_a_fixed_order_and_only():
     assert len(suite.all_cases(["freiburg"])) == 4
     held_out = suite.all_cases(["seattle", "office"], seeds=[7, 5])
     assert [c.key for c in held_out] == ["radish/seattle-s7", "radish/seattle-s5", "sim/office-s7", "sim/office-s5"]
-    assert len(suite.all_cases(seeds=[9])) == 4 + 5 + 3
+    assert len(suite.all_cases(seeds=[9])) == 4 + 5 + 2 + 3
+    assert [c.key for c in suite.all_cases(["corrected"])] == \
+        [f"corrected/{n}-s{s}" for n in ("intel", "fr079") for s in range(3)]
     with pytest.raises(ValueError, match="seeds"):
         suite.all_cases(seeds=[-1])
 
@@ -56,6 +58,9 @@ def test_commands(tmp_path):
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text("")
     assert suite.generate_command(radish, s) is None  # cached
+    gen = suite.generate_command(suite.Case("corrected", "fr079", 2), s)
+    assert gen[4:6] == ["perturb", str(tmp_path / "datasets" / "corrected" / "freiburg-079-corrected.log.gz")]
+    assert gen[-2:] == ["--seed", "2"]
 
 
 def test_table_json_and_compare(tmp_path):

@@ -106,7 +106,7 @@ def dynamic_config(base: Path | None, out: Path, enabled: bool) -> Path:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", type=Path, default=REPO.parent / "shared" / "datasets" / "freiburg",
-                    help="the Freiburg bags (the suite reads radish/ beside it)")
+                    help="the Freiburg bags (the suite reads radish/ and corrected/ beside it)")
     ap.add_argument("--out", type=Path, help="run outputs (default: /tmp/hslam_bench; suite: out/suite)")
     ap.add_argument("--only", nargs="*", help=f"datasets (default: {' '.join(DATASETS)}); suite: row names or groups")
     ap.add_argument("--no-loops", action="store_true")
