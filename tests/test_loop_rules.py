@@ -145,3 +145,29 @@ def test_gated_matches_that_disagree_or_are_stale_stay_refused():
     assert _offset_match(closer, ekf, 1, 0.6, late).reason == "gate"  # the first is too old by then
     assert not closer.attempts and not closer._applied
     assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.0, abs=1e-9)
+
+
+def _match_at(closer, ekf, i: int, x: float, path: float, window=None, drift: float = 0.0):
+    """A match of submap ``i`` that finds the robot (in submap 3, 1 m in) at world x ``x``: the chain's
+    submaps sit 5 m apart along x, so submap ``i`` sees it at ``x - 5 i``; ``drift``: the std (m, rad) of
+    the submaps' internal drift that its covariance carries."""
+    cfg = closer.cfg
+    T_j_laser = np.array([1.0, 0.0, 0.0])
+    found = np.array([x - 5.0 * i, 0.0, 0.0])
+    closer._matcher = lambda k: _Stub(0.6, found)
+    window = window or (cfg.min_window_xy, cfg.min_window_xy, np.radians(cfg.min_window_deg))
+    return closer._verify(int(10 * path), i, 3, found, window, np.zeros((50, 2)), T_j_laser, ekf,
+                          np.eye(3) * drift ** 2, None, path)
+
+
+def test_gate_refused_confirmations_of_wide_windows_do_not_join():
+    """Matches confirming wide-window ones (a street of identical blocks aliases every cloud alike)
+    that the gate refuses stay refused, however many agree; narrow ones would be applied together
+    (test_a_gated_match_is_applied_when_an_independent_cloud_agrees_with_it)."""
+    cfg, closer, ekf = _closer_and_ekf()
+    for k in range(3):
+        path = 1.5 * cfg.cloud_path * k
+        assert _match_at(closer, ekf, 0, 16.6, path, window=WIDE[0]).reason == "pending"
+        assert _confirm(closer, ekf, 0.6, path + cfg.cloud_path).reason == "gate"
+    assert not closer.attempts and not closer._applied and not closer._gated
+    assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.0, abs=1e-9)

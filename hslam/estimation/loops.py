@@ -317,9 +317,12 @@ class LoopCloser:
         if g.broken:  # the loops accepted before would no longer fit: the new one is the suspect
             log.info("loop %d -> %d refused: it breaks %d earlier loops", i, j, g.broken)
             return attempt(g.mahalanobis2, False, "inconsistent")
-        if not g.accepted and self._joint(scan, i, j, z, R, ekf, path, res.score, saliency):
+        if not g.accepted and pending is None and self._joint(scan, i, j, z, R, ekf, path, res.score, saliency):
             # the two agree: this one too, whatever its own gate says after the first (each alone moves the
-            # chain by its own share only), the loops accepted before still checked
+            # chain by its own share only), the loops accepted before still checked. Not for a match that
+            # confirms a wide window's: the filter was uncertain there and refuses it all the same, and the
+            # clouds that follow alias alike (a street of identical blocks), so their agreement is no
+            # independent evidence against the filter
             g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays(), gated=False)
             if g.broken:
                 return attempt(g.mahalanobis2, False, "inconsistent")
