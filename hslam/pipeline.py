@@ -234,6 +234,8 @@ class Pipeline:
                 state.closer.add_submap(start.parent, start.covariance)
         if state.closer is not None:
             state.edges.extend(state.closer.step(rec, state.local, state.ekf))
+            for i, j, z in state.closer.take_retracted():  # loops found wrong later: out of the graph too
+                state.edges = [e for e in state.edges if not (e[0] == i and e[1] == j and np.array_equal(e[2], z))]
 
     @staticmethod
     def _result(state: _State, reader) -> RunResult:

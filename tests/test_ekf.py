@@ -249,7 +249,8 @@ def test_gate_many_equals_gate_one_by_one():
 def test_a_restored_filter_goes_on_as_the_original():
     rng, ekf = _random_chain(6, 4)  # 5 submaps in a capacity of 16: spare state is saved too
     state = ekf.to_state()
-    assert sorted(state) == ["P", "n", "x"] and state["x"].shape == (48, 1) and state["P"].shape == (48, 48)
+    assert sorted(state) == ["P", "journal", "n", "start", "x"] and state["x"].shape == (48, 1)
+    assert state["P"].shape == (48, 48) and len(state["journal"]["kind"]) == 4  # the chain's four augmentations
     back = SubmapEKF()
     back.restore(Fields(state, Path("checkpoint")))
     for f in (ekf, back):  # the same steps, past the capacity, and a loop
@@ -261,3 +262,34 @@ def test_a_restored_filter_goes_on_as_the_original():
     assert back.covariance_nbytes == ekf.covariance_nbytes
     np.testing.assert_array_equal(back.x, ekf.x)
     np.testing.assert_array_equal(back.P, ekf.P)
+
+
+def test_a_loop_taken_out_leaves_the_filter_that_never_had_it():
+    """``without`` replays the journal without the loops named: the same filter, to rounding, as one
+    that was never given them; the other entries keep their numbers, and only loops can go."""
+    rng, ekf = _random_chain(8, 6)
+    twin = SubmapEKF()
+    for kind, a, _, v, R, _ in ekf._journal:
+        twin.add_submap(a, v, R)
+    loops = [(0, 4, [0.2, -0.1, 0.02]), (1, 6, [-0.3, 0.2, -0.04]), (2, 5, [0.1, 0.1, 0.01])]
+    entries = []
+    for n, (i, j, e) in enumerate(loops):
+        z = se2.compose(ekf.predict_relative(i, j)[0], e)
+        g = ekf.update_relative(i, j, z, np.eye(3) * 1e-2)
+        assert g.accepted and g.entry == 6 + n
+        entries.append(g.entry)
+        if n != 1:
+            twin.update_relative(i, j, z, np.eye(3) * 1e-2)
+    out = ekf.without([entries[1]])
+    np.testing.assert_allclose(out.x, twin.x, atol=1e-9)
+    np.testing.assert_allclose(out.P, twin.P, atol=1e-12)
+    assert [e[5] for e in out._journal] == [True] * 7 + [False, True]
+    np.testing.assert_array_equal(ekf.without([]).x, ekf.x)  # the replay itself changes nothing
+    with pytest.raises(ValueError, match="not loop entries"):
+        ekf.without([2])
+    # a checkpoint keeps the journal: the restored filter takes the loop out the same way
+    back = SubmapEKF()
+    back.restore(Fields(ekf.to_state(), Path("checkpoint")))
+    np.testing.assert_array_equal(back.without([entries[1]]).x, out.x)
+    ekf.adopt(out)
+    np.testing.assert_array_equal(ekf.x, out.x)

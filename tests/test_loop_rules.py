@@ -133,7 +133,7 @@ def test_a_gated_match_is_applied_when_an_independent_cloud_agrees_with_it():
     a = _offset_match(closer, ekf, 1, 0.6, 1.5 * cfg.cloud_path)
     assert a.reason == "accepted" and a.accepted
     assert [b.reason for b in closer.attempts] == ["joint"] and closer.attempts[0].i == 0
-    assert len(closer._applied) == 1 and closer._joined == [closer._applied[0]]
+    assert len(closer._applied) == 2 and closer._joined == [closer._applied[0][:4]]  # the earlier one, then this
     assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.6, abs=0.05)
 
 
@@ -160,6 +160,48 @@ def _match_at(closer, ekf, i: int, x: float, path: float, window=None, drift: fl
                           np.eye(3) * drift ** 2, None, path)
 
 
+def test_a_loop_that_two_independent_clouds_contradict_is_taken_out():
+    """A wrong loop (submap 0 puts the robot 0.5 m too far; its covariance, with the submaps' drift, still
+    admits it) is accepted; two clouds cloud_path apart then agree on the true place and are refused for
+    breaking it: the wrong one goes, the two are applied, and the filter is what it would be had the
+    wrong one never been applied."""
+    cfg, closer, ekf = _closer_and_ekf()
+    wrong = _match_at(closer, ekf, 0, 16.5, 0.0, drift=0.1)
+    assert wrong.reason == "accepted"
+    closer.attempts.append(wrong)  # as step() records it
+    assert ekf.predict_relative(0, 3)[0][0] > 15.2
+    assert _match_at(closer, ekf, 0, 16.0, 1.0).reason == "inconsistent"
+    assert [e.i for e in closer._conflicts] == [0]
+    a = _match_at(closer, ekf, 0, 16.0, 1.0 + 1.5 * cfg.cloud_path)
+    assert a.reason == "accepted" and a.accepted
+    assert [(t.i, t.reason, t.accepted) for t in closer.attempts] == [(0, "retracted", False), (0, "joint", True)]
+    assert [(i, j) for i, j, *_ in closer._applied] == [(0, 3), (0, 3)]
+    (i, j, z), = closer.take_retracted()
+    assert (i, j) == (0, 3) and z[0] == pytest.approx(15.5) and closer.take_retracted() == []
+    assert [e[5] for e in ekf._journal] == [True, True, True, False, True, True]  # the 3 links, then the loops
+    # the same filter as one that never saw the wrong loop
+    _, _, fresh = _closer_and_ekf()
+    for _, _, _, z, R, _ in ekf._journal[4:]:
+        fresh.update_relative(0, 3, z, R, gated=False)
+    np.testing.assert_allclose(ekf.poses(), fresh.poses(), atol=1e-12)
+    np.testing.assert_allclose(ekf.P, fresh.P, atol=1e-12)
+    assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.0, abs=0.01)
+
+
+def test_one_contradicting_cloud_or_two_that_disagree_leave_the_loop_in():
+    cfg, closer, ekf = _closer_and_ekf()
+    closer.attempts.append(_match_at(closer, ekf, 0, 16.5, 0.0, drift=0.1))  # as step() records it
+    assert closer.attempts[0].reason == "accepted"
+    before = ekf.poses()
+    assert _match_at(closer, ekf, 0, 16.0, 1.0).reason == "inconsistent"
+    assert _match_at(closer, ekf, 0, 15.8, 1.0 + 1.5 * cfg.cloud_path).reason == "gate"  # elsewhere
+    late = 1.0 + (cfg.confirm_within + 1) * cfg.cloud_path
+    assert _match_at(closer, ekf, 0, 16.0, late).reason == "inconsistent"  # the first is too old by then
+    assert _match_at(closer, ekf, 0, 16.0, late + 0.5 * cfg.cloud_path).reason == "inconsistent"  # same cloud
+    np.testing.assert_array_equal(ekf.poses(), before)
+    assert [t.reason for t in closer.attempts] == ["accepted"] and closer.take_retracted() == []
+
+
 def test_gate_refused_confirmations_of_wide_windows_do_not_join():
     """Matches confirming wide-window ones (a street of identical blocks aliases every cloud alike)
     that the gate refuses stay refused, however many agree; narrow ones would be applied together
@@ -171,3 +213,21 @@ def test_gate_refused_confirmations_of_wide_windows_do_not_join():
         assert _confirm(closer, ekf, 0.6, path + cfg.cloud_path).reason == "gate"
     assert not closer.attempts and not closer._applied and not closer._gated
     assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.0, abs=1e-9)
+
+
+def test_a_checkpoint_keeps_the_conflicts_and_the_journal():
+    """Interrupted between the two clouds that take a wrong loop out, a resumed closer takes it out too."""
+    from pathlib import Path
+
+    from hslam.runner.checkpoint import Fields
+    cfg, closer, ekf = _closer_and_ekf()
+    closer.attempts.append(_match_at(closer, ekf, 0, 16.5, 0.0, drift=0.1))
+    assert _match_at(closer, ekf, 0, 16.0, 1.0).reason == "inconsistent"
+    _, back, back_ekf = _closer_and_ekf()
+    back.restore(Fields(closer.to_state(), Path("checkpoint")), ekf.n_submaps)
+    back_ekf.restore(Fields(ekf.to_state(), Path("checkpoint")))
+    assert [(q.i, sorted(q.suspects)) for q in back._conflicts] == [(0, [3])]
+    for c, e in ((closer, ekf), (back, back_ekf)):
+        assert _match_at(c, e, 0, 16.0, 1.0 + 1.5 * cfg.cloud_path).reason == "accepted"
+    np.testing.assert_array_equal(back_ekf.x, ekf.x)
+    assert [t.reason for t in back.attempts] == [t.reason for t in closer.attempts] == ["retracted", "joint"]

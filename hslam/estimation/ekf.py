@@ -14,6 +14,9 @@ check it against filterpy's dense update).
 * Loop measurement ``z = (-) m_i (+) m_j`` with ``H`` nonzero only in the
   blocks of ``i`` and ``j``; the innovation's angle is wrapped; every
   measurement is chi-square gated (3 dof) before it touches the state.
+* Retraction: the filter keeps a journal of what it was given (each augmentation, each applied
+  loop), so a loop found wrong later is taken out by replaying the journal without it
+  (:meth:`SubmapEKF.without`); an EKF cannot subtract an update it has applied.
 """
 
 from __future__ import annotations
@@ -38,6 +41,11 @@ class GateResult:
     threshold: float      # chi-square bound it was compared against
     innovation: np.ndarray
     broken: int = 0       # earlier measurements it would have pushed out of their gates (then not applied)
+    broken_ids: tuple = ()  # ... their positions in ``keep``
+    entry: int = -1       # the applied update's journal entry (see SubmapEKF.without)
+
+
+ADD, LOOP = 0, 1  # journal entry kinds
 
 
 def _blank(dim: int) -> tuple[np.ndarray, np.ndarray]:
@@ -111,6 +119,10 @@ class SubmapEKF:
         self._x, self._P = _blank(3 * max(capacity, 1))  # (N, 1) and (N, N)
         self._x[:3, 0] = np.asarray(origin, float)
         self._P[:3, :3] = np.diag(np.square(np.asarray(origin_sigma, float)))
+        self._start = (self._x[:3, 0].copy(), self._P[:3, :3].copy(), self._x.shape[0] // 3)
+        # what the filter was given, in order: (kind, a, b, v, R, live); kind ADD: submap b from parent a
+        # at v; kind LOOP: z = v of T_a_b applied; live False: retracted (see without)
+        self._journal: list[list] = []
 
     def _grow(self) -> None:
         x, P, n = self._x, self._P, self._n
@@ -164,6 +176,7 @@ class SubmapEKF:
         P[n:n + 3, n:n + 3] = 0.5 * (new + new.T)
         self._x[n:n + 3, 0] = se2.compose(m_p, r)
         self._n = n + 3
+        self._journal.append([ADD, int(parent), self.n_submaps - 1, r.copy(), R.copy(), True])
         return self.n_submaps - 1
 
     # --- relative measurements -------------------------------------------
@@ -272,11 +285,38 @@ class SubmapEKF:
         blocks, hx = self._linearise(xi, i, j)
         if keep is not None and len(keep[0]):
             broken = self._broken(keep, probability, zc, hx, blocks, R, x0 - xi)
-            if broken:
-                return dataclasses.replace(g, accepted=False, broken=broken)
+            if broken.size:
+                return dataclasses.replace(g, accepted=False, broken=int(broken.size),
+                                           broken_ids=tuple(int(b) for b in broken))
         self._update(zc, hx, blocks, R, x0 - xi)
         self._wrap_headings()
-        return g
+        self._journal.append([LOOP, int(i), int(j), zc[:, 0].copy(), R.copy(), True])
+        return dataclasses.replace(g, entry=len(self._journal) - 1)
+
+    def without(self, entries) -> "SubmapEKF":
+        """A new filter: this one's journal replayed from the start without the loop updates
+        ``entries`` (journal entries, :attr:`GateResult.entry`), which it keeps, marked retracted, so
+        every other entry keeps its number. Each loop is applied again as it was (the iterated update,
+        no gate): O(loops x n^2), for the rare loop found wrong after the fact."""
+        drop = {int(e) for e in entries}
+        if any(not (0 <= e < len(self._journal)) or self._journal[e][0] != LOOP for e in drop):
+            raise ValueError(f"not loop entries of the journal: {sorted(drop)}")
+        x0, P0, capacity = self._start
+        new = SubmapEKF(capacity=capacity)
+        new._x[:3, 0], new._P[:3, :3] = x0, P0
+        for k, (kind, a, b, v, R, live) in enumerate(self._journal):
+            if kind == ADD:
+                new.add_submap(a, v, R)
+            elif live and k not in drop:
+                new.update_relative(a, b, v, R, gated=False)
+            else:  # a place holder, so that entry numbers stay
+                new._journal.append([LOOP, a, b, v, R, False])
+        return new
+
+    def adopt(self, other: "SubmapEKF") -> None:
+        """Become ``other`` (a filter from :meth:`without`, updated further): the objects holding this
+        filter see the new state."""
+        self.__dict__.update(other.__dict__)
 
     def _gain_step(self, z, hx, blocks, R, dx) -> np.ndarray:
         """One Gauss-Newton step of the iterated update: ``K_i (y_i - H_i dx)`` at the iterate
@@ -301,8 +341,8 @@ class SubmapEKF:
         self._x[:n] += K @ y
         _joseph_fused(P, K, PHt, K @ S)
 
-    def _broken(self, keep, probability, zc, hx, blocks, R, dx) -> int:
-        """How many of ``keep`` pass their gates now and would fail them after this update."""
+    def _broken(self, keep, probability, zc, hx, blocks, R, dx) -> np.ndarray:
+        """Which of ``keep`` (positions) pass their gates now and would fail them after this update."""
         n = self._n
         U, S = _gain_terms(self._P[:n, :n], blocks, R)
         SI = np.linalg.inv(S)
@@ -312,7 +352,7 @@ class SubmapEKF:
         x[2:n:3] = se2.wrap(x[2:n:3])
         before = self.gate_many(*keep, probability)
         after = self.gate_many(*keep, probability, x=x, minus=(U, SI))
-        return int(np.count_nonzero(before & ~after))
+        return np.flatnonzero(before & ~after)
 
     @staticmethod
     def _linearise(x, i: int, j: int):
@@ -326,7 +366,15 @@ class SubmapEKF:
     # --- checkpoints (hslam.runner.checkpoint) ---------------------------------------------------
     def to_state(self) -> dict:
         """The state and covariance, spare capacity included (so a resumed filter grows as this one would)."""
-        return {"n": self._n, "x": self._x, "P": self._P}
+        J = self._journal
+        return {"n": self._n, "x": self._x, "P": self._P,
+                "start": {"x": self._start[0], "P": self._start[1], "capacity": int(self._start[2])},
+                "journal": {"kind": np.array([e[0] for e in J], dtype=np.int64),
+                            "a": np.array([e[1] for e in J], dtype=np.int64),
+                            "b": np.array([e[2] for e in J], dtype=np.int64),
+                            "v": np.array([e[3] for e in J], dtype=np.float64).reshape(-1, 3),
+                            "R": np.array([e[4] for e in J], dtype=np.float64).reshape(-1, 3, 3),
+                            "live": np.array([e[5] for e in J], dtype=bool)}}
 
     def restore(self, f) -> None:
         x = f.array("x", np.float64, (None, 1))
@@ -336,4 +384,14 @@ class SubmapEKF:
         f.check(np.allclose(P, P.T) and (np.diag(P) > 0).all(), "P", "not a symmetric covariance")
         self._x, self._P = x, P  # copies of the checkpoint's arrays
         self._n = n
+        s = f.section("start")
+        self._start = (s.array("x", np.float64, (3,)), s.array("P", np.float64, (3, 3)), int(s.integer("capacity", low=1)))
+        j = f.section("journal")
+        kind = j.array("kind", np.int64, (None,))
+        m = len(kind)
+        a, b = j.array("a", np.int64, (m,)), j.array("b", np.int64, (m,))
+        v, R, live = j.array("v", np.float64, (m, 3)), j.array("R", np.float64, (m, 3, 3)), j.array("live", bool, (m,))
+        j.check(np.isin(kind, (ADD, LOOP)).all() and ((a >= 0) & (a < n // 3) & (b >= 0) & (b < n // 3)).all()
+                and int((kind == ADD).sum()) == n // 3 - 1, "kind", "not a journal of this filter's submaps")
+        self._journal = [[int(kind[k]), int(a[k]), int(b[k]), v[k], R[k], bool(live[k])] for k in range(m)]
 

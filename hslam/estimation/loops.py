@@ -89,8 +89,10 @@ class LoopAttempt:
     saliency: float
     mahalanobis2: float
     accepted: bool
-    reason: str                # "accepted", "joint" (a gated match applied once an independent one agreed),
-    #                            or why not ("pending": waits for a confirming match; "gate": the filter disagrees)
+    reason: str                # "accepted", "joint" (a refused match applied once an independent one agreed),
+    #                            or why not ("pending": waits for a confirming match; "gate": the filter disagrees;
+    #                            "inconsistent": it breaks loops accepted before; "retracted": accepted, then taken
+    #                            out when two independent matches broke it)
     window: tuple = (0.0, 0.0, 0.0)  # search half-widths (x m, y m, theta rad)
 
 
@@ -160,7 +162,10 @@ class LoopCloser:
         self._pending: dict[int, _Pending] = {}  # old submap -> a wide-window match awaiting confirmation
         self._gated: list[_Gated] = []  # recent matches the gate refused (see _joint)
         self._joined: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # applied by _joint, for step's return
-        self._applied: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # loops in the EKF: (i, j, z, R)
+        self._applied: list[tuple[int, int, np.ndarray, np.ndarray, int]] = []  # loops in the EKF: (i, j, z, R,
+        #                                                                          its journal entry)
+        self._conflicts: list[_Conflict] = []  # recent matches refused for breaking loops applied before
+        self._retracted: list[tuple[int, int, np.ndarray]] = []  # (i, j, z) taken out, for the caller's graph
         self._drift: dict[int, np.ndarray] = {}
 
     def add_submap(self, index: int, drift: np.ndarray) -> None:
@@ -253,7 +258,6 @@ class LoopCloser:
             self.attempts.append(attempt)
             if attempt.accepted:
                 self._last_accepted[(i, j)] = path
-                self._applied.append((i, j, attempt.z, attempt.covariance))
                 accepted.append((i, j, attempt.z, attempt.covariance))
                 log.info("loop %d -> %d accepted at scan %d (score %.2f, saliency %.2f)",
                          i, j, rec.index, attempt.score, attempt.saliency)
@@ -270,8 +274,13 @@ class LoopCloser:
         """The loops in the EKF as arrays ``(i, j, z, R)``."""
         if not self._applied:
             return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3))
-        i, j, z, R = zip(*self._applied)
+        i, j, z, R, _ = zip(*self._applied)
         return np.array(i), np.array(j), np.array(z), np.array(R)
+
+    def take_retracted(self) -> list[tuple[int, int, np.ndarray]]:
+        """The loops ``(i, j, z)`` taken out of the EKF since the last call (the caller's graph drops them)."""
+        out, self._retracted = self._retracted, []
+        return out
 
     def _extent_radius(self, i: int) -> float:
         x0, y0, x1, y1 = self.store.meta[i].extent
@@ -314,7 +323,9 @@ class LoopCloser:
             self._pending[i] = _Pending(z, R, j, path, left)
             return attempt(np.nan, False, "pending")
         g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays())
-        if g.broken:  # the loops accepted before would no longer fit: the new one is the suspect
+        if g.broken:  # the loops accepted before would no longer fit: the new one is the suspect ...
+            if self._retract(scan, i, j, z, R, ekf, path, res.score, saliency, g.broken_ids, pending is not None):
+                return attempt(g.mahalanobis2, True, "accepted")  # ... unless an independent one agrees
             log.info("loop %d -> %d refused: it breaks %d earlier loops", i, j, g.broken)
             return attempt(g.mahalanobis2, False, "inconsistent")
         if not g.accepted and pending is None and self._joint(scan, i, j, z, R, ekf, path, res.score, saliency):
@@ -326,8 +337,74 @@ class LoopCloser:
             g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays(), gated=False)
             if g.broken:
                 return attempt(g.mahalanobis2, False, "inconsistent")
+            self._applied.append((i, j, z, R, g.entry))
             return attempt(g.mahalanobis2, True, "accepted")
+        if g.accepted:
+            self._applied.append((i, j, z, R, g.entry))
         return attempt(g.mahalanobis2, g.accepted, "accepted" if g.accepted else "gate")
+
+    def _retract(self, scan, i, j, z, R, ekf: SubmapEKF, path: float, score: float, saliency: float,
+                 broken, wide: bool) -> bool:
+        """A match refused because it breaks loops applied before, and an earlier refused one from an
+        independent query cloud (as in :meth:`_joint`) that agrees with it and breaks some of the same
+        loops: two clouds against one loop say the loop is the wrong one (one wrong loop otherwise vetoes
+        every right one after it: freiburg-campus at seed 9 refused 62). The loops both break are taken
+        out of the EKF (:meth:`SubmapEKF.without`), then the earlier match and this one are applied, each
+        through its own gate, the other loops still checked; if either fails, nothing changes. A match
+        confirming a wide window's is not used (see :meth:`_verify`). Else this one is kept for a later
+        match."""
+        cfg = self.cfg
+        self._conflicts = [q for q in self._conflicts if path - q.path <= cfg.confirm_within * cfg.cloud_path]
+        if wide:
+            return False
+        suspects = {self._applied[b][4] for b in broken}
+        for q in self._conflicts:
+            common = q.suspects & suspects
+            if path - q.path < cfg.cloud_path or not common:
+                continue
+            zq, Rq, zi, Ri = self._seen_from(q, i, j, ekf)
+            if not _agree(z, R, zi, Ri, cfg.gate_probability):
+                continue
+            kept = [a for a in self._applied if a[4] not in common]
+            trial = ekf.without(common)
+
+            def arrays(loops):
+                return tuple(np.array(c) for c in zip(*loops)) if loops else \
+                    (np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)))
+
+            g1 = trial.update_relative(q.i, j, zq, Rq, cfg.gate_probability, keep=arrays([a[:4] for a in kept]))
+            if not g1.accepted:
+                continue
+            kept.append((q.i, j, zq, Rq, g1.entry))
+            g2 = trial.update_relative(i, j, z, R, cfg.gate_probability, keep=arrays([a[:4] for a in kept]))
+            if not g2.accepted:
+                continue
+            kept.append((i, j, z, R, g2.entry))
+            gone = [a for a in self._applied if a[4] in common]
+            ekf.adopt(trial)
+            self._applied = kept
+            self._conflicts.remove(q)
+            self._retracted += [(a[0], a[1], a[2]) for a in gone]
+            for a in gone:  # their attempts say so
+                for n, t in enumerate(self.attempts):
+                    if t.accepted and t.i == a[0] and t.j == a[1] and np.array_equal(t.z, a[2]):
+                        self.attempts[n] = dataclasses.replace(t, accepted=False, reason="retracted")
+            self._joined.append((q.i, j, zq, Rq))
+            self.attempts.append(LoopAttempt(scan, q.i, j, zq, Rq, q.score, q.saliency, g1.mahalanobis2, True,
+                                             "joint"))
+            log.info("loops %s taken out at scan %d: %d -> %d and %d -> %d agree against them",
+                     [(a[0], a[1]) for a in gone], scan, q.i, j, i, j)
+            return True
+        self._conflicts.append(_Conflict(i, j, z, R, path, score, saliency, suspects=frozenset(suspects)))
+        return False
+
+    @staticmethod
+    def _seen_from(q: "_Gated", i: int, j: int, ekf: SubmapEKF) -> tuple[np.ndarray, np.ndarray]:
+        """An earlier refused match ``q`` carried along the chain to submap ``j`` (``zq``, ``Rq``) and, from
+        there, seen from submap ``i`` (``zi``, ``Ri``), with their uncertainty: ``(zq, Rq, zi, Ri)``."""
+        zq, Rq = (q.z, q.R) if q.j == j else _composed(q.z, q.R, *ekf.predict_relative(q.j, j))
+        zi, Ri = (zq, Rq) if q.i == i else _composed(*ekf.predict_relative(i, q.i), zq, Rq)
+        return zq, Rq, zi, Ri
 
     def _joint(self, scan, i, j, z, R, ekf: SubmapEKF, path: float, score: float, saliency: float) -> bool:
         """A match the gate refused, and an earlier refused one from an independent query cloud (at least
@@ -340,16 +417,14 @@ class LoopCloser:
         for q in self._gated:
             if path - q.path < cfg.cloud_path:
                 continue
-            # carried along the chain to submap j, then seen from submap i, with their uncertainty
-            zq, Rq = (q.z, q.R) if q.j == j else _composed(q.z, q.R, *ekf.predict_relative(q.j, j))
-            zi, Ri = (zq, Rq) if q.i == i else _composed(*ekf.predict_relative(i, q.i), zq, Rq)
+            zq, Rq, zi, Ri = self._seen_from(q, i, j, ekf)
             if not _agree(z, R, zi, Ri, cfg.gate_probability):
                 continue
             g = ekf.update_relative(q.i, j, zq, Rq, cfg.gate_probability, keep=self._applied_arrays(), gated=False)
             if g.broken:
                 continue
             self._gated.remove(q)
-            self._applied.append((q.i, j, zq, Rq))
+            self._applied.append((q.i, j, zq, Rq, g.entry))
             self._joined.append((q.i, j, zq, Rq))
             self.attempts.append(LoopAttempt(scan, q.i, j, zq, Rq, q.score, q.saliency, g.mahalanobis2, True,
                                              "joint"))
@@ -371,14 +446,16 @@ class LoopCloser:
                             "j": np.array([p.j for p in self._pending.values()], dtype=np.int64),
                             "path": np.array([p.path for p in self._pending.values()], dtype=np.float64),
                             "left": np.array([p.left for p in self._pending.values()], dtype=np.int64)},
-                "gated": {"i": np.array([q.i for q in self._gated], dtype=np.int64),
-                          "j": np.array([q.j for q in self._gated], dtype=np.int64),
-                          "z": np.array([q.z for q in self._gated], dtype=np.float64).reshape(-1, 3),
-                          "R": np.array([q.R for q in self._gated], dtype=np.float64).reshape(-1, 3, 3),
-                          "path": np.array([q.path for q in self._gated], dtype=np.float64),
-                          "score": np.array([q.score for q in self._gated], dtype=np.float64),
-                          "saliency": np.array([q.saliency for q in self._gated], dtype=np.float64)},
-                "applied": dict(zip("ijzR", self._applied_arrays())),
+                "gated": _refused_state(self._gated),
+                "applied": {**dict(zip("ijzR", self._applied_arrays())),
+                            "entry": np.array([a[4] for a in self._applied], dtype=np.int64)},
+                "conflicts": {**_refused_state(self._conflicts),
+                              "count": np.array([len(q.suspects) for q in self._conflicts], dtype=np.int64),
+                              "suspects": np.array([e for q in self._conflicts for e in sorted(q.suspects)],
+                                                   dtype=np.int64)},
+                "retracted": {"i": np.array([r[0] for r in self._retracted], dtype=np.int64),
+                              "j": np.array([r[1] for r in self._retracted], dtype=np.int64),
+                              "z": np.array([r[2] for r in self._retracted], dtype=np.float64).reshape(-1, 3)},
                 "drift": {"i": np.array(list(self._drift), dtype=np.int64),
                           "R": np.array(list(self._drift.values()), dtype=np.float64).reshape(-1, 3, 3)},
                 "attempts": {"scan": np.array([t.scan for t in a], dtype=np.int64),
@@ -406,18 +483,25 @@ class LoopCloser:
         p.check((left >= 1).all(), "left", "a pending match wanting fewer than 1 confirmation")
         self._pending = {int(i[k]): _Pending(z[k], R[k], int(j[k]), float(path[k]), int(left[k]))
                          for k in range(len(i))}
-        p = f.section("gated")
-        i = _indices(p, "i", None, n_submaps)
-        j, z, R = _indices(p, "j", len(i), n_submaps), p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
-        path, score = p.array("path", np.float64, (len(i),)), p.array("score", np.float64, (len(i),))
-        saliency = p.array("saliency", np.float64, (len(i),))
-        self._gated = [_Gated(int(i[k]), int(j[k]), z[k], R[k], float(path[k]), float(score[k]), float(saliency[k]))
-                       for k in range(len(i))]
+        self._gated = _read_refused(f.section("gated"), n_submaps)
         self._joined = []
         p = f.section("applied")
         i = _indices(p, "i", None, n_submaps)
         j, z, R = _indices(p, "j", len(i), n_submaps), p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
-        self._applied = [(int(i[k]), int(j[k]), z[k], R[k]) for k in range(len(i))]
+        entry = p.array("entry", np.int64, (len(i),))
+        self._applied = [(int(i[k]), int(j[k]), z[k], R[k], int(entry[k])) for k in range(len(i))]
+        p = f.section("conflicts")
+        refused = _read_refused(p, n_submaps)
+        count = p.array("count", np.int64, (len(refused),))
+        p.check((count >= 1).all(), "count", "a conflict with no loop it breaks")
+        suspects = p.array("suspects", np.int64, (int(count.sum()),))
+        ends = np.cumsum(count)
+        self._conflicts = [_Conflict(**vars(q), suspects=frozenset(int(e) for e in suspects[ends[k] - count[k]:ends[k]]))
+                           for k, q in enumerate(refused)]
+        p = f.section("retracted")
+        i = _indices(p, "i", None, n_submaps)
+        self._retracted = [(int(i[k]), int(jj), zz) for k, (jj, zz) in
+                           enumerate(zip(_indices(p, "j", len(i), n_submaps), p.array("z", np.float64, (len(i), 3))))]
         p = f.section("drift")
         i = _indices(p, "i", None, n_submaps)
         R = p.array("R", np.float64, (len(i), 3, 3))
@@ -435,6 +519,27 @@ class LoopCloser:
                                      float(saliency[k]), float(m2[k]), bool(ok[k]), reason[k], tuple(map(float, window[k])))
                          for k in range(n)]
         self._matchers.clear()
+
+
+def _refused_state(refused: list) -> dict:
+    """Checkpoint arrays of refused matches (:class:`_Gated`, or the fields :class:`_Conflict` shares with it)."""
+    return {"i": np.array([q.i for q in refused], dtype=np.int64),
+            "j": np.array([q.j for q in refused], dtype=np.int64),
+            "z": np.array([q.z for q in refused], dtype=np.float64).reshape(-1, 3),
+            "R": np.array([q.R for q in refused], dtype=np.float64).reshape(-1, 3, 3),
+            "path": np.array([q.path for q in refused], dtype=np.float64),
+            "score": np.array([q.score for q in refused], dtype=np.float64),
+            "saliency": np.array([q.saliency for q in refused], dtype=np.float64)}
+
+
+def _read_refused(p, n_submaps: int) -> list:
+    """:func:`_refused_state` read back, checked, as :class:`_Gated`."""
+    i = _indices(p, "i", None, n_submaps)
+    j, z, R = _indices(p, "j", len(i), n_submaps), p.array("z", np.float64, (len(i), 3)), p.array("R", np.float64, (len(i), 3, 3))
+    path, score = p.array("path", np.float64, (len(i),)), p.array("score", np.float64, (len(i),))
+    saliency = p.array("saliency", np.float64, (len(i),))
+    return [_Gated(int(i[k]), int(j[k]), z[k], R[k], float(path[k]), float(score[k]), float(saliency[k]))
+            for k in range(len(i))]
 
 
 def _pair_table(table: dict) -> dict:
@@ -477,6 +582,13 @@ class _Gated:
     path: float     # local.travelled path when it was found (m)
     score: float
     saliency: float
+
+
+@dataclass(eq=False)
+class _Conflict(_Gated):
+    """A match refused because it would break loops applied before (see ``LoopCloser._retract``)."""
+
+    suspects: frozenset = frozenset()  # journal entries of the loops it breaks
 
 
 def _composed(a, Sa, b, Sb) -> tuple[np.ndarray, np.ndarray]:

@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import HslamError
 
 FORMAT = "hslam-checkpoint"
-VERSION = 6
+VERSION = 7
 STATE_JSON = "state.json"
 OLD_PICKLE = "state.pkl"  # what hslam wrote before version 2: never opened
 _NPZ = re.compile(r"state-(\d{7,})\.npz")
