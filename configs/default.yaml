@@ -134,6 +134,7 @@ loops:  # loop detection and the global EKF
   wide_confirmations: 2  # ... and one scoring between min_score and min_score_wide for this many: a wide window holds more wrong peaks, so a weaker match needs more independent clouds agreeing on it
   min_saliency: 0.08  # accept only when (best - best distinct other) / best is at least this
   gate_probability: 0.999  # chi-square (3 dof) gate of the innovation
+  joint_sigma_ratio: 1.5  # two matches from independent query clouds that agree, both refused by the gate, are applied together (the filter's prediction is what is wrong) only when each is within this many times the gate's Mahalanobis distance: the filter's stds may be this much too small, no more (a street of identical blocks aliases consecutive clouds alike, far outside the gate); 0 = never
   sigma_xy: 0.03  # floor of the loop measurement std in x, y (m)
   sigma_deg: 0.5  # floor of the loop measurement std in heading (deg)
   drift_weight: 1.0  # how much of both submaps' internal drift covariance is added to a loop's covariance

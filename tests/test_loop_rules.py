@@ -125,24 +125,24 @@ def _offset_match(closer, ekf, i: int, offset: float, path: float):
 
 
 def test_a_gated_match_is_applied_when_an_independent_cloud_agrees_with_it():
-    """Two query clouds, cloud_path apart, that put the robot at the same place 0.6 m from where the
+    """Two query clouds, cloud_path apart, that put the robot at the same place 0.45 m from where the
     filter predicts it (submaps 0 and 1 seeing it): the filter is wrong, and both are applied."""
     cfg, closer, ekf = _closer_and_ekf()
-    assert _offset_match(closer, ekf, 0, 0.6, 0.0).reason == "gate"
-    assert _offset_match(closer, ekf, 1, 0.6, 0.5 * cfg.cloud_path).reason == "gate"  # the same cloud, mostly
-    a = _offset_match(closer, ekf, 1, 0.6, 1.5 * cfg.cloud_path)
+    assert _offset_match(closer, ekf, 0, 0.45, 0.0).reason == "gate"
+    assert _offset_match(closer, ekf, 1, 0.45, 0.5 * cfg.cloud_path).reason == "gate"  # the same cloud, mostly
+    a = _offset_match(closer, ekf, 1, 0.45, 1.5 * cfg.cloud_path)
     assert a.reason == "accepted" and a.accepted
     assert [b.reason for b in closer.attempts] == ["joint"] and closer.attempts[0].i == 0
     assert len(closer._applied) == 2 and closer._joined == [closer._applied[0][:4]]  # the earlier one, then this
-    assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.6, abs=0.05)
+    assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.45, abs=0.05)
 
 
 def test_gated_matches_that_disagree_or_are_stale_stay_refused():
     cfg, closer, ekf = _closer_and_ekf()
-    assert _offset_match(closer, ekf, 0, 0.6, 0.0).reason == "gate"
-    assert _offset_match(closer, ekf, 1, -0.6, 1.5 * cfg.cloud_path).reason == "gate"  # elsewhere
+    assert _offset_match(closer, ekf, 0, 0.5, 0.0).reason == "gate"
+    assert _offset_match(closer, ekf, 1, -0.5, 1.5 * cfg.cloud_path).reason == "gate"  # elsewhere
     late = (cfg.confirm_within + 1) * cfg.cloud_path
-    assert _offset_match(closer, ekf, 1, 0.6, late).reason == "gate"  # the first is too old by then
+    assert _offset_match(closer, ekf, 1, 0.5, late).reason == "gate"  # the first is too old by then
     assert not closer.attempts and not closer._applied
     assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.0, abs=1e-9)
 
@@ -202,17 +202,28 @@ def test_one_contradicting_cloud_or_two_that_disagree_leave_the_loop_in():
     assert [t.reason for t in closer.attempts] == ["accepted"] and closer.take_retracted() == []
 
 
-def test_gate_refused_confirmations_of_wide_windows_do_not_join():
-    """Matches confirming wide-window ones (a street of identical blocks aliases every cloud alike)
-    that the gate refuses stay refused, however many agree; narrow ones would be applied together
-    (test_a_gated_match_is_applied_when_an_independent_cloud_agrees_with_it)."""
+@pytest.mark.parametrize("wide", [False, True])
+@pytest.mark.parametrize("x, joins", [(15.5, True), (15.9, False)])
+def test_gate_refused_matches_join_only_within_the_bound(wide, x, joins):
+    """Two agreeing clouds 0.5 m from the prediction (squared Mahalanobis distance 29: 1.34 gate
+    distances) are applied together, from narrow windows or confirming wide ones (lidar-only fr-clinic);
+    0.9 m (95: 2.4 gate distances, beyond joint_sigma_ratio 1.5) are not, however many agree: a street
+    of identical blocks aliases every cloud alike (sim city seed 9: 84 and 65)."""
     cfg, closer, ekf = _closer_and_ekf()
+    reasons = []
     for k in range(3):
         path = 1.5 * cfg.cloud_path * k
-        assert _match_at(closer, ekf, 0, 16.6, path, window=WIDE[0]).reason == "pending"
-        assert _confirm(closer, ekf, 0.6, path + cfg.cloud_path).reason == "gate"
-    assert not closer.attempts and not closer._applied and not closer._gated
-    assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(15.0, abs=1e-9)
+        if wide:
+            assert _match_at(closer, ekf, 0, x + 1.0, path, window=WIDE[0]).reason == "pending"
+            a = _confirm(closer, ekf, 0.6, path + cfg.cloud_path)
+        else:
+            a = _match_at(closer, ekf, 0, x + 1.0, path)
+        reasons.append(a.reason)
+        if a.accepted:
+            break
+    assert reasons == (["gate", "accepted"] if joins else ["gate"] * 3)
+    assert [t.reason for t in closer.attempts] == (["joint"] if joins else [])
+    assert ekf.predict_relative(0, 3)[0][0] == pytest.approx(x if joins else 15.0, abs=0.05 if joins else 1e-9)
 
 
 def test_a_checkpoint_keeps_the_conflicts_and_the_journal():

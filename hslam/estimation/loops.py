@@ -66,6 +66,11 @@ class LoopConfig:
                                      "agreeing on it")
     min_saliency: float = opt(0.08, "accept only when (best - best distinct other) / best is at least this")
     gate_probability: float = opt(0.999, "chi-square (3 dof) gate of the innovation")
+    joint_sigma_ratio: float = opt(1.5, "two matches from independent query clouds that agree, both refused by the gate, "
+                                        "are applied together (the filter's prediction is what is wrong) only when "
+                                        "each is within this many times the gate's Mahalanobis distance: the filter's "
+                                        "stds may be this much too small, no more (a street of identical blocks "
+                                        "aliases consecutive clouds alike, far outside the gate); 0 = never")
     sigma_xy: float = opt(0.03, "floor of the loop measurement std in x, y (m)")
     sigma_deg: float = opt(0.5, "floor of the loop measurement std in heading (deg)")
     drift_weight: float = opt(1.0, "how much of both submaps' internal drift covariance is added to a loop's covariance")
@@ -328,12 +333,9 @@ class LoopCloser:
                 return attempt(g.mahalanobis2, True, "accepted")  # ... unless an independent one agrees
             log.info("loop %d -> %d refused: it breaks %d earlier loops", i, j, g.broken)
             return attempt(g.mahalanobis2, False, "inconsistent")
-        if not g.accepted and pending is None and self._joint(scan, i, j, z, R, ekf, path, res.score, saliency):
+        if not g.accepted and self._joint(scan, i, j, z, R, ekf, path, res.score, saliency, g.mahalanobis2):
             # the two agree: this one too, whatever its own gate says after the first (each alone moves the
-            # chain by its own share only), the loops accepted before still checked. Not for a match that
-            # confirms a wide window's: the filter was uncertain there and refuses it all the same, and the
-            # clouds that follow alias alike (a street of identical blocks), so their agreement is no
-            # independent evidence against the filter
+            # chain by its own share only), the loops accepted before still checked
             g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays(), gated=False)
             if g.broken:
                 return attempt(g.mahalanobis2, False, "inconsistent")
@@ -351,8 +353,8 @@ class LoopCloser:
         every right one after it: freiburg-campus at seed 9 refused 62). The loops both break are taken
         out of the EKF (:meth:`SubmapEKF.without`), then the earlier match and this one are applied, each
         through its own gate, the other loops still checked; if either fails, nothing changes. A match
-        confirming a wide window's is not used (see :meth:`_verify`). Else this one is kept for a later
-        match."""
+        confirming a wide window's is not used: the next clouds there alias alike (a street of identical
+        blocks), so their agreement says little. Else this one is kept for a later match."""
         cfg = self.cfg
         self._conflicts = [q for q in self._conflicts if path - q.path <= cfg.confirm_within * cfg.cloud_path]
         if wide:
@@ -406,14 +408,20 @@ class LoopCloser:
         zi, Ri = (zq, Rq) if q.i == i else _composed(*ekf.predict_relative(i, q.i), zq, Rq)
         return zq, Rq, zi, Ri
 
-    def _joint(self, scan, i, j, z, R, ekf: SubmapEKF, path: float, score: float, saliency: float) -> bool:
+    def _joint(self, scan, i, j, z, R, ekf: SubmapEKF, path: float, score: float, saliency: float,
+               m2: float) -> bool:
         """A match the gate refused, and an earlier refused one from an independent query cloud (at least
         ``cloud_path`` of path before, at most ``confirm_within`` cloud lengths) that puts the robot at the
         same place, say together that the filter's prediction is wrong, not the matches (a wrong match
         rarely repeats from another cloud): the earlier one is applied without its gate (the loops accepted
-        before still checked), and then this one. Else this one is kept for a later match."""
+        before still checked), and then this one. Else this one is kept for a later match. Only matches
+        within ``joint_sigma_ratio`` times the gate's Mahalanobis distance (``m2``: this one's squared):
+        sim city seed 9 applied an alias 95 m off this way (its squared distances 84 and 65, against the
+        gate's 16.3) and then 202 false loops; fr079 and lidar-only fr-clinic join right ones at 25-28."""
         cfg = self.cfg
         self._gated = [q for q in self._gated if path - q.path <= cfg.confirm_within * cfg.cloud_path]
+        if m2 > cfg.joint_sigma_ratio ** 2 * chi2_bound(cfg.gate_probability):
+            return False  # neither joined nor kept: the earlier ones kept are within the bound too
         for q in self._gated:
             if path - q.path < cfg.cloud_path:
                 continue
