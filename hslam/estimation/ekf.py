@@ -40,9 +40,14 @@ class GateResult:
     mahalanobis2: float   # squared Mahalanobis distance of the innovation
     threshold: float      # chi-square bound it was compared against
     innovation: np.ndarray
-    broken: int = 0       # earlier measurements it would have pushed out of their gates (then not applied)
-    broken_ids: tuple = ()  # ... their positions in ``keep``
+    broken_ids: tuple = ()  # positions in ``keep`` of the earlier measurements it would have pushed out of
+    #                         their gates (then not applied)
     entry: int = -1       # the applied update's journal entry (see SubmapEKF.without)
+
+    @property
+    def broken(self) -> int:
+        """How many earlier measurements it would have broken."""
+        return len(self.broken_ids)
 
 
 ADD, LOOP = 0, 1  # journal entry kinds
@@ -286,8 +291,7 @@ class SubmapEKF:
         if keep is not None and len(keep[0]):
             broken = self._broken(keep, probability, zc, hx, blocks, R, x0 - xi)
             if broken.size:
-                return dataclasses.replace(g, accepted=False, broken=int(broken.size),
-                                           broken_ids=tuple(int(b) for b in broken))
+                return dataclasses.replace(g, accepted=False, broken_ids=tuple(int(b) for b in broken))
         self._update(zc, hx, blocks, R, x0 - xi)
         self._wrap_headings()
         self._journal.append([LOOP, int(i), int(j), zc[:, 0].copy(), R.copy(), True])

@@ -277,10 +277,7 @@ class LoopCloser:
 
     def _applied_arrays(self):
         """The loops in the EKF as arrays ``(i, j, z, R)``."""
-        if not self._applied:
-            return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3))
-        i, j, z, R, _ = zip(*self._applied)
-        return np.array(i), np.array(j), np.array(z), np.array(R)
+        return _loop_arrays(self._applied)
 
     def take_retracted(self) -> list[tuple[int, int, np.ndarray]]:
         """The loops ``(i, j, z)`` taken out of the EKF since the last call (the caller's graph drops them)."""
@@ -360,25 +357,17 @@ class LoopCloser:
         if wide:
             return False
         suspects = {self._applied[b][4] for b in broken}
-        for q in self._conflicts:
+        for q, zq, Rq in self._agreeing(self._conflicts, i, j, z, R, ekf, path):
             common = q.suspects & suspects
-            if path - q.path < cfg.cloud_path or not common:
-                continue
-            zq, Rq, zi, Ri = self._seen_from(q, i, j, ekf)
-            if not _agree(z, R, zi, Ri, cfg.gate_probability):
+            if not common:
                 continue
             kept = [a for a in self._applied if a[4] not in common]
             trial = ekf.without(common)
-
-            def arrays(loops):
-                return tuple(np.array(c) for c in zip(*loops)) if loops else \
-                    (np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)))
-
-            g1 = trial.update_relative(q.i, j, zq, Rq, cfg.gate_probability, keep=arrays([a[:4] for a in kept]))
+            g1 = trial.update_relative(q.i, j, zq, Rq, cfg.gate_probability, keep=_loop_arrays(kept))
             if not g1.accepted:
                 continue
             kept.append((q.i, j, zq, Rq, g1.entry))
-            g2 = trial.update_relative(i, j, z, R, cfg.gate_probability, keep=arrays([a[:4] for a in kept]))
+            g2 = trial.update_relative(i, j, z, R, cfg.gate_probability, keep=_loop_arrays(kept))
             if not g2.accepted:
                 continue
             kept.append((i, j, z, R, g2.entry))
@@ -400,13 +389,17 @@ class LoopCloser:
         self._conflicts.append(_Conflict(i, j, z, R, path, score, saliency, suspects=frozenset(suspects)))
         return False
 
-    @staticmethod
-    def _seen_from(q: "_Gated", i: int, j: int, ekf: SubmapEKF) -> tuple[np.ndarray, np.ndarray]:
-        """An earlier refused match ``q`` carried along the chain to submap ``j`` (``zq``, ``Rq``) and, from
-        there, seen from submap ``i`` (``zi``, ``Ri``), with their uncertainty: ``(zq, Rq, zi, Ri)``."""
-        zq, Rq = (q.z, q.R) if q.j == j else _composed(q.z, q.R, *ekf.predict_relative(q.j, j))
-        zi, Ri = (zq, Rq) if q.i == i else _composed(*ekf.predict_relative(i, q.i), zq, Rq)
-        return zq, Rq, zi, Ri
+    def _agreeing(self, refused: list, i: int, j: int, z, R, ekf: SubmapEKF, path: float):
+        """The earlier refused matches ``q`` (``_gated`` or ``_conflicts``) from an independent query cloud (at
+        least ``cloud_path`` of path before) that put the robot where ``z`` (``T_i_j``, covariance ``R``)
+        does: ``(q, zq, Rq)`` with ``q`` carried along the chain to submap ``j``, with its uncertainty."""
+        for q in list(refused):  # the caller may take q out of the list
+            if path - q.path < self.cfg.cloud_path:
+                continue
+            zq, Rq = (q.z, q.R) if q.j == j else _composed(q.z, q.R, *ekf.predict_relative(q.j, j))
+            zi, Ri = (zq, Rq) if q.i == i else _composed(*ekf.predict_relative(i, q.i), zq, Rq)
+            if _agree(z, R, zi, Ri, self.cfg.gate_probability):
+                yield q, zq, Rq
 
     def _joint(self, scan, i, j, z, R, ekf: SubmapEKF, path: float, score: float, saliency: float,
                m2: float) -> bool:
@@ -422,12 +415,7 @@ class LoopCloser:
         self._gated = [q for q in self._gated if path - q.path <= cfg.confirm_within * cfg.cloud_path]
         if m2 > cfg.joint_sigma_ratio ** 2 * chi2_bound(cfg.gate_probability):
             return False  # neither joined nor kept: the earlier ones kept are within the bound too
-        for q in self._gated:
-            if path - q.path < cfg.cloud_path:
-                continue
-            zq, Rq, zi, Ri = self._seen_from(q, i, j, ekf)
-            if not _agree(z, R, zi, Ri, cfg.gate_probability):
-                continue
+        for q, zq, Rq in self._agreeing(self._gated, i, j, z, R, ekf, path):
             g = ekf.update_relative(q.i, j, zq, Rq, cfg.gate_probability, keep=self._applied_arrays(), gated=False)
             if g.broken:
                 continue
@@ -461,9 +449,6 @@ class LoopCloser:
                               "count": np.array([len(q.suspects) for q in self._conflicts], dtype=np.int64),
                               "suspects": np.array([e for q in self._conflicts for e in sorted(q.suspects)],
                                                    dtype=np.int64)},
-                "retracted": {"i": np.array([r[0] for r in self._retracted], dtype=np.int64),
-                              "j": np.array([r[1] for r in self._retracted], dtype=np.int64),
-                              "z": np.array([r[2] for r in self._retracted], dtype=np.float64).reshape(-1, 3)},
                 "drift": {"i": np.array(list(self._drift), dtype=np.int64),
                           "R": np.array(list(self._drift.values()), dtype=np.float64).reshape(-1, 3, 3)},
                 "attempts": {"scan": np.array([t.scan for t in a], dtype=np.int64),
@@ -506,10 +491,7 @@ class LoopCloser:
         ends = np.cumsum(count)
         self._conflicts = [_Conflict(**vars(q), suspects=frozenset(int(e) for e in suspects[ends[k] - count[k]:ends[k]]))
                            for k, q in enumerate(refused)]
-        p = f.section("retracted")
-        i = _indices(p, "i", None, n_submaps)
-        self._retracted = [(int(i[k]), int(jj), zz) for k, (jj, zz) in
-                           enumerate(zip(_indices(p, "j", len(i), n_submaps), p.array("z", np.float64, (len(i), 3))))]
+        self._retracted = []  # the pipeline takes them after every step, before it checkpoints
         p = f.section("drift")
         i = _indices(p, "i", None, n_submaps)
         R = p.array("R", np.float64, (len(i), 3, 3))
@@ -527,6 +509,14 @@ class LoopCloser:
                                      float(saliency[k]), float(m2[k]), bool(ok[k]), reason[k], tuple(map(float, window[k])))
                          for k in range(n)]
         self._matchers.clear()
+
+
+def _loop_arrays(loops: list) -> tuple:
+    """Loops ``(i, j, z, R, ...)`` as arrays ``(i, j, z, R)`` (a filter's ``keep``)."""
+    if not loops:
+        return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3))
+    i, j, z, R = zip(*(a[:4] for a in loops))
+    return np.array(i), np.array(j), np.array(z), np.array(R)
 
 
 def _refused_state(refused: list) -> dict:

@@ -122,14 +122,11 @@ def generate_command(case: Case, s: Settings) -> list[str] | None:
     if case.group == "freiburg" or (log.exists() and truth.exists()):
         return None
     out = str(s.cache / case.key)
-    if case.group == "corrected":
-        src = s.datasets / "corrected" / CORRECTED[case.name]
-        return [sys.executable, "-m", "hslam", "sim", "perturb", str(src), "-o", out, "--seed", str(case.seed)]
-    if case.group in ("radish", "control"):
-        src = s.datasets / "radish" / f"{case.name}-corrected.log.gz"
-        if case.group == "control":
-            return [sys.executable, "-m", "hslam", "sim", "perturb", str(src), "-o", out, *PERFECT_ODOMETRY]
-        return [sys.executable, "-m", "hslam", "sim", "perturb", str(src), "-o", out, "--seed", str(case.seed)]
+    if case.group in ("radish", "control", "corrected"):
+        src = (s.datasets / "corrected" / CORRECTED[case.name] if case.group == "corrected"
+               else s.datasets / "radish" / f"{case.name}-corrected.log.gz")
+        noise = PERFECT_ODOMETRY if case.group == "control" else ["--seed", str(case.seed)]
+        return [sys.executable, "-m", "hslam", "sim", "perturb", str(src), "-o", out, *noise]
     return [sys.executable, "-m", "hslam", "sim", case.name, "-o", out, "--seed", str(case.seed),
             "--format", "carmen", "--no-progress"]
 
