@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hslam.runner.checkpoint import VERSION
@@ -893,3 +894,57 @@ def test_an_integer_beyond_int64_is_refused_in_one_short_line(key):
             from_dict(Config, _nested(key, value))
         assert "\n" not in str(e.value) and len(str(e.value)) < 200
 
+
+
+def test_negative_seeds_counts_and_drift_flags_are_one_line(tmp_path):
+    """A stranger's ``--seed -1`` reached numpy's SeedSequence and ended in its traceback; a negative noise
+    std or ``--scale -2`` wrote a log whose odometry meant nothing; ``--checkpoint-every -5`` ran without
+    checkpoints. Each is refused before anything is written, naming the flag and the value."""
+    posed = tmp_path / "posed.clf"
+    posed.write_text("".join(f"FLASER 3 1.0 1.0 1.0 {0.1 * i} 0 0 {0.1 * i + 0.5} 0 0 {i}.0 h {i}.0\n"
+                             for i in range(5)))  # pose fields (given) differ from the odometry
+    out = tmp_path / "o"
+    for args, needles in (
+            (["sim", "office", "--seed", "-1"], ("--seed -1", "at least 0")),
+            (["sim", "perturb", posed, "--seed", "-3"], ("--seed -3", "at least 0")),
+            (["demo", "--seed", "-2", "--quiet"], ("--seed -2", "at least 0")),
+            (["sim", "perturb", posed, "--trans", "-1"], ("--trans -1.0", ">= 0")),
+            (["sim", "perturb", posed, "--walk-deg", "nan"], ("--walk-deg nan", "finite")),
+            (["sim", "perturb", posed, "--scale", "-1"], ("--scale -1.0", "> -1")),
+            (["run", posed, "--checkpoint-every", "-5", "--quiet"], ("--checkpoint-every -5", "at least 0"))):
+        one_error(*hslam(*args, "-o", out, timeout=60), *needles)
+        assert not out.exists(), args
+    for text, needles in (("seed: -4\n", ("bad.yaml", "seed: -4", "at least 0")),
+                          ("scans: 0\n", ("bad.yaml", "scans: 0", "at least 1"))):
+        (tmp_path / "bad.yaml").write_text(text)
+        one_error(*hslam("sim", tmp_path / "bad.yaml", "-o", out, timeout=60), *needles)
+        assert not out.exists()
+    rc, err = hslam("sim", "perturb", posed, "--trans", "0", "--scale", "-0.5", "-o", out, timeout=60)
+    assert rc == 0, err  # the edges that mean something still run
+
+
+def test_drift_model_refuses_what_the_flags_refuse():
+    from hslam.sim.perturb import DriftModel
+    from hslam.sim.scenario import check_seed
+
+    for field, value in (("rot", -0.1), ("xy_per_rad", float("inf")), ("scale", -1.0), ("bias_deg", float("nan"))):
+        with pytest.raises(ConfigError, match=field):
+            DriftModel(**{field: value})
+    DriftModel(bias_deg=-0.3, scale=-0.2)  # a bias and a scale may be negative
+    for bad in (-1, 1.5, True, "3"):
+        with pytest.raises(ConfigError, match="seed"):
+            check_seed(bad)
+    assert check_seed(np.int64(7)) == 7
+
+
+def test_closed_stdout_ends_quietly(tmp_path):
+    """``hslam info LOG | head -1``: the pipe closes under the printout; a BrokenPipeError traceback was
+    the answer. Now: no traceback, the status a shell gives a SIGPIPE'd tool."""
+    posed = tmp_path / "posed.clf"
+    posed.write_text("".join(f"FLASER 3 1.0 1.0 1.0 {0.1 * i} 0 0 {0.1 * i} 0 0 {i}.0 h {i}.0\n" for i in range(5)))
+    proc = subprocess.Popen([sys.executable, "-m", "hslam", "info", str(posed)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # closed before hslam writes a byte
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err

@@ -81,6 +81,8 @@ def main(args: argparse.Namespace) -> int:
 
     if args.scans < 2:
         raise ConfigError(f"--scans {args.scans}: must be at least 2")
+    if args.seed < 0:
+        raise ConfigError(f"--seed {args.seed}: must be at least 0")
     out = args.output
     check_unlocked(out)
     check_output_dir(out, args.overwrite)

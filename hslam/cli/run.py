@@ -61,6 +61,8 @@ def main(args: argparse.Namespace) -> int:
 
     if (args.log is None) == (args.resume is None):
         raise HslamError("give either LOG or --resume DIR")
+    if args.checkpoint_every < 0:
+        raise HslamError(f"--checkpoint-every {args.checkpoint_every}: must be at least 0 (0: no checkpoints)")
     if args.resume is None:
         cfg = _configure(args)
         log = args.log

@@ -53,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"hslam sim {args.scenario}: unexpected {args.log} (LOG is for 'hslam sim perturb')")
     wrong = [k for k, v in _SCENARIO_FLAGS.items() if perturb and getattr(args, k) != v] + \
             [k for k in _DRIFT_FLAGS if not perturb and getattr(args, k) is not None]
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError(f"--seed {args.seed}: must be at least 0")
     if wrong:
         flags = ", ".join("--" + k.replace("_", "-") for k in wrong)
         raise ConfigError(f"hslam sim {args.scenario}: {flags} {'is' if len(wrong) == 1 else 'are'} not for this mode")
@@ -60,9 +62,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _perturb(args: argparse.Namespace) -> int:
+    from ..errors import ConfigError
     from ..sim.perturb import RESTAMP_BASE, DriftModel, perturb_log
 
-    model = DriftModel(**{k: getattr(args, k) for k in _DRIFT_FLAGS if getattr(args, k) is not None})
+    given = {k: getattr(args, k) for k in _DRIFT_FLAGS if getattr(args, k) is not None}
+    for name, value in given.items():
+        if (why := DriftModel.problem(name, value)) is not None:
+            raise ConfigError(f"--{name.replace('_', '-')} {value}: {why}")
+    model = DriftModel(**given)
     seed = 0 if args.seed is None else args.seed
     res = perturb_log(args.log, args.output, seed, model, carmen_name=args.carmen_name)
     if res.restamped:

@@ -32,11 +32,12 @@ from pathlib import Path
 import numpy as np
 
 from .. import se2
-from ..errors import HslamError
+from ..errors import ConfigError, HslamError
 from ..io import guess_format
 from ..io.carmen import CarmenReader, write_carmen_flaser
 from ..io.trajectory import write_tum
 from ..types import Scan, Trajectory
+from .scenario import check_seed
 from .writer import open_text
 
 RESTAMP_BASE = 1e9  # seconds; re-stamped scan i gets RESTAMP_BASE + i
@@ -53,6 +54,22 @@ class DriftModel:
     bias_deg: float = 0.05  # heading bias, deg per metre
     scale: float = 0.01     # translation scale error
 
+    def __post_init__(self):
+        for name, value in dataclasses.asdict(self).items():
+            if (why := self.problem(name, value)) is not None:
+                raise ConfigError(f"drift model: {name} {value}: {why}")
+
+    @staticmethod
+    def problem(name: str, value: float) -> str | None:
+        """Why ``value`` is no good for field ``name``, or None."""
+        if not np.isfinite(value):
+            return "must be a finite number"
+        if name in ("trans", "xy_per_rad", "rot", "walk_deg") and value < 0:
+            return "a noise std must be >= 0"
+        if name == "scale" and value <= -1:
+            return "must be > -1 (translation times 1 + scale)"
+        return None
+
     def steps(self, true_steps: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Noisy odometry steps ``(n, 3)`` for the true steps ``(n, 3)`` (each in its previous pose's frame)."""
         dx, dy, dth = np.asarray(true_steps, dtype=float).reshape(-1, 3).T
@@ -68,6 +85,7 @@ class DriftModel:
 def drift(truth: np.ndarray, model: DriftModel, seed: int) -> np.ndarray:
     """Odometry poses ``(n, 3)`` along the true poses ``(n, 3)``: starts at ``truth[0]``, composes noisy steps."""
     truth = np.asarray(truth, dtype=float).reshape(-1, 3)
+    check_seed(seed)
     noisy = model.steps(se2.between(truth[:-1], truth[1:]), np.random.default_rng(seed))
     odom = np.empty_like(truth)
     odom[0] = truth[0]

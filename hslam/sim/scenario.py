@@ -74,6 +74,8 @@ class ScenarioConfig:
     def validate(self) -> None:
         if self.scans < 1:
             raise ConfigError(f"scans: {self.scans} must be at least 1")
+        if self.seed < 0:
+            raise ConfigError(f"seed: {self.seed} must be at least 0")
         ids = [o.id for o in self.moving_objects.objects]
         if len(set(ids)) != len(ids) or min(ids, default=0) < 0:
             raise ConfigError("moving_objects.objects: ids must be distinct and >= 0")
@@ -91,7 +93,11 @@ def load_scenario(name_or_path) -> ScenarioConfig:
         if not path.is_file():
             raise ConfigError(f"scenario {name_or_path!r}: neither a shipped one ({', '.join(shipped_scenarios())}) "
                               "nor a YAML file")
-    return from_dict(ScenarioConfig, read_yaml(path, "scenario file"), where="")
+    data = read_yaml(path, "scenario file")
+    try:
+        return from_dict(ScenarioConfig, data, where="")
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,13 +113,20 @@ class SimFrame:
     objects: np.ndarray        # (k, 5) rows [id, x, y, theta, beams hitting it]
 
 
+def check_seed(seed) -> int:
+    """``seed`` as an int; ``ConfigError`` unless it is a whole number >= 0 (numpy's seeds)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"seed {seed!r}: must be a whole number >= 0")
+    return int(seed)
+
+
 class Simulator:
     """Streams :class:`SimFrame` s of a scenario; equal seeds give equal frames."""
 
     def __init__(self, scenario: ScenarioConfig, seed: int | None = None, moving_objects: bool | None = None,
                  scans: int | None = None):
         self.scenario = scenario
-        self.seed = scenario.seed if seed is None else int(seed)
+        self.seed = check_seed(scenario.seed if seed is None else seed)
         self.scans = scenario.scans if scans is None else int(scans)
         laser, m = scenario.laser, scenario.motion
         self.angles = laser.angles()
