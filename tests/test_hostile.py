@@ -504,6 +504,21 @@ def test_a_failure_before_any_output_leaves_no_trace(sim_log, tmp_path):
     assert list(out.iterdir()) == []
 
 
+def test_a_log_that_fails_to_read_leaves_the_folder_and_an_earlier_run_alone(sim_log, tmp_path):
+    """The readers stream, so a log forced to the wrong format (or cut at its first record) failed only
+    once SLAM had begun, and left ``out/.incomplete`` behind, or with --overwrite had already deleted
+    the earlier run's outputs. Nothing is touched until SLAM has read the log through."""
+    out = tmp_path / "o"
+    one_error(*hslam("run", sim_log, "--format", "rosbag", "-o", out, "--quiet", timeout=60), "cannot open bag")
+    assert not out.exists()
+    rc, err = hslam("run", sim_log, "-o", out, "--quiet", timeout=120)
+    assert rc == 0, err
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    one_error(*hslam("run", sim_log, "--format", "rosbag", "-o", out, "--overwrite", "--quiet", timeout=60),
+              "cannot open bag")
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
 def test_batch_does_not_skip_a_job_marked_incomplete(tmp_path):
     import yaml
 

@@ -136,11 +136,15 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
     ground_truth, relations = job["ground_truth"], job["relations"]
     reader = open_log(log, cfg.reader)
     truth, rel = _read_references(ground_truth, relations)
-    started()
-    if not resume:
-        if job.get("overwrite"):
+
+    def begin_writing():  # once: from here a failure leaves out/.incomplete; before it, out as it was
+        started()
+        if not resume and job.get("overwrite"):
             clear_outputs(out, keep=job.get("keep", ()))
-        if every > 0:
+
+    if resume or every > 0:  # checkpoints write into out while SLAM runs
+        begin_writing()
+        if not resume:
             atomic_write_text(out / CHECKPOINT_DIR / "job.json", json.dumps(job, indent=2))
     info = run_info(log, cfg, job.get("command"))
     if job.get("resume_command") is not None:
@@ -151,6 +155,8 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
     t_slam = time.perf_counter() - t0
     _warn_scale(log, result.calibration, cfg.odometry.scale_warning)
     with contextlib.closing(result.grids):  # the run's own spill folder goes at the end
+        if not (resume or every > 0):  # a log that fails to read leaves out (and an earlier run's outputs) alone
+            begin_writing()
         try:
             write_run_info(out, info)
             files = write_all(out, result, cfg, truth=truth)
