@@ -38,3 +38,33 @@ def test_real_logs(datasets, name, expected):
     reader = open_log(datasets / "freiburg" / f"{name}.bag", cfg.reader)
     tau, _ = estimate_time_offset(reader, cfg, seconds=120.0, max_offset=0.3)
     assert tau == pytest.approx(expected, abs=0.02)  # measured: fr079's odometry lags ~0.12 s
+
+
+def _carmen(path, records: str):
+    path.write_text(records)
+    return open_log(path, Config().reader)
+
+
+def test_a_log_with_odometry_in_each_record_is_not_probed(tmp_path, monkeypatch):
+    """FLASER records carry their odometry: no offset can apply, so the log's first 120 s are not run
+    through local SLAM only to find that out (5 s of the simulated city's 150)."""
+    from hslam import pipeline
+
+    monkeypatch.setattr(pipeline.Pipeline, "run", lambda *a, **k: pytest.fail("probed a FLASER log"))
+    lines = "".join(f"FLASER 3 1.0 1.0 1.0 {0.1 * i} 0 0 {0.1 * i} 0 0 {i}.0 h {i}.0\n" for i in range(300))
+    assert estimate_time_offset(_carmen(tmp_path / "f.clf", lines), Config(), 120.0, 0.3) is None
+
+
+def test_the_probe_does_not_repeat_the_logs_warnings(tmp_path, caplog):
+    """The probe reads the log's head a second time; its bad records were warned about twice."""
+    beams = " ".join(["1.5"] * 5)
+    text = "".join(f"ODOM {0.1 * i} 0 0 0 0 0 {i}.0 h {i}.0\nRAWLASER1 0 -0.5 1.25 0.25 30.0 0.01 0 5 {beams} 0 "
+                   f"{i}.5 h {i}.5\n" for i in range(20))
+    text += "RAWLASER1 0 -0.5 1.25 0.25 30.0 0.01 0 x\n"
+    reader = _carmen(tmp_path / "r.clf", text)
+    with caplog.at_level("WARNING"):
+        estimate_time_offset(reader, Config(), 120.0, 0.3)
+    assert not caplog.records, caplog.text
+    with caplog.at_level("WARNING"):
+        list(reader.scans())
+    assert len(caplog.records) == 1 and "r.clf:41" in caplog.text, caplog.text

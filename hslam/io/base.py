@@ -61,6 +61,7 @@ class LogReader:
         self.stats = ReadStats()
         self.has_given_poses = False  # set by scans(): the log carries a given (corrected) pose
         self.extra: dict = {}         # reader-specific facts for LogInfo.extra, set by scans()
+        self.quiet = False            # count bad records without warning (a second pass over the log)
 
     def scans(self) -> Iterator[Scan]:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -84,7 +85,7 @@ class LogReader:
     def _warn(self, counter: Counter, where, kind: str, what: str) -> None:
         counter[kind] += 1
         n = counter[kind]
-        if n <= _WARN_LIMIT:
+        if n <= _WARN_LIMIT and not self.quiet:
             loc = f"{self.path}:{where}" if where is not None else str(self.path)
             more = " (further ones counted silently)" if n == _WARN_LIMIT else ""
             log.warning("%s: %s%s", loc, what, more)

@@ -106,10 +106,13 @@ def estimate_time_offset(reader, cfg, seconds: float, max_offset: float) -> tupl
     from ..pipeline import Pipeline
 
     probe = open_log(reader.path, dataclasses.replace(reader.config, odom_time_offset=0.0))
+    probe.quiet = True  # the run's own pass warns about the log's bad records, once
     scans = iter(probe.scans())
     first = next(scans, None)
     if first is None or first.odom is None:
         return None  # no wheel odometry to calibrate (a laser-only log runs lidar-only)
+    if not probe.interpolates_odometry:
+        return None  # odometry inside each laser record (CARMEN FLASER): no offset to apply
     head = _Head(probe, seconds, itertools.chain([first], scans))
     plain = dataclasses.replace(cfg, odometry=dataclasses.replace(cfg.odometry, estimate_time_offset=False))
     result = Pipeline(plain, loops=False).run(head)
