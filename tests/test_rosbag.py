@@ -48,9 +48,11 @@ class _Msgs:
             ranges=ranges.astype(np.float32), intensities=np.zeros(0, np.float32))
 
     def transform(self, t, parent, child, p):
+        """``p`` = planar ``[x, y, theta]``, or ``([x, y, z], [qx, qy, qz, qw])``."""
         T = self.T
-        tr = T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=0.0),
-                                              rotation=self.quat(p[2]))
+        (x, y, z), q = ((p[0], p[1], 0.0), self.quat(p[2])) if len(p) == 3 else \
+            (p[0], T["geometry_msgs/msg/Quaternion"](**dict(zip("xyzw", map(float, p[1])))))
+        tr = T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z), rotation=q)
         return T["geometry_msgs/msg/TransformStamped"](header=self.header(t, parent), child_frame_id=child,
                                                         transform=tr)
 
@@ -221,12 +223,13 @@ def test_mit_csail_bag_equals_carmen_text(datasets):
 
 
 def _tf_bag(path, statics, lasers=(("/scan", "laser"),), odom_child="base_link", odom="odom", n_scans=12):
-    """Scans at 10 Hz on each ``(topic, frame_id)`` of ``lasers``; ``statics`` = ``[(parent, child, [x, y, th])]``
-    on /tf_static (one message each); odometry of frame ``odom_child`` on /odom or /tf."""
+    """Scans at 10 Hz on each ``(topic, frame_id)`` of ``lasers``; ``statics`` = ``[(parent, child, p)]``
+    on /tf_static (one message each; ``p`` as ``_Msgs.transform`` takes it); odometry of frame
+    ``odom_child`` on /odom or /tf. Ranges 3 + 0.02 beam (m): every beam tells where it looks."""
     ts = _store(True)
     m = _Msgs(ts)
     ser = ts.serialize_ros1
-    ranges = np.full(N_BEAMS, 5.0)
+    ranges = 3.0 + 0.02 * np.arange(N_BEAMS)
     with Writer1(path) as w:
         c_static = w.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
         c_scan = {t: w.add_connection(t, "sensor_msgs/msg/LaserScan", typestore=ts) for t, _ in lasers}
@@ -289,6 +292,62 @@ def test_reversed_edge_is_inverted(tmp_path):
     np.testing.assert_allclose(_offset(path), T_base_laser, atol=1e-9)
     (entry,) = open_log(path).info().to_json()["laser_offset"]
     assert entry["chain"] == "base_link <- laser"
+
+
+def _endpoints(scan) -> np.ndarray:
+    """The scan's returns in the base frame."""
+    x, y, th = scan.T_base_laser
+    a = th + scan.angles
+    return np.column_stack([x + scan.ranges * np.cos(a), y + scan.ranges * np.sin(a)])
+
+
+def _quat(axis, angle):
+    s = np.sin(angle / 2) * np.asarray(axis, float)
+    return [s[0], s[1], s[2], np.cos(angle / 2)]
+
+
+def _mul(q, r):
+    (x1, y1, z1, w1), (x2, y2, z2, w2) = q, r
+    return [w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2]
+
+
+@pytest.mark.parametrize("flip", ["roll", "pitch"])
+def test_upside_down_laser_sees_the_same_world(tmp_path, flip):
+    """A laser mounted upside down (roll or pitch pi in /tf_static, a common Hokuyo mounting) sweeps its
+    angles the other way round: read as its yaw alone, its scans were mirrored and SLAM went 7.6 m off
+    on the simulated office (0.050 m with the same laser upright). The returns in the base frame must be
+    those of an upright laser whose beams are the same rays."""
+    yaw = 0.4
+    upright = _tf_bag(tmp_path / "up.bag", [("base_link", "laser", [0.2, -0.1, yaw])])
+    # upside down: laser angle a looks along yaw - a in the base, so beam i (angle a_i upright) is at -a_i
+    q = _mul(_quat([0, 0, 1], yaw if flip == "roll" else yaw + np.pi), _quat([1, 0, 0] if flip == "roll"
+                                                                            else [0, 1, 0], np.pi))
+    down = _tf_bag(tmp_path / "down.bag", [("base_link", "laser", ([0.2, -0.1, 0.35], q))])
+    a, b = list(open_log(upright).scans()), list(open_log(down).scans())
+    assert len(a) == len(b) == 12
+    # the message's beam i at angle a_i: upright it looks along yaw + a_i, upside down along yaw - a_i
+    r, angle = b[3].ranges, a[3].angles
+    want = np.column_stack([0.2 + r * np.cos(yaw - angle), -0.1 + r * np.sin(yaw - angle)])
+    np.testing.assert_allclose(_endpoints(b[3]), want, atol=1e-9)
+    assert not np.allclose(_endpoints(b[3]), _endpoints(a[3]))  # the same ranges, mirrored about the laser's axis
+    (entry,) = open_log(down).info().to_json()["laser_offset"]
+    assert entry["upside_down"] and entry["theta_deg"] == pytest.approx(np.degrees(yaw))
+
+
+def test_a_tilted_laser_warns_and_a_vertical_one_is_refused(tmp_path, caplog):
+    tilted = _tf_bag(tmp_path / "tilt.bag", [("base_link", "laser", ([0.2, 0.0, 0.3], _quat([0, 1, 0], 0.2)))])
+    with caplog.at_level("WARNING", logger="hslam.io"):
+        assert len(list(open_log(tilted).scans())) == 12
+    assert any("11.5 deg from the horizontal" in r.getMessage() for r in caplog.records), caplog.text
+    level = _tf_bag(tmp_path / "level.bag", [("base_link", "laser", ([0.2, 0.0, 0.3], _quat([0, 1, 0], 0.05)))])
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="hslam.io"):
+        list(open_log(level).scans())
+    assert not caplog.records, caplog.text  # 3 deg: a laser on a slightly uneven mount
+    vertical = _tf_bag(tmp_path / "v.bag", [("base_link", "laser", ([0.2, 0.0, 0.3], _quat([0, 1, 0], np.pi / 2)))])
+    with pytest.raises(LogFormatError, match=r"/tf_static.*90 deg from the horizontal: not a floor-plane laser"):
+        list(open_log(vertical).scans())
 
 
 def test_disconnected_laser_frame_warns_or_fails_in_strict(tmp_path, caplog):

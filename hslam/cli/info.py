@@ -65,8 +65,9 @@ def _table(info: dict) -> str:
             where = f"none: '{o.get('frame')}' not connected to '{o.get('base_frame')}'"
         elif o.get("source") == "/tf_static":
             where = f"/tf_static {where}"
+        flip = ", upside down: beam angles negated" if o.get("upside_down") else ""
         rows.append(("laser offset" if k == 0 else "", f"x {o['x']:.3f} m, y {o['y']:.3f} m, "
-                                                       f"theta {o['theta_deg']:.2f} deg ({where})"))
+                                                       f"theta {o['theta_deg']:.2f} deg{flip} ({where})"))
     width = max(len(k) for k in [k for k, _ in rows] + [f"  {k}" for k in info["skipped"]])
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
     lines.append(f"{'skipped':<{width}}  {'' if info['skipped'] else 'none'}".rstrip())

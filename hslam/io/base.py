@@ -148,9 +148,11 @@ class AngleCache:
         self.mode, self.fov_deg = config.beam_angles, config.fov_deg
         self._cache: dict = {}
 
-    def get(self, n: int, start: float | None = None, step: float | None = None) -> np.ndarray:
-        """Angles of ``n`` beams; ``start``/``step`` are the log's own (None where it has none)."""
-        key = (n, start, step)
+    def get(self, n: int, start: float | None = None, step: float | None = None,
+            mirrored: bool = False) -> np.ndarray:
+        """Angles of ``n`` beams; ``start``/``step`` are the log's own (None where it has none);
+        ``mirrored``: the laser is mounted upside down, so each angle is negated."""
+        key = (n, start, step, mirrored)
         a = self._cache.get(key)
         if a is None:
             if self.mode == "spread":
@@ -159,7 +161,7 @@ class AngleCache:
                 a = start + np.arange(n) * step
             else:
                 a = carmen_angles(n, self.fov_deg)
-            a = np.asarray(a, dtype=np.float64)
+            a = np.asarray(a, dtype=np.float64) * (-1.0 if mirrored else 1.0)
             a.flags.writeable = False
             self._cache[key] = a
         return a

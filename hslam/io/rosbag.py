@@ -25,12 +25,14 @@ from ..errors import LogFormatError
 from ..types import Scan
 from . import ros1
 from .base import AngleCache, LogReader, OdomSync, ReadStats, ScanGuard
-from .tftree import StaticTree, chain_text, compose, frame_name
+from .tftree import StaticTree, chain_text, compose, frame_name, planar, transform
 
 SCAN_TYPES = ("sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan")
 ODOM_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/Odometry")
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage", "tf/tfMessage")
 BASE_FRAMES = ("base_link", "base_footprint")  # /tf odometry children taken as the base when not in the tree
+TILT_NOTE_DEG = 5.0    # a scan plane further than this from the base's horizontal plane is warned about
+TILT_MAX_DEG = 45.0    # ... and further than this is no floor-plane laser: refused
 
 
 def _yaw(q) -> float:
@@ -198,31 +200,40 @@ class BagReader(LogReader):
         try:
             for conn, _, raw in reader.messages(connections=static_c) if static_c else ():
                 for tf in reader.deserialize(raw, conn.msgtype).transforms:
-                    tree.add(tf.header.frame_id, tf.child_frame_id, _xyyaw(tf.transform))
+                    t, q = tf.transform.translation, tf.transform.rotation
+                    try:
+                        T = transform((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+                    except ValueError as e:
+                        self.bad("/tf_static", "/tf_static", f"{tf.header.frame_id} -> {tf.child_frame_id}: {e}")
+                        continue
+                    tree.add(tf.header.frame_id, tf.child_frame_id, T)
         except Exception as e:  # a cut or corrupt bag
             self.bad("/tf_static", "/tf_static", f"cannot read /tf_static ({type(e).__name__}: {e})",
                      action="the static transforms read so far are used")
         return tree
 
-    def _offset(self, frame: str) -> np.ndarray:
-        """T_base_laser of scans in ``frame``: reader.laser_offset, else ``frame`` looked up in the
-        /tf_static tree from reader.base_frame (zero and a warning when they are not connected)."""
+    def _offset(self, frame: str) -> dict:
+        """The mounting of scans in ``frame``: ``T`` (T_base_laser, planar) and ``mirrored`` (upside
+        down), from reader.laser_offset, else ``frame`` looked up in the /tf_static tree from
+        reader.base_frame (zero and a warning when they are not connected)."""
         entry = self._offsets.get(frame)
         if entry is None:
             entry = self._offsets[frame] = self._lookup_offset(frame)
-        return entry["T"]
+        return entry
 
     def _lookup_offset(self, frame: str) -> dict:
         base, name = frame_name(self.config.base_frame), frame_name(frame)
         if self.config.laser_offset is not None:
             T, source, chain = np.asarray(self.config.laser_offset, dtype=float), "reader.laser_offset", None
+            mirrored = False
         else:
             found = self._tree.lookup(base, name) if name else None
             if found is not None:
-                T, chain = found
-                source, chain = "/tf_static", chain_text(chain)
+                mount = planar(found[0])
+                T, mirrored, source, chain = mount.pose, mount.mirrored, "/tf_static", chain_text(found[1])
+                self._check_tilt(name, chain, mount.tilt_deg)
             else:
-                T, source, chain = np.zeros(3), "none", None
+                T, mirrored, source, chain = np.zeros(3), False, "none", None
                 if not name:
                     what = "LaserScan messages carry no header.frame_id"
                 elif not len(self._tree):
@@ -234,9 +245,22 @@ class BagReader(LogReader):
                          action="laser offset taken as zero")
         T.flags.writeable = False
         return {"T": T, "frame": name, "base_frame": base, "x": float(T[0]), "y": float(T[1]),
-                "theta_deg": math.degrees(float(T[2])), "source": source, "chain": chain}
+                "theta_deg": math.degrees(float(T[2])), "source": source, "chain": chain,
+                "upside_down": mirrored}
 
-    def _scan_kwargs(self, msg, angles: AngleCache, T_base_laser) -> tuple[float, dict]:
+    def _check_tilt(self, frame: str, chain: str, tilt: float) -> None:
+        """A scan plane ``tilt`` degrees from the base's horizontal plane (either way up)."""
+        where = f"scan frame '{frame}' ({chain} in /tf_static)"
+        if tilt > TILT_MAX_DEG:
+            raise LogFormatError(self.path, "/tf_static",
+                                 f"{where} scans a plane {tilt:.0f} deg from the horizontal: not a floor-plane "
+                                 "laser for 2D SLAM (choose another reader.scan_topic, or set reader.laser_offset "
+                                 "if the transform is wrong)")
+        if tilt > TILT_NOTE_DEG:
+            self.note("/tf_static", "tilted laser", f"{where} scans a plane {tilt:.1f} deg from the horizontal; "
+                      "its ranges are used as if horizontal")
+
+    def _scan_kwargs(self, msg, angles: AngleCache, mount: dict) -> tuple[float, dict]:
         stamp = _stamp(msg.header)
         ranges = np.asarray(msg.ranges, dtype=np.float64)
         rmax = min(float(msg.range_max), self.config.no_return_range) if msg.range_max > 0 \
@@ -244,8 +268,9 @@ class BagReader(LogReader):
         rmin = float(msg.range_min) if math.isfinite(msg.range_min) else 0.0
         self._limits.add((float(msg.range_min), float(msg.range_max)))
         kwargs = dict(stamp=stamp, ranges=ranges, range_max=rmax, range_min=rmin,
-                      angles=angles.get(ranges.shape[0], float(msg.angle_min), float(msg.angle_increment)),
-                      T_base_laser=T_base_laser)
+                      angles=angles.get(ranges.shape[0], float(msg.angle_min), float(msg.angle_increment),
+                                        mirrored=mount["upside_down"]),
+                      T_base_laser=mount["T"])
         return stamp, kwargs
 
     def _odometry(self, msg, sync: OdomSync, where: str) -> list:
@@ -276,7 +301,7 @@ class BagReader(LogReader):
         if child not in self._odom_frames:
             found = self._tree.lookup(child, self.config.base_frame) if child else None
             if found is not None:
-                self._odom_frames[child] = found[0]
+                self._odom_frames[child] = planar(found[0]).pose
             else:
                 self._odom_frames[child] = None if tf and child not in BASE_FRAMES else np.zeros(3)
         return self._odom_frames[child]

@@ -1,17 +1,20 @@
-"""A planar tf tree of static transforms: chained lookups in either direction.
+"""A tf tree of static transforms: chained lookups in either direction.
 
 Frames are nodes, each ``/tf_static`` transform ``parent -> child`` an edge
-(``T_parent_child``, reduced to x, y and yaw). :meth:`StaticTree.lookup`
-finds the path between two frames (breadth-first, so the shortest one) and
-composes the transforms along it, inverting the edges walked from child to
-parent. Frame names are compared without a leading ``/`` (tf1 wrote
-``/laser``, tf2 writes ``laser``).
+(``T_parent_child``, a 4 x 4 rigid transform: rotations are kept in 3D until
+the chain is composed, so a laser mounted upside down is seen as one).
+:meth:`StaticTree.lookup` finds the path between two frames (breadth-first, so
+the shortest one) and composes the transforms along it, inverting the edges
+walked from child to parent; :func:`planar` reduces the result to the plane.
+Frame names are compared without a leading ``/`` (tf1 wrote ``/laser``, tf2
+writes ``laser``).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,18 +36,71 @@ def inverse(a) -> np.ndarray:
     return np.array([-c * a[0] - s * a[1], s * a[0] - c * a[1], math.remainder(-a[2], 2.0 * math.pi)])
 
 
+def transform(translation, quaternion) -> np.ndarray:
+    """The 4 x 4 rigid transform of a tf ``translation (x, y, z)`` and ``rotation (x, y, z, w)``
+    (normalised here: a bag's quaternions are often a few 1e-4 off unit length)."""
+    x, y, z, w = (float(v) for v in quaternion)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not (n > 1e-9 and math.isfinite(n)):
+        raise ValueError(f"rotation ({x}, {y}, {z}, {w}) is no quaternion")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    T = np.eye(4)
+    T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                 [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                 [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+    T[:3, 3] = [float(v) for v in translation]
+    return T
+
+
+def planar_transform(pose) -> np.ndarray:
+    """The 4 x 4 transform of a planar pose ``(x, y, theta)``."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = pose[:2]
+    return T
+
+
+def rigid_inverse(T) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+@dataclass(frozen=True)
+class Planar:
+    """A 3D transform seen from above: ``pose`` (x, y, yaw of the child's x axis), whether the
+    child's z axis points down (``mirrored``: a laser mounted upside down sweeps its angles the
+    other way round, so a beam at angle a looks along yaw - a) and how far its z axis is from
+    vertical (``tilt_deg``, 0 or near it for a usable 2D laser, whichever way up)."""
+
+    pose: np.ndarray
+    mirrored: bool
+    tilt_deg: float
+
+
+def planar(T) -> Planar:
+    R = np.asarray(T)[:3, :3]
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    tilt = math.degrees(math.acos(min(1.0, abs(float(R[2, 2])))))
+    return Planar(np.array([T[0, 3], T[1, 3], yaw]), bool(R[2, 2] < 0.0), tilt)
+
+
 class StaticTree:
     """Static transforms by frame; a later transform between the same two frames replaces the earlier."""
 
     def __init__(self):
-        self._edges: dict[tuple[str, str], np.ndarray] = {}  # (parent, child) -> T_parent_child
+        self._edges: dict[tuple[str, str], np.ndarray] = {}  # (parent, child) -> T_parent_child, 4 x 4
 
     def add(self, parent: str, child: str, T_parent_child) -> None:
+        """Add ``T_parent_child``: a 4 x 4 transform (:func:`transform`) or a planar pose (x, y, theta)."""
         parent, child = frame_name(parent), frame_name(child)
         if parent == child:
             return
+        T = np.asarray(T_parent_child, dtype=float)
         self._edges.pop((child, parent), None)  # the same link published the other way round
-        self._edges[(parent, child)] = np.asarray(T_parent_child, dtype=float)
+        self._edges[(parent, child)] = T if T.shape == (4, 4) else planar_transform(T)
 
     @property
     def frames(self) -> list[str]:
@@ -54,12 +110,12 @@ class StaticTree:
         return len(self._edges)
 
     def lookup(self, target: str, source: str) -> tuple[np.ndarray, list[str]] | None:
-        """``(T_target_source, chain)``: the pose of frame ``source`` in frame ``target``, and the
+        """``(T_target_source, chain)``: the pose of frame ``source`` in frame ``target`` (4 x 4), and the
         frames along the path from ``target`` to ``source`` written ``"a -> b"`` (parent to child)
         or ``"a <- b"`` (an edge walked against its direction). None when they are not connected."""
         target, source = frame_name(target), frame_name(source)
         if target == source:
-            return np.zeros(3), [target]
+            return np.eye(4), [target]
         adj: dict[str, list] = {}
         for (p, c), T in self._edges.items():
             adj.setdefault(p, []).append((c, T, "->"))
@@ -82,11 +138,11 @@ class StaticTree:
         while back[path[-1]] is not None:
             path.append(back[path[-1]][0])
         path.reverse()
-        T = np.zeros(3)
+        T = np.eye(4)
         chain = [path[0]]
         for a, b in zip(path, path[1:]):
             arrow = back[b][1]
-            T = compose(T, self._edges[(a, b)] if arrow == "->" else inverse(self._edges[(b, a)]))
+            T = T @ (self._edges[(a, b)] if arrow == "->" else rigid_inverse(self._edges[(b, a)]))
             chain += [arrow, b]
         return T, chain
 
