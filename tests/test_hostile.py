@@ -519,6 +519,21 @@ def test_a_log_that_fails_to_read_leaves_the_folder_and_an_earlier_run_alone(sim
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
 
 
+def test_a_run_on_mostly_bad_records_says_so_at_the_end(tmp_path):
+    """Six records with one stamp: five are skipped, each of the first few with a warning, and the run
+    ends with a one-scan map. The end of the run says how little of the log the outputs cover."""
+    log = tmp_path / "same.clf"
+    log.write_text("FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 h 1.0\n" * 6)
+    rc, err = hslam("run", log, "-o", tmp_path / "o", "--quiet", timeout=120, cwd=tmp_path)
+    assert rc == 0, err
+    assert "only 1 scans were used and 5 records were bad (5 stamp)" in err.splitlines()[-1], err
+    good = tmp_path / "good.clf"
+    good.write_text("".join(f"FLASER 3 1.0 1.0 1.0 {0.1 * i} 0 0 {0.1 * i} 0 0 {i}.0 h {i}.0\n" for i in range(6))
+                    + "FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 5.0 h 5.0\n")
+    rc, err = hslam("run", good, "-o", tmp_path / "g", "--quiet", timeout=120, cwd=tmp_path)
+    assert rc == 0 and "repeats a stamp" in err and "records were bad" not in err, err
+
+
 def test_batch_does_not_skip_a_job_marked_incomplete(tmp_path):
     import yaml
 

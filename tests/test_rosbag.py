@@ -222,7 +222,8 @@ def test_mit_csail_bag_equals_carmen_text(datasets):
 # --- the laser offset through the /tf_static tree (issue 12 item 4) -------------------------------
 
 
-def _tf_bag(path, statics, lasers=(("/scan", "laser"),), odom_child="base_link", odom="odom", n_scans=12):
+def _tf_bag(path, statics, lasers=(("/scan", "laser"),), odom_child="base_link", odom="odom", n_scans=12,
+            zero_stamps=False):
     """Scans at 10 Hz on each ``(topic, frame_id)`` of ``lasers``; ``statics`` = ``[(parent, child, p)]``
     on /tf_static (one message each; ``p`` as ``_Msgs.transform`` takes it); odometry of frame
     ``odom_child`` on /odom or /tf. Ranges 3 + 0.02 beam (m): every beam tells where it looks."""
@@ -250,6 +251,8 @@ def _tf_bag(path, statics, lasers=(("/scan", "laser"),), odom_child="base_link",
             for topic, frame in lasers:
                 scan = m.scan(t, ranges)
                 scan.header.frame_id = frame
+                if zero_stamps:  # a driver that never sets header.stamp
+                    scan.header.stamp = m.T["builtin_interfaces/msg/Time"](sec=0, nanosec=0)
                 w.write(c_scan[topic], int(t * 1e9) + 1, ser(scan, "sensor_msgs/msg/LaserScan"))
     return path
 
@@ -348,6 +351,20 @@ def test_a_tilted_laser_warns_and_a_vertical_one_is_refused(tmp_path, caplog):
     vertical = _tf_bag(tmp_path / "v.bag", [("base_link", "laser", ([0.2, 0.0, 0.3], _quat([0, 1, 0], np.pi / 2)))])
     with pytest.raises(LogFormatError, match=r"/tf_static.*90 deg from the horizontal: not a floor-plane laser"):
         list(open_log(vertical).scans())
+
+
+def test_zero_header_stamps_take_the_bags_receive_time(tmp_path, caplog):
+    """A LaserScan driver that leaves header.stamp at 0: every scan but the first was skipped as a
+    repeated stamp, and hslam run made a map of one scan. The bag's receive times are used instead, with
+    a note; in strict mode too (the data are usable)."""
+    path = _tf_bag(tmp_path / "z.bag", [("base_link", "laser", [0.2, 0.0, 0.0])], zero_stamps=True)
+    with caplog.at_level("WARNING", logger="hslam.io"):
+        scans = list(open_log(path).scans())
+    assert len(scans) == 12
+    np.testing.assert_allclose([s.stamp for s in scans], 100.0 + 0.1 * np.arange(12) + 1e-9, atol=1e-6)
+    np.testing.assert_allclose(scans[5].odom, [0.5, 0.0, 0.0], atol=1e-6)  # paired with the odometry at its time
+    assert "header.stamp is 0; the bag's receive time" in caplog.text
+    assert len(list(open_log(path, ReaderConfig(on_error="strict")).scans())) == 12
 
 
 def test_disconnected_laser_frame_warns_or_fails_in_strict(tmp_path, caplog):

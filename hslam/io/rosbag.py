@@ -134,7 +134,7 @@ class BagReader(LogReader):
         while True:
             try:
                 i += 1
-                conn, _, raw = next(messages)
+                conn, bag_ns, raw = next(messages)
             except StopIteration:
                 break
             except Exception as e:  # rosbags raises many kinds on cut/corrupt chunks
@@ -147,11 +147,12 @@ class BagReader(LogReader):
                 self.bad(f"message {i}", conn.topic, f"cannot deserialise {conn.msgtype} ({e})")
                 continue
             if conn.id in wanted:
-                stamp, kwargs = self._scan_kwargs(msg, angles, self._offset(msg.header.frame_id))
+                stamp, kwargs = self._scan_kwargs(msg, angles, self._offset(msg.header.frame_id),
+                                                  self._header_stamp(msg.header, bag_ns, conn.topic, i))
                 item = (kwargs, f"message {i}")
                 released = sync.add_scan(stamp, item) if odom_c or tf_c else [(item, None)]
             else:
-                released = self._odometry(msg, sync, f"message {i}")
+                released = self._odometry(msg, sync, f"message {i}", bag_ns, conn.topic)
             for (kwargs, where), odom in released:
                 yield from guard.push(kwargs, odom, where)
         for (kwargs, where), odom in sync.flush():
@@ -260,8 +261,15 @@ class BagReader(LogReader):
             self.note("/tf_static", "tilted laser", f"{where} scans a plane {tilt:.1f} deg from the horizontal; "
                       "its ranges are used as if horizontal")
 
-    def _scan_kwargs(self, msg, angles: AngleCache, mount: dict) -> tuple[float, dict]:
-        stamp = _stamp(msg.header)
+    def _header_stamp(self, header, bag_ns: int, topic: str, i) -> float:
+        """``header.stamp``, or the bag's receive time where a driver left the stamp at 0."""
+        if header.stamp.sec or header.stamp.nanosec:
+            return _stamp(header)
+        self.note(f"message {i}", f"zero stamp on {topic}",
+                  f"{topic}: header.stamp is 0; the bag's receive time {bag_ns * 1e-9:.6f} is used")
+        return bag_ns * 1e-9
+
+    def _scan_kwargs(self, msg, angles: AngleCache, mount: dict, stamp: float) -> tuple[float, dict]:
         ranges = np.asarray(msg.ranges, dtype=np.float64)
         rmax = min(float(msg.range_max), self.config.no_return_range) if msg.range_max > 0 \
             else self.config.no_return_range
@@ -273,7 +281,7 @@ class BagReader(LogReader):
                       T_base_laser=mount["T"])
         return stamp, kwargs
 
-    def _odometry(self, msg, sync: OdomSync, where: str) -> list:
+    def _odometry(self, msg, sync: OdomSync, where: str, bag_ns: int, topic: str) -> list:
         """Odometry of reader.base_frame: a child frame linked to it in /tf_static is moved onto it."""
         if hasattr(msg, "transforms"):
             odom_frame = frame_name(self.config.odom_frame)
@@ -283,7 +291,8 @@ class BagReader(LogReader):
                     if T is not None:
                         p = _xyyaw(tf.transform)
                         p = compose(p, T) if T.any() else p
-                        return self._add_odom(sync, where, _stamp(tf.header), p[0], p[1], p[2])
+                        t = self._header_stamp(tf.header, bag_ns, topic, where.split()[-1])
+                        return self._add_odom(sync, where, t, p[0], p[1], p[2])
             return []
         pose = msg.pose.pose
         p = (pose.position.x, pose.position.y, _yaw(pose.orientation))
@@ -291,7 +300,8 @@ class BagReader(LogReader):
         T = self._child_to_base(msg.child_frame_id, tf=False)
         if T is not None and T.any():
             p = compose(p, T)
-        return self._add_odom(sync, where, _stamp(msg.header), p[0], p[1], p[2])
+        t = self._header_stamp(msg.header, bag_ns, topic, where.split()[-1])
+        return self._add_odom(sync, where, t, p[0], p[1], p[2])
 
     def _child_to_base(self, child: str, tf: bool = True) -> np.ndarray | None:
         """T_child_base for odometry of frame ``child``; None: not the base (a /tf transform to skip).

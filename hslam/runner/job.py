@@ -154,6 +154,7 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
                       checkpoint_every=every, resume=resume)
     t_slam = time.perf_counter() - t0
     _warn_scale(log, result.calibration, cfg.odometry.scale_warning)
+    _warn_skipped(log, result.counts)
     with contextlib.closing(result.grids):  # the run's own spill folder goes at the end
         if not (resume or every > 0):  # a log that fails to read leaves out (and an earlier run's outputs) alone
             begin_writing()
@@ -197,6 +198,17 @@ def _warn_scale(log, calibration: dict, bound: float) -> None:
                      "laser's range, or the matches are held back (something moving with the robot, a featureless "
                      "corridor); the map and the trajectory follow the laser", log, calibration["odom_scale_path_m"],
                      100 * abs(scale - 1.0), "longer" if scale > 1.0 else "shorter", bound)
+
+
+def _warn_skipped(log, counts: dict) -> None:
+    """Warn, after the run, where the log had more bad records than the scans SLAM used: the outputs then
+    cover a fraction of the log, which the per-record warnings (the first few of each kind) do not say."""
+    bad = {k[4:]: v for k, v in counts.get("reader_skipped", {}).items() if k.startswith("bad ")}
+    if sum(bad.values()) >= max(counts["scans"], 1):
+        kinds = ", ".join(f"{v} {k}" for k, v in sorted(bad.items(), key=lambda kv: -kv[1]))
+        _log.warning("%s: only %d scans were used and %d records were bad (%s): the outputs cover that part "
+                     "of the log; the first warnings of each kind above say what was wrong", log, counts["scans"],
+                     sum(bad.values()), kinds)
 
 
 def _write_failed(out: Path, e: OSError) -> str:
