@@ -210,7 +210,7 @@ def test_batch_on_a_real_scheduler_retries_failures_and_skips_finished_jobs(tmp_
     assert int(rows["a__short"]["submaps"]) > int(rows["a__default"]["submaps"])  # the override reached the run
     for name in ("corrupt__default", "corrupt__short"):
         r = rows[name]
-        assert r["status"] == "failed" and r["attempts"] == "2"  # retries: 1 (the default)
+        assert r["status"] == "failed" and r["attempts"] == "1"  # refused (exit 2): not retried
         assert "corrupt.clf" in r["error"] and "unknown log format" in r["error"]
     assert "4 ok, 0 skipped" in printed and "2 failed" in printed
     results = json.loads((out / "results.json").read_text())
@@ -220,3 +220,43 @@ def test_batch_on_a_real_scheduler_retries_failures_and_skips_finished_jobs(tmp_
     assert "0 ok, 4 skipped" in capsys.readouterr().out
     assert {r["status"] for r in _rows(out).values()} == {"skipped-done"}
     assert _rows(out)["a__default"]["ate_closed_m"] == rows["a__default"]["ate_closed_m"]  # from the old report
+
+
+def test_a_crash_is_retried_and_a_refused_input_is_not(tmp_path, monkeypatch):
+    """retries are for runs that crashed or were killed; exit status 2 is hslam refusing its input,
+    which a retry would refuse again (the corrupt log above ran twice)."""
+    from hslam.runner import batch
+
+    codes = []
+
+    def fake(cmd, **kw):
+        rc = codes.pop(0)
+        if rc == 0:
+            (tmp_path / "j" / "report.json").write_text('{"wall_s": 1.0}')
+        return subprocess.CompletedProcess(cmd, rc, "", f"hslam: error: exit {rc}\n")
+
+    monkeypatch.setattr(batch.subprocess, "run", fake)
+    codes[:] = [1, 0]
+    assert batch.run_job_task(["run", "x"], str(tmp_path / "j"), "", 3) | {"report": None} == \
+        {"status": "ok", "attempts": 2, "error": "", "report": None}
+    codes[:] = [2, 0]
+    out = batch.run_job_task(["run", "x"], str(tmp_path / "j"), "", 3)
+    assert out["status"] == "failed" and out["attempts"] == 1 and out["error"] == "hslam: error: exit 2"
+    codes[:] = [1, 1, -9]
+    out = batch.run_job_task(["run", "x"], str(tmp_path / "j"), "", 2)
+    assert out["status"] == "failed" and out["attempts"] == 3 and not codes
+
+
+def test_missing_inputs_are_refused_before_anything_runs(tmp_path, capsys):
+    """A typo in one of many paths: found before the cluster starts, not after hours of the other runs."""
+    (tmp_path / "a.clf").write_text("FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 h 1.0\n")
+    data = {"logs": [{"path": "a.clf", "ground_truth": "a.tum"}, {"path": "b.clf"}, {"path": "a.clf", "name": "c"}]}
+    m = _manifest(tmp_path, data)
+    out = tmp_path / "out"
+    assert main(["batch", str(m), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "2 input files not found" in err and "a.tum" in err and "b.clf" in err and "nothing was run" in err
+    assert not out.exists()
+    assert main(["batch", str(m), "-o", str(out), "--dry-run"]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert [ln.split()[0] for ln in listed] == ["missing", "missing", "run"], listed

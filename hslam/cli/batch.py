@@ -143,9 +143,19 @@ def main(args: argparse.Namespace) -> int:
     if args.output.exists() and not args.output.is_dir():
         raise ConfigError(f"-o {args.output}: is a file, not a folder (give a folder for the results)")
     manifest = load_manifest(args.manifest)
+    missing = manifest.missing()
+    if missing and not args.dry_run:
+        shown = ", ".join(map(str, missing[:3])) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+        if not args.scheduler:  # a typo found now, not after hours of the other runs
+            raise ConfigError(f"{args.manifest}: {len(missing)} input file{'s' * (len(missing) > 1)} not found: "
+                              f"{shown}; nothing was run (--dry-run lists the jobs)")
+        print(f"hslam: warning: {len(missing)} input files not found here ({shown}); running anyway, as the "
+              "scheduler's workers may see other files", file=sys.stderr)
     if args.dry_run:
         for job in manifest.jobs:
             state = "done, skip" if finished_report(job, args.output) is not None else "run"
+            if any(p in missing for p in job.inputs()):
+                state = "missing"
             print(f"{state:<10}  {job.id}  ->  {job_dir(args.output, job)}")
         return 0
     bar = None

@@ -16,7 +16,8 @@ paths are resolved against the manifest's folder)::
     sweep:                      # optional: dotted key -> values, cartesian product on each config
       loops.min_score: [0.5, 0.6]
     loops: true                 # optional: false = hslam run --no-loops
-    retries: 1                  # optional: extra attempts of a failed run
+    retries: 1                  # optional: extra attempts of a run that crashed (not of one that
+                                #   refused its input with exit status 2: that would fail again)
 
 Each job (log x config x sweep point) has a stable id and runs
 ``python -m hslam run`` in a subprocess inside a Dask task, in its own folder
@@ -81,12 +82,20 @@ class Job:
         """``job_config.yaml``: the resolved config, headed by the command that uses it."""
         return f"# hslam batch job {self.id}: hslam {' '.join(self.run_args(out))}\n" + dump_config(self.config)
 
+    def inputs(self) -> list[Path]:
+        """The files the job reads: the log and its references."""
+        return [p for p in (self.log.path, self.log.relations, self.log.ground_truth) if p is not None]
+
 
 @dataclass(frozen=True)
 class Manifest:
     path: Path
     jobs: tuple[Job, ...]
     retries: int
+
+    def missing(self) -> list[Path]:
+        """Input files of the jobs that do not exist here, each once, in manifest order."""
+        return list(dict.fromkeys(p for job in self.jobs for p in job.inputs() if not p.exists()))
 
 
 def _mapping(data, spec: dict[str, bool], where: str) -> dict:
@@ -230,7 +239,8 @@ def finished_report(job: Job, out: Path) -> dict | None:
 
 def run_job_task(args: list[str], out: str, config_text: str, retries: int) -> dict:
     """Dask task: write ``job_config.yaml``, run ``python -m hslam <args>`` (retrying a failure
-    ``retries`` times); returns status, attempts, the last stderr line of a failure and the report."""
+    ``retries`` times, but not exit status 2: hslam refused the input, and would again); returns
+    status, attempts, the last stderr line of a failure and the report."""
     d = Path(out)
     d.mkdir(parents=True, exist_ok=True)
     (d / "report.json").unlink(missing_ok=True)  # a stale report must not pass for this run's
@@ -241,6 +251,8 @@ def run_job_task(args: list[str], out: str, config_text: str, retries: int) -> d
         if proc.returncode == 0:
             report = json.loads((d / "report.json").read_text(encoding="utf-8"))
             return {"status": "ok", "attempts": attempt, "error": "", "report": report}
+        if proc.returncode == 2:  # a bad log, reference or config: the same again on a retry
+            break
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     error = lines[-1].strip() if lines else f"exit status {proc.returncode}"
     return {"status": "failed", "attempts": attempt, "error": error, "report": {"wall_s": time.perf_counter() - t0}}
