@@ -242,3 +242,39 @@ def test_a_checkpoint_keeps_the_conflicts_and_the_journal():
         assert _match_at(c, e, 0, 16.0, 1.0 + 1.5 * cfg.cloud_path).reason == "accepted"
     np.testing.assert_array_equal(back_ekf.x, ekf.x)
     assert [t.reason for t in back.attempts] == [t.reason for t in closer.attempts] == ["retracted", "joint"]
+
+
+def _wide_match(closer, ekf, i: int, score: float, path: float, offset: float = 0.0):
+    """A wide-window match of submap ``i`` that finds the robot (1 m into submap 3) where the chain
+    predicts, ``offset`` metres farther along x, with a cloud taken after ``path`` metres."""
+    T_j_laser = np.array([1.0, 0.0, 0.0])
+    T_i_laser = ekf.predict_relative(i, 3)[0] + T_j_laser + np.array([offset, 0.0, 0.0])
+    closer._matcher = lambda _: _Stub(score, T_i_laser)
+    return closer._verify(0, i, 3, T_i_laser, WIDE[0], np.zeros((50, 2)), T_j_laser, ekf, np.zeros((3, 3)),
+                          None, path)
+
+
+def test_a_wide_match_of_the_next_old_submap_confirms_a_pending_one():
+    """Campus with harsh odometry: submap 29 matched widely at scan 981 and waited; the robot moved on and
+    the next cloud matched submap 30, widely too, in agreement, and also waited: neither was ever applied
+    (the cloud no longer overlapped 29 enough to verify 29's hypothesis), and the big loop stayed open.
+    A wide match of another old submap from an independent cloud that agrees now confirms the pending one."""
+    cfg, closer, ekf = _closer_and_ekf()
+    assert _wide_match(closer, ekf, 0, cfg.min_score_wide + 0.05, 0.0).reason == "pending"
+    a = _wide_match(closer, ekf, 1, cfg.min_score + 0.05, cfg.cloud_path)
+    assert a.reason == "accepted" and a.accepted and not closer._pending
+
+
+def test_only_an_independent_agreeing_match_of_another_submap_confirms():
+    cfg, closer, ekf = _closer_and_ekf()
+    assert _wide_match(closer, ekf, 0, cfg.min_score_wide + 0.05, 0.0).reason == "pending"
+    a = _wide_match(closer, ekf, 1, cfg.min_score_wide + 0.05, 0.5 * cfg.cloud_path)  # the same cloud, mostly
+    assert a.reason == "pending" and set(closer._pending) == {0, 1}
+    cfg, closer, ekf = _closer_and_ekf()
+    assert _wide_match(closer, ekf, 0, cfg.min_score_wide + 0.05, 0.0).reason == "pending"
+    a = _wide_match(closer, ekf, 1, cfg.min_score_wide + 0.05, cfg.cloud_path, offset=2.0)  # elsewhere
+    assert a.reason == "pending" and set(closer._pending) == {0, 1}
+    cfg, closer, ekf = _closer_and_ekf()  # a weak pending match wants two confirmations: this is one
+    assert _wide_match(closer, ekf, 0, cfg.min_score + 0.05, 0.0).reason == "pending"
+    a = _wide_match(closer, ekf, 1, cfg.min_score_wide + 0.05, cfg.cloud_path)
+    assert a.reason == "pending" and set(closer._pending) == {1} and closer._pending[1].left == 1

@@ -268,6 +268,21 @@ class LoopCloser:
                          i, j, rec.index, attempt.score, attempt.saliency)
         return accepted
 
+    def _confirmed_pending(self, i: int, j: int, z, R, ekf: SubmapEKF, path: float) -> int | None:
+        """The old submap of a pending match, found at least ``cloud_path`` before (an independent cloud),
+        that agrees with the match ``z = T_i_j``: carried to ``i`` and ``j`` along the chain, with the
+        chain's uncertainty. Its submap is another than ``i`` (``i``'s own pending match is verified on its
+        hypothesis): a robot leaving the place it recognised sees the next old submap, not the same one."""
+        for k, p in self._pending.items():
+            if k == i or path - p.path < self.cfg.cloud_path:
+                continue
+            z_then, R_then = _composed(*ekf.predict_relative(i, k), p.z, p.R)
+            if p.j != j:
+                z_then, R_then = _composed(z_then, R_then, *ekf.predict_relative(p.j, j))
+            if _agree(z, R, z_then, R_then, self.cfg.gate_probability):
+                return k
+        return None
+
     def _hypothesis(self, p: "_Pending", j: int, T_j_laser, ekf: SubmapEKF):
         """Where a pending match puts the robot in submap ``i`` now (carried along the chain when the
         active submap changed since), and the narrow window that verifies it."""
@@ -320,10 +335,17 @@ class LoopCloser:
                 return attempt(np.nan, False, "pending")
         elif wide:
             # a wide window holds more wrong peaks: its match waits for independent clouds to confirm
-            # it, one when it scored min_score_wide, more when it scored less
-            left = 1 if res.score >= cfg.min_score_wide else cfg.wide_confirmations
-            self._pending[i] = _Pending(z, R, j, path, left)
-            return attempt(np.nan, False, "pending")
+            # it, one when it scored min_score_wide, more when it scored less; a wide match of another old
+            # submap pending from an earlier, independent cloud that puts this one where it is confirms it
+            other = self._confirmed_pending(i, j, z, R, ekf, path)
+            if other is None:
+                left = 1 if res.score >= cfg.min_score_wide else cfg.wide_confirmations
+                self._pending[i] = _Pending(z, R, j, path, left)
+                return attempt(np.nan, False, "pending")
+            earlier = self._pending.pop(other)
+            if earlier.left > 1:
+                self._pending[i] = _Pending(z, R, j, path, earlier.left - 1)
+                return attempt(np.nan, False, "pending")
         g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays())
         if g.broken:  # the loops accepted before would no longer fit: the new one is the suspect ...
             if self._retract(scan, i, j, z, R, ekf, path, res.score, saliency, g.broken_ids, pending is not None):
