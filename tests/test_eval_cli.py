@@ -149,3 +149,31 @@ def test_intel_bag_odometry_baseline(datasets, tmp_path, hslam, capsys):
     short = _relations_json(hslam, capsys, tmp_path / "odom.tum", rel, "--max-span", "10")
     assert short["missing"] == 0 and 1000 < short["n"] < 2984
     assert short["trans_abs_mean"] == pytest.approx(0.035, abs=0.002)  # odometry is good over short spans
+
+
+def test_a_kitti_trajectory_against_a_tum_ground_truth_pairs_by_row(tmp_path, hslam, capsys):
+    """hslam run writes trajectory.kitti (evo's other format) beside trajectory.tum. KITTI has no stamps:
+    against a TUM ground truth it was given stamps 0, 1, 2, ... and failed with 'no estimated pose has a
+    ground-truth pose within 0.1 s'. It is paired row by row (as evo pairs two KITTI files), with a note;
+    unequal counts, and relations (which pair by time), are one clear error."""
+    from hslam.io.trajectory import write_kitti
+
+    gt = _path()
+    write_tum(tmp_path / "gt.tum", gt)
+    write_kitti(tmp_path / "off.kitti", Trajectory(gt.stamps, gt.poses + [0.3, 0.4, 0.0]))
+    for args in (["off.kitti", "--ground-truth", "gt.tum"], ["gt.tum", "--ground-truth", "off.kitti"]):
+        assert hslam(["eval", *(str(tmp_path / a) if "." in a else a for a in args), "--json"]) == 0
+        out, err = capsys.readouterr()
+        assert json.loads(out)["ate"]["rmse"] == pytest.approx(0.5, abs=1e-6) and "row by row" in err
+    write_kitti(tmp_path / "short.kitti", Trajectory(gt.stamps[:-5], gt.poses[:-5]))
+    assert hslam(["eval", str(tmp_path / "short.kitti"), "--ground-truth", str(tmp_path / "gt.tum")]) == 2
+    assert "295 poses cannot be paired with the 300" in capsys.readouterr().err
+    (tmp_path / "r.relations").write_text("100.0 100.2 0.1 0 0 0 0 0\n")
+    assert hslam(["eval", str(tmp_path / "off.kitti"), "--relations", str(tmp_path / "r.relations")]) == 2
+    assert "relations pair poses by time" in capsys.readouterr().err
+    # with --stamps the KITTI file is stamped, and paired by time
+    (tmp_path / "times.txt").write_text("".join(f"{t:.6f}\n" for t in gt.stamps))
+    assert hslam(["eval", str(tmp_path / "off.kitti"), "--stamps", str(tmp_path / "times.txt"), "--ground-truth",
+                  str(tmp_path / "gt.tum"), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["ate"]["rmse"] == pytest.approx(0.5, abs=1e-6) and "row by row" not in err

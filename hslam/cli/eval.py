@@ -38,10 +38,26 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _by_index(traj, gt, traj_path, gt_path, traj_unstamped: bool):
+    """A KITTI file (no stamps) against a TUM one: the KITTI poses take the TUM stamps, row for row, as
+    evo pairs two KITTI files; with unequal counts nothing can pair them."""
+    from ..types import Trajectory
+
+    kitti, tum = (traj, gt) if traj_unstamped else (gt, traj)
+    kitti_path, tum_path = (traj_path, gt_path) if traj_unstamped else (gt_path, traj_path)
+    if len(kitti) != len(tum):
+        raise HslamError(f"{kitti_path}: a KITTI file has no stamps, and its {len(kitti)} poses cannot be paired "
+                         f"with the {len(tum)} of {tum_path}: give --stamps FILE for the trajectory, or compare TUM "
+                         "with TUM (hslam run writes trajectory.tum beside trajectory.kitti)")
+    print(f"hslam: note: {kitti_path} is KITTI (no stamps): paired with {tum_path} row by row", file=sys.stderr)
+    paired = Trajectory(stamps=tum.stamps.copy(), poses=kitti.poses)
+    return (paired, gt) if traj_unstamped else (traj, paired)
+
+
 def run(args) -> int:
     from ..eval import metrics
     from ..io.relations import read_relations
-    from ..io.trajectory import read_trajectory
+    from ..io.trajectory import read_trajectory, trajectory_format
     from ..types import Trajectory
 
     if args.tolerance <= 0:
@@ -49,6 +65,11 @@ def run(args) -> int:
     if args.relations and (args.align or args.align_origin):
         raise HslamError("--align / --align-origin apply to ATE (--ground-truth); the relations metric is relative")
     traj = read_trajectory(args.trajectory, stamps=args.stamps)
+    unstamped = args.stamps is None and trajectory_format(args.trajectory) == "kitti"  # stamps 0, 1, 2, ...
+    if unstamped and args.relations:
+        raise HslamError(f"{args.trajectory}: a KITTI file has no stamps, and relations pair poses by time: give "
+                         "--stamps FILE (one stamp a line), or the TUM trajectory (hslam run writes trajectory.tum "
+                         "beside trajectory.kitti)")
     if len(traj) < 2:
         raise HslamError(f"{args.trajectory}: only {len(traj)} pose; a trajectory needs at least 2 poses to be scored "
                          "(one pose is always at its own place)")
@@ -65,6 +86,8 @@ def run(args) -> int:
                   "the metric requires missing = 0", file=sys.stderr)
     else:
         gt = read_trajectory(args.ground_truth)
+        if unstamped != (trajectory_format(args.ground_truth) == "kitti"):  # one of them is paired by row
+            traj, gt = _by_index(traj, gt, args.trajectory, args.ground_truth, unstamped)
         try:
             a = metrics.ate(traj, gt, align=args.align, align_origin=args.align_origin, tolerance=args.tolerance)
             rel = metrics.rpe(traj, gt, args.delta, tolerance=args.tolerance)

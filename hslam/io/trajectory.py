@@ -199,8 +199,8 @@ def write_kitti(path_or_file, traj) -> None:
             f.write(" ".join(f"{v:.9g}" for v in m) + "\n")
 
 
-def read_trajectory(path, stamps=None) -> Trajectory:
-    """Read a TUM or KITTI file, telling them apart by the column count of the first data row."""
+def trajectory_format(path) -> str:
+    """``"tum"`` or ``"kitti"``, by the column count of the file's first data row."""
     name = str(path)
     with reading(path) as f:
         first = next((ln for _, ln in text_lines(f, name) if ln.strip() and not ln.lstrip().startswith("#")), None)
@@ -208,8 +208,13 @@ def read_trajectory(path, stamps=None) -> Trajectory:
         raise FormatError(f"{name}: no poses (the file is empty or only comments)")
     ncols = len(first.replace(",", " ").split())
     if ncols == TUM_COLUMNS:
-        return read_tum(path)
+        return "tum"
     if ncols == KITTI_COLUMNS:
-        return read_kitti(path, stamps=stamps)
+        return "kitti"
     raise FormatError(f"{name}: first row has {ncols} fields; a trajectory is TUM (8 numbers "
                       "'t x y z qx qy qz qw') or KITTI (12 numbers [R|t])")
+
+
+def read_trajectory(path, stamps=None) -> Trajectory:
+    """Read a TUM or KITTI file (:func:`trajectory_format`); KITTI's stamps are ``stamps`` or its row indices."""
+    return read_tum(path) if trajectory_format(path) == "tum" else read_kitti(path, stamps=stamps)
