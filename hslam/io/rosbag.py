@@ -3,9 +3,11 @@
 Reads ``sensor_msgs/LaserScan`` on one topic, odometry from
 ``nav_msgs/Odometry`` or ``/tf`` (``odom -> base``), and the laser mounting
 offset from ``/tf_static``: each scan's ``header.frame_id`` is looked up in the
-tree of static transforms (chained, edges walked either way) from
-``reader.base_frame``; a scan frame not connected to it gets offset zero and a
-warning (an error in strict mode). Only the connections needed are deserialised;
+tree of static transforms (chained, edges walked either way, composed in 3D)
+from ``reader.base_frame``; a scan frame not connected to it gets offset zero
+and a warning (an error in strict mode). A laser mounted upside down has its
+beam angles negated; a tilted one warns, a vertical one is refused. A header
+stamp of 0 (a driver that never sets it) takes the bag's receive time. Only the connections needed are deserialised;
 messages stream in bag time order and each scan waits (bounded) in an
 ``OdomSync`` until odometry past its stamp arrives, then gets the odometry
 interpolated at ``header.stamp + odom_time_offset``. Scans before the first
@@ -148,7 +150,7 @@ class BagReader(LogReader):
                 continue
             if conn.id in wanted:
                 stamp, kwargs = self._scan_kwargs(msg, angles, self._offset(msg.header.frame_id),
-                                                  self._header_stamp(msg.header, bag_ns, conn.topic, i))
+                                                  self._header_stamp(msg.header, bag_ns, conn.topic, f"message {i}"))
                 item = (kwargs, f"message {i}")
                 released = sync.add_scan(stamp, item) if odom_c or tf_c else [(item, None)]
             else:
@@ -214,8 +216,8 @@ class BagReader(LogReader):
         return tree
 
     def _offset(self, frame: str) -> dict:
-        """The mounting of scans in ``frame``: ``T`` (T_base_laser, planar) and ``mirrored`` (upside
-        down), from reader.laser_offset, else ``frame`` looked up in the /tf_static tree from
+        """The mounting of scans in ``frame``: ``T`` (T_base_laser, planar) and ``upside_down`` (beam
+        angles negated), from reader.laser_offset, else ``frame`` looked up in the /tf_static tree from
         reader.base_frame (zero and a warning when they are not connected)."""
         entry = self._offsets.get(frame)
         if entry is None:
@@ -261,11 +263,11 @@ class BagReader(LogReader):
             self.note("/tf_static", "tilted laser", f"{where} scans a plane {tilt:.1f} deg from the horizontal; "
                       "its ranges are used as if horizontal")
 
-    def _header_stamp(self, header, bag_ns: int, topic: str, i) -> float:
+    def _header_stamp(self, header, bag_ns: int, topic: str, where: str) -> float:
         """``header.stamp``, or the bag's receive time where a driver left the stamp at 0."""
         if header.stamp.sec or header.stamp.nanosec:
             return _stamp(header)
-        self.note(f"message {i}", f"zero stamp on {topic}",
+        self.note(where, f"zero stamp on {topic}",
                   f"{topic}: header.stamp is 0; the bag's receive time {bag_ns * 1e-9:.6f} is used")
         return bag_ns * 1e-9
 
@@ -291,7 +293,7 @@ class BagReader(LogReader):
                     if T is not None:
                         p = _xyyaw(tf.transform)
                         p = compose(p, T) if T.any() else p
-                        t = self._header_stamp(tf.header, bag_ns, topic, where.split()[-1])
+                        t = self._header_stamp(tf.header, bag_ns, topic, where)
                         return self._add_odom(sync, where, t, p[0], p[1], p[2])
             return []
         pose = msg.pose.pose
@@ -300,7 +302,7 @@ class BagReader(LogReader):
         T = self._child_to_base(msg.child_frame_id, tf=False)
         if T is not None and T.any():
             p = compose(p, T)
-        t = self._header_stamp(msg.header, bag_ns, topic, where.split()[-1])
+        t = self._header_stamp(msg.header, bag_ns, topic, where)
         return self._add_odom(sync, where, t, p[0], p[1], p[2])
 
     def _child_to_base(self, child: str, tf: bool = True) -> np.ndarray | None:
