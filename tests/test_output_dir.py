@@ -169,3 +169,26 @@ def test_batch_jobs_overwrite_their_own_folder():
 
     job = Job("j", LogSpec("a", Path("a.log")), "default", (), Config(), True)
     assert "--overwrite" in job.run_args(Path("out/runs/j"))
+
+
+def test_a_run_killed_before_it_wrote_anything_leaves_a_folder_the_next_run_takes(log, tmp_path, capsys):
+    """A run killed hard (SIGKILL, a closed terminal) leaves its lock file and .incomplete, nothing else: the
+    next run into the folder was refused as 'not empty (2 entries: .incomplete, .lock)'. Those two are
+    hslam's own files, not outputs (a live holder of the lock is refused on its own). Beside real outputs
+    the refusal says they are an unfinished run's."""
+    from hslam.io.atomic import INCOMPLETE_NAME, LOCK_NAME
+
+    out = tmp_path / "killed"
+    out.mkdir()
+    (out / LOCK_NAME).write_text("999999\n")
+    (out / INCOMPLETE_NAME).write_text("hslam run in progress (pid 999999)\n")
+    assert main(["run", str(log), "-o", str(out), "--quiet"]) == 0
+    assert (out / "report.json").is_file() and not (out / INCOMPLETE_NAME).exists()
+    capsys.readouterr()
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    (partial / INCOMPLETE_NAME).write_text("hslam run in progress\n")
+    (partial / "trajectory.tum").write_text("")
+    assert main(["run", str(log), "-o", str(partial), "--quiet"]) == 2
+    err = _error(capsys)
+    assert "(1 entry: trajectory.tum; .incomplete marks them as an unfinished run's)" in err

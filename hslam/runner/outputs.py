@@ -16,7 +16,7 @@ import numpy as np
 
 from ..config import Config, dump_config
 from ..errors import HslamError
-from ..io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_write_text, held_here
+from ..io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_write_text
 from ..io.g2o import write_g2o
 from ..io.mapfile import write_map_server
 from ..io.submaps import SUBMAPS_DIR, SubmapFile, submap_path, write_submap
@@ -65,12 +65,15 @@ def check_output_dir(out: Path, overwrite: bool = False, keep=()) -> None:
     if overwrite:
         return
     kept = {Path(p).resolve() for p in keep}
-    if held_here(out):  # held by this process (hslam demo around its run): its own lock and marker
-        kept |= {(out / LOCK_NAME).resolve(), (out / INCOMPLETE_NAME).resolve()}
+    # hslam's own lock and marker are no outputs: this process's (hslam demo around its run), or those a
+    # run killed before it wrote anything left behind (a live holder is refused by check_unlocked)
+    kept |= {(out / LOCK_NAME).resolve(), (out / INCOMPLETE_NAME).resolve()}
     entries = sorted(p.name for p in out.iterdir() if p.resolve() not in kept)
     if entries:
         shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
         n = f"{len(entries)} {'entry' if len(entries) == 1 else 'entries'}"
+        if (out / INCOMPLETE_NAME).exists():
+            shown += f"; {INCOMPLETE_NAME} marks them as an unfinished run's"
         raise HslamError(f"-o {out}: the folder is not empty ({n}: {shown}); "
                          "--overwrite replaces an earlier run's outputs (and keeps other files), "
                          "or choose an empty or new folder")
