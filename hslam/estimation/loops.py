@@ -269,19 +269,11 @@ class LoopCloser:
         return accepted
 
     def _confirmed_pending(self, i: int, j: int, z, R, ekf: SubmapEKF, path: float) -> int | None:
-        """The old submap of a pending match, found at least ``cloud_path`` before (an independent cloud),
-        that agrees with the match ``z = T_i_j``: carried to ``i`` and ``j`` along the chain, with the
-        chain's uncertainty. Its submap is another than ``i`` (``i``'s own pending match is verified on its
-        hypothesis): a robot leaving the place it recognised sees the next old submap, not the same one."""
-        for k, p in self._pending.items():
-            if k == i or path - p.path < self.cfg.cloud_path:
-                continue
-            z_then, R_then = _composed(*ekf.predict_relative(i, k), p.z, p.R)
-            if p.j != j:
-                z_then, R_then = _composed(z_then, R_then, *ekf.predict_relative(p.j, j))
-            if _agree(z, R, z_then, R_then, self.cfg.gate_probability):
-                return k
-        return None
+        """The old submap of a pending match from an independent cloud that agrees with the match
+        ``z = T_i_j`` (:meth:`_agreeing`). Another submap than ``i`` (``i``'s own pending match is verified
+        on its hypothesis): a robot leaving the place it recognised sees the next old submap, not the same one."""
+        others = [p for k, p in self._pending.items() if k != i]
+        return next((p.i for p, _, _ in self._agreeing(others, i, j, z, R, ekf, path)), None)
 
     def _hypothesis(self, p: "_Pending", j: int, T_j_laser, ekf: SubmapEKF):
         """Where a pending match puts the robot in submap ``i`` now (carried along the chain when the
@@ -331,7 +323,7 @@ class LoopCloser:
             if not _agree(z, R, z_then, R_then, cfg.gate_probability):
                 return attempt(np.nan, False, "unconfirmed")
             if pending.left > 1:  # confirmed once more, and more confirmations are wanted
-                self._pending[i] = _Pending(z, R, j, path, pending.left - 1)
+                self._pending[i] = _Pending(i, z, R, j, path, pending.left - 1)
                 return attempt(np.nan, False, "pending")
         elif wide:
             # a wide window holds more wrong peaks: its match waits for independent clouds to confirm
@@ -340,11 +332,11 @@ class LoopCloser:
             other = self._confirmed_pending(i, j, z, R, ekf, path)
             if other is None:
                 left = 1 if res.score >= cfg.min_score_wide else cfg.wide_confirmations
-                self._pending[i] = _Pending(z, R, j, path, left)
+                self._pending[i] = _Pending(i, z, R, j, path, left)
                 return attempt(np.nan, False, "pending")
             earlier = self._pending.pop(other)
             if earlier.left > 1:
-                self._pending[i] = _Pending(z, R, j, path, earlier.left - 1)
+                self._pending[i] = _Pending(i, z, R, j, path, earlier.left - 1)
                 return attempt(np.nan, False, "pending")
         g = ekf.update_relative(i, j, z, R, cfg.gate_probability, keep=self._applied_arrays())
         if g.broken:  # the loops accepted before would no longer fit: the new one is the suspect ...
@@ -412,7 +404,7 @@ class LoopCloser:
         return False
 
     def _agreeing(self, refused: list, i: int, j: int, z, R, ekf: SubmapEKF, path: float):
-        """The earlier refused matches ``q`` (``_gated`` or ``_conflicts``) from an independent query cloud (at
+        """The earlier matches ``q`` (``_gated``, ``_conflicts`` or pending ones) from an independent query cloud (at
         least ``cloud_path`` of path before) that put the robot where ``z`` (``T_i_j``, covariance ``R``)
         does: ``(q, zq, Rq)`` with ``q`` carried along the chain to submap ``j``, with its uncertainty."""
         for q in list(refused):  # the caller may take q out of the list
@@ -496,7 +488,7 @@ class LoopCloser:
         j, path = _indices(p, "j", len(i), n_submaps), p.array("path", np.float64, (len(i),))
         left = p.array("left", np.int64, (len(i),))
         p.check((left >= 1).all(), "left", "a pending match wanting fewer than 1 confirmation")
-        self._pending = {int(i[k]): _Pending(z[k], R[k], int(j[k]), float(path[k]), int(left[k]))
+        self._pending = {int(i[k]): _Pending(int(i[k]), z[k], R[k], int(j[k]), float(path[k]), int(left[k]))
                          for k in range(len(i))}
         self._gated = _read_refused(f.section("gated"), n_submaps)
         self._joined = []
@@ -582,8 +574,9 @@ def _read_pairs(f, n_submaps: int) -> dict:
 
 @dataclass(frozen=True, eq=False)
 class _Pending:
-    """A wide-window match waiting for an independent confirmation."""
+    """A wide-window match waiting for an independent confirmation (``LoopCloser._pending[i]``)."""
 
+    i: int          # the old submap
     z: np.ndarray   # T_i_j
     R: np.ndarray
     j: int          # the active submap when it was found

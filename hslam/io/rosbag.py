@@ -149,8 +149,8 @@ class BagReader(LogReader):
                 self.bad(f"message {i}", conn.topic, f"cannot deserialise {conn.msgtype} ({e})")
                 continue
             if conn.id in wanted:
-                stamp, kwargs = self._scan_kwargs(msg, angles, self._offset(msg.header.frame_id),
-                                                  self._header_stamp(msg.header, bag_ns, conn.topic, f"message {i}"))
+                stamp = self._header_stamp(msg.header, bag_ns, conn.topic, f"message {i}")
+                kwargs = self._scan_kwargs(msg, angles, self._offset(msg.header.frame_id), stamp)
                 item = (kwargs, f"message {i}")
                 released = sync.add_scan(stamp, item) if odom_c or tf_c else [(item, None)]
             else:
@@ -271,7 +271,7 @@ class BagReader(LogReader):
                   f"{topic}: header.stamp is 0; the bag's receive time {bag_ns * 1e-9:.6f} is used")
         return bag_ns * 1e-9
 
-    def _scan_kwargs(self, msg, angles: AngleCache, mount: dict, stamp: float) -> tuple[float, dict]:
+    def _scan_kwargs(self, msg, angles: AngleCache, mount: dict, stamp: float) -> dict:
         ranges = np.asarray(msg.ranges, dtype=np.float64)
         rmax = min(float(msg.range_max), self.config.no_return_range) if msg.range_max > 0 \
             else self.config.no_return_range
@@ -281,7 +281,7 @@ class BagReader(LogReader):
                       angles=angles.get(ranges.shape[0], float(msg.angle_min), float(msg.angle_increment),
                                         mirrored=mount["upside_down"]),
                       T_base_laser=mount["T"])
-        return stamp, kwargs
+        return kwargs
 
     def _odometry(self, msg, sync: OdomSync, where: str, bag_ns: int, topic: str) -> list:
         """Odometry of reader.base_frame: a child frame linked to it in /tf_static is moved onto it."""

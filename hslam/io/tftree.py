@@ -31,11 +31,6 @@ def compose(a, b) -> np.ndarray:
     return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], th])
 
 
-def inverse(a) -> np.ndarray:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([-c * a[0] - s * a[1], s * a[0] - c * a[1], math.remainder(-a[2], 2.0 * math.pi)])
-
-
 def transform(translation, quaternion) -> np.ndarray:
     """The 4 x 4 rigid transform of a tf ``translation (x, y, z)`` and ``rotation (x, y, z, w)``
     (normalised here: a bag's quaternions are often a few 1e-4 off unit length)."""
