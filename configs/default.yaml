@@ -6,6 +6,8 @@ reader:  # log readers
   beam_angles: log  # beam angles: log = from the message (FLASER has none: means carmen); carmen = 180/181 beams 1 deg apart, 360/361 beams 0.5 deg apart, from -90 deg; spread = evenly over fov_deg
   fov_deg: 180.0  # field of view in degrees for beam_angles=spread (and carmen with other beam counts)
   no_return_range: 80.0  # readings at or above this (or at/above the message's range_max) are no-return misses: free space up to preprocess.free_cap, no hit; it sets each scan's range_max, metres
+  detect_no_return: true  # look in the log's first no_return_probe_s for a no-return value below no_return_range (readings piling up at the log's largest value on many beams: hslam.io.no_return) and read those readings as no-returns, with a warning naming it; false = every reading below no_return_range is a return
+  no_return_probe_s: 120.0  # ... the seconds of the log's start that search reads
   scan_topic: null  # bags: LaserScan topic; null = the only one (an error lists them if several)
   laser: front  # CARMEN: which laser to yield; front = FLASER/ROBOTLASER1/RAWLASER1, rear = RLASER/ROBOTLASER2/RAWLASER2
   odom_source: auto  # bags: odometry from nav_msgs/Odometry (odom), from /tf odom->base (tf), or auto = odom if present

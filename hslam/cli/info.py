@@ -41,7 +41,8 @@ def _counted(scans, progress):
     return counted
 
 
-_SHOWN_APART = ("skipped", "laser_offset", "scan_rate_hz", "range_min", "no_return_m", "message_range_limits")
+_SHOWN_APART = ("skipped", "laser_offset", "scan_rate_hz", "range_min", "no_return_m", "message_range_limits",
+                "no_return_found_m")
 
 
 def _m(values) -> str:
@@ -55,6 +56,8 @@ def _table(info: dict) -> str:
     rate = info.get("scan_rate_hz")
     rows.append(("scan rate", "unknown (fewer than two stamps)" if rate is None else f"{rate:.2f} Hz (median)"))
     limits = f"range_min {_m(info.get('range_min', []))} m; no-return at >= {_m(info.get('no_return_m', []))} m"
+    if info.get("no_return_found_m") is not None:
+        limits += " (the log's no-return value, found in it: reader.detect_no_return)"
     if info.get("message_range_limits"):
         limits += " (messages: " + "; ".join(f"range_min {a:g} m, range_max {b:g} m"
                                             for a, b in info["message_range_limits"]) + ")"

@@ -28,6 +28,9 @@ garbage line (no record type word)   skipped and warned, counted as "garbage lin
 unknown record type                  skipped silently, counted under its name
 NaN, -inf, negative, zero ranges     kept; ``hslam.preprocess`` drops those readings
 +inf or >= range_max ranges          kept; no-return misses (free space, no hit)
+readings piling up at one value      warning: read as no-returns (``hslam.io.no_return``;
+  below range_max (a logger's           ``reader.detect_no_return``)
+  no-return marker)
 empty scan (n = 0)                   bad: skipped
 beam count changes mid-log           note: kept (angles per count)
 stamps slightly out of order         note: up to ``REORDER_SCANS`` scans re-sorted
@@ -49,8 +52,10 @@ The limits (``JUMP_*``, ``REORDER_SCANS``, ``GAP_*``) live in ``hslam.io.base``.
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import importlib
+import logging
 import os
 import stat
 import zlib
@@ -59,6 +64,8 @@ from pathlib import Path
 from ..errors import LogFormatError
 from .base import LogReader, ReadStats
 from .reader_config import ReaderConfig
+
+log = logging.getLogger(__name__)
 
 # Format name -> "module:class" (imported on use, so rosbags loads only for bags).
 READERS = {
@@ -151,4 +158,15 @@ def open_log(path, config: ReaderConfig | None = None) -> LogReader:
     check_regular(path)
     name = guess_format(path) if config.format == "auto" else config.format
     module, cls = READERS[name].split(":")
-    return getattr(importlib.import_module(module), cls)(path, config)
+    make = getattr(importlib.import_module(module), cls)
+    if not config.detect_no_return:
+        return make(path, config)
+    from .no_return import probe
+    spike = probe(make(path, config), config.no_return_probe_s)
+    if spike is None:
+        return make(path, dataclasses.replace(config, detect_no_return=False))
+    log.warning("%s: %s; read as no-returns (reader.no_return_range %.2f; reader.detect_no_return: false "
+                "reads them as returns)", path, spike.describe(config.no_return_probe_s), spike.start)
+    reader = make(path, dataclasses.replace(config, no_return_range=spike.start, detect_no_return=False))
+    reader.no_return_found = spike.start
+    return reader

@@ -62,6 +62,7 @@ class LogReader:
         self.has_given_poses = False  # set by scans(): the log carries a given (corrected) pose
         self.extra: dict = {}         # reader-specific facts for LogInfo.extra, set by scans()
         self.quiet = False            # count bad records without warning (a second pass over the log)
+        self.no_return_found: float | None = None  # set by open_log: the log's no-return value (hslam.io.no_return)
 
     def scans(self) -> Iterator[Scan]:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -111,6 +112,8 @@ class LogReader:
                  "range_min": sorted({float(a) for a, _ in limits}),
                  "no_return_m": sorted({float(b) for _, b in limits}),
                  **self.extra}
+        if self.no_return_found is not None:
+            extra["no_return_found_m"] = self.no_return_found
         if "laser_offset" not in extra:
             extra["laser_offset"] = [{"x": o[0], "y": o[1], "theta_deg": math.degrees(o[2]),
                                       "source": "reader.laser_offset" if self.config.laser_offset is not None

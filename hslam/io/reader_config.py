@@ -24,6 +24,11 @@ class ReaderConfig:
     no_return_range: float = opt(
         80.0, "readings at or above this (or at/above the message's range_max) are no-return misses: free space "
               "up to preprocess.free_cap, no hit; it sets each scan's range_max, metres")
+    detect_no_return: bool = opt(
+        True, "look in the log's first no_return_probe_s for a no-return value below no_return_range (readings "
+              "piling up at the log's largest value on many beams: hslam.io.no_return) and read those readings as "
+              "no-returns, with a warning naming it; false = every reading below no_return_range is a return")
+    no_return_probe_s: float = opt(120.0, "... the seconds of the log's start that search reads")
     scan_topic: str | None = opt(None, "bags: LaserScan topic; null = the only one (an error lists them if several)")
     laser: Literal["front", "rear"] = opt(
         "front", "CARMEN: which laser to yield; front = FLASER/ROBOTLASER1/RAWLASER1, rear = RLASER/ROBOTLASER2/RAWLASER2")
@@ -49,6 +54,8 @@ class ReaderConfig:
             raise ConfigError(f"reader.fov_deg: {self.fov_deg} is not in (0, 360]")
         if self.no_return_range <= 0.0:
             raise ConfigError(f"reader.no_return_range: {self.no_return_range} must be positive")
+        if self.no_return_probe_s <= 0.0:
+            raise ConfigError(f"reader.no_return_probe_s: {self.no_return_probe_s} must be positive")
         if self.laser_offset is not None and len(self.laser_offset) != 3:
             raise ConfigError(f"reader.laser_offset: expected [x, y, theta], got {self.laser_offset!r}")
         for key in ("base_frame", "odom_frame"):
