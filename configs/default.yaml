@@ -77,6 +77,7 @@ local:  # local SLAM: search windows, match acceptance
   edge_searches: 2  # ... is searched again around itself, up to this many times, kept while it scores higher, if the window is narrower than window_sigmas heading stds of the prior scaled by the odometry's measured disagreement with the matches: the odometry model is then too optimistic for this robot (MIT's heading is wrong by 2-3 deg per scan), while where the odometry has agreed with the matches (fr-clinic: 0.2 deg) a match at the edge is a wrong one; 0 = off
   edge_min_disagreement: 1.5  # ... and only where that disagreement is at least this many prior stds: the odometry is clearly worse than modelled (fr079's fits the model, at 1.0; MIT's is at 1.2-2.5)
   disagreement_path: 10.0  # ... that disagreement: the heading corrections of the matches to the odometry, in prior stds, over the last this many metres of path (m)
+  reach_margin: 0.5  # a short-range laser (its reach, the longest return so far, under preprocess.free_cap): the real-time match leaves out the returns within this of the reach; the map has not yet seen as far ahead as they lie, so they pull the match back (a 3.5 m laser's matched path came out 12 % short); 0 = match every return (m)
   skip_first_scans: 1  # scans inserted at the prior before matching starts in a new log
   still_trans: 0.002  # odometry steps shorter than this (m) and ...
   still_rot_deg: 0.05  # ... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing

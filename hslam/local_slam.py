@@ -122,6 +122,10 @@ class LocalConfig:
     disagreement_path: float = opt(
         10.0, "... that disagreement: the heading corrections of the matches to the odometry, in prior stds, over the "
         "last this many metres of path (m)")
+    reach_margin: float = opt(
+        0.5, "a short-range laser (its reach, the longest return so far, under preprocess.free_cap): the real-time "
+        "match leaves out the returns within this of the reach; the map has not yet seen as far ahead as they lie, "
+        "so they pull the match back (a 3.5 m laser's matched path came out 12 % short); 0 = match every return (m)")
     skip_first_scans: int = opt(1, "scans inserted at the prior before matching starts in a new log")
     still_trans: float = opt(0.002, "odometry steps shorter than this (m) and ...")
     still_rot_deg: float = opt(0.05, "... turning less than this (deg) mean the robot stood still: keep the pose, insert nothing")
@@ -296,6 +300,7 @@ class LocalSLAM:
         self._lik_center = np.zeros(2)
         self.n_scans = 0
         self.travelled = np.zeros(2)  # path (m) and turning (rad) since the log began
+        self.reach = 0.0  # the laser's reach: the longest return so far (m)
         self.n_unmatched = 0
         self.n_observing = 0  # scans with at least one usable reading (a hit or a no-return)
         self.n_still = 0
@@ -361,9 +366,10 @@ class LocalSLAM:
         if self.n_scans and self.odometry.measures_standstill and self._still(delta):
             return self._keep(scan)
         prior = se2.compose(self.pose, delta)
-        pts = scan_points(scan, self.prep_cfg)
+        pts = scan_points(scan, self.prep_cfg, self.reach)
+        self.reach = pts.reach
         self.n_observing += bool(pts.hits.shape[0] or pts.misses.shape[0])
-        mpts = subsample(pts.hits, self.prep_cfg.matcher_subsample)
+        mpts = self._within_reach(subsample(pts.hits, self.prep_cfg.matcher_subsample))
         pose, score, matched = prior, 0.0, False
         if self.n_scans >= self.cfg.skip_first_scans and mpts.shape[0] >= self.cfg.min_points:
             if self._wide_heading:
@@ -410,6 +416,19 @@ class LocalSLAM:
         record = ScanRecord(scan.index, scan.stamp, self.submap.index, pose.copy(), score, matched)
         start = self._start_submap() if self.submap.is_finished(pose) else None
         return record, start
+
+    def _within_reach(self, mpts: np.ndarray) -> np.ndarray:
+        """A short-range laser's (reach under ``preprocess.free_cap``): the matcher's points but those within
+        ``reach_margin`` of its reach (all of them when fewer than ``min_points`` would be left). Each scan sees
+        a step further ahead than the ones the map holds, and its returns near the reach fall beyond the walls
+        the map has: those score more the further the match is pulled back. A 3.5 m laser has many returns
+        there; a long-range laser has a few, whose removal only perturbs (measured over the suite: 25 rows
+        worse, 12 better), so it keeps them, as it keeps its no-returns' free space to ``free_cap``."""
+        margin = self.cfg.reach_margin
+        if margin <= 0.0 or not mpts.shape[0] or self.reach >= self.prep_cfg.miss_cap:
+            return mpts
+        near = np.hypot(mpts[:, 0], mpts[:, 1]) <= self.reach - margin
+        return mpts[near] if np.count_nonzero(near) >= self.cfg.min_points else mpts
 
     def _follow_edge(self, mpts: np.ndarray, prior, cov, res, window):
         """A match at its window's heading edge may have the true heading beyond it. Where the window is
@@ -625,7 +644,7 @@ class LocalSLAM:
                 "lik": None if lik is None else {"values": lik.values, "origin": lik.origin,
                                                  "resolution": lik.resolution},
                 "since_refresh": self._since_refresh, "lik_center": self._lik_center,
-                "travelled": self.travelled,
+                "travelled": self.travelled, "reach": self.reach,
                 **{k: getattr(self, k) for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity",
                                                  "n_edge", "n_reach", "n_ambiguous")},
                 "odometry_along": self.odometry_along, "odometry_told": self.odometry_told}
@@ -651,6 +670,7 @@ class LocalSLAM:
         self._since_refresh = f.array("since_refresh", np.float64, (2,))
         self._lik_center = f.array("lik_center", np.float64, (2,))
         self.travelled = f.array("travelled", np.float64, (2,))
+        self.reach = f.number("reach")
         for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity", "n_edge"):
             setattr(self, k, f.integer(k))
         self.n_reach = f.integer("n_reach") if f.has("n_reach") else 0

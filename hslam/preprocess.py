@@ -13,6 +13,12 @@ A reading is sorted into one of three kinds (a no-return is a miss, as in Wang 2
 one key that says where no-returns begin). With ``max_range`` set, returns
 beyond it are treated as misses too, and no free space is marked beyond
 ``max_range`` either, so the cap of every miss is ``min(free_cap, max_range)``.
+
+Nor beyond the laser's **reach**, the longest return of the log so far
+(``scan_points``' ``reach``): a no-return says nothing about what lies further
+than the laser can see. A 3.5 m laser (a TurtleBot's) whose no-returns were
+marked free to ``free_cap`` (10 m) cleared the walls ahead along a corridor
+before it saw them, and the path it matched came out 12 % short.
 """
 
 from __future__ import annotations
@@ -63,6 +69,7 @@ class ScanPoints:
 
     hits: np.ndarray
     misses: np.ndarray
+    reach: float = math.inf  # the laser's reach after this scan: the longest return so far (m)
 
 
 def classify(scan: Scan, cfg: PreprocessConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -76,13 +83,20 @@ def classify(scan: Scan, cfg: PreprocessConfig) -> tuple[np.ndarray, np.ndarray]
     return valid & ~miss, miss
 
 
-def scan_points(scan: Scan, cfg: PreprocessConfig) -> ScanPoints:
+def scan_points(scan: Scan, cfg: PreprocessConfig, reach: float | None = None) -> ScanPoints:
     """Laser-frame hit endpoints and miss cap points of one scan: ``r (cos a, sin a)`` of the hits,
-    ``miss_cap (cos a, sin a)`` of the misses."""
+    ``cap (cos a, sin a)`` of the misses. ``reach``: the longest return of the scans before (None: do not
+    cap by it); the cap is then ``min(miss_cap, reach)``, with this scan's returns counted in, and the
+    result's ``reach`` is the new one."""
     hit, miss = classify(scan, cfg)
+    r = np.asarray(scan.ranges, dtype=float)
+    cap = float(cfg.miss_cap)
+    if reach is not None:
+        reach = max(reach, float(r[hit].max())) if hit.any() else reach
+        cap = min(cap, reach) if reach > 0.0 else cap
     cos_a, sin_a = _beam_directions(np.asarray(scan.angles, dtype=float))
-    hits, misses = _endpoints(np.asarray(scan.ranges, dtype=float), cos_a, sin_a, hit, miss, float(cfg.miss_cap))
-    return ScanPoints(hits=hits, misses=misses)
+    hits, misses = _endpoints(r, cos_a, sin_a, hit, miss, cap)
+    return ScanPoints(hits=hits, misses=misses, reach=math.inf if reach is None else reach)
 
 
 _DIRECTIONS: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # id(angles) -> (angles, cos, sin)
