@@ -300,7 +300,7 @@ class LocalSLAM:
         self._lik_center = np.zeros(2)
         self.n_scans = 0
         self.travelled = np.zeros(2)  # path (m) and turning (rad) since the log began
-        self.reach = 0.0  # the laser's reach: the longest return so far (m)
+        self.laser_reach = 0.0  # the laser's reach: the longest return so far (m)
         self.n_unmatched = 0
         self.n_observing = 0  # scans with at least one usable reading (a hit or a no-return)
         self.n_still = 0
@@ -366,8 +366,8 @@ class LocalSLAM:
         if self.n_scans and self.odometry.measures_standstill and self._still(delta):
             return self._keep(scan)
         prior = se2.compose(self.pose, delta)
-        pts = scan_points(scan, self.prep_cfg, self.reach)
-        self.reach = pts.reach
+        pts = scan_points(scan, self.prep_cfg, self.laser_reach)
+        self.laser_reach = pts.reach
         self.n_observing += bool(pts.hits.shape[0] or pts.misses.shape[0])
         mpts = self._within_reach(subsample(pts.hits, self.prep_cfg.matcher_subsample))
         pose, score, matched = prior, 0.0, False
@@ -425,9 +425,9 @@ class LocalSLAM:
         there; a long-range laser has a few, whose removal only perturbs (measured over the suite: 25 rows
         worse, 12 better), so it keeps them, as it keeps its no-returns' free space to ``free_cap``."""
         margin = self.cfg.reach_margin
-        if margin <= 0.0 or not mpts.shape[0] or self.reach >= self.prep_cfg.miss_cap:
+        if margin <= 0.0 or not mpts.shape[0] or self.laser_reach >= self.prep_cfg.miss_cap:
             return mpts
-        near = np.hypot(mpts[:, 0], mpts[:, 1]) <= self.reach - margin
+        near = np.hypot(mpts[:, 0], mpts[:, 1]) <= self.laser_reach - margin
         return mpts[near] if np.count_nonzero(near) >= self.cfg.min_points else mpts
 
     def _follow_edge(self, mpts: np.ndarray, prior, cov, res, window):
@@ -644,7 +644,7 @@ class LocalSLAM:
                 "lik": None if lik is None else {"values": lik.values, "origin": lik.origin,
                                                  "resolution": lik.resolution},
                 "since_refresh": self._since_refresh, "lik_center": self._lik_center,
-                "travelled": self.travelled, "reach": self.reach,
+                "travelled": self.travelled, "laser_reach": self.laser_reach,
                 **{k: getattr(self, k) for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity",
                                                  "n_edge", "n_reach", "n_ambiguous")},
                 "odometry_along": self.odometry_along, "odometry_told": self.odometry_told}
@@ -670,7 +670,7 @@ class LocalSLAM:
         self._since_refresh = f.array("since_refresh", np.float64, (2,))
         self._lik_center = f.array("lik_center", np.float64, (2,))
         self.travelled = f.array("travelled", np.float64, (2,))
-        self.reach = f.number("reach")
+        self.laser_reach = f.number("laser_reach")
         for k in ("n_scans", "n_unmatched", "n_observing", "n_still", "n_velocity", "n_edge"):
             setattr(self, k, f.integer(k))
         self.n_reach = f.integer("n_reach") if f.has("n_reach") else 0
