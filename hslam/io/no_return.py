@@ -5,7 +5,7 @@ maximum range (SICK's 81.91 m, a bag's ``range_max``: read as misses already),
 ``+inf`` (REP 117), or a fixed value below the usual limits. The last kind reads
 as a real return: an arc of phantom obstacles at that range around every pose,
 in every open direction. Radish's edmonton log puts 5.5 % of its readings at
-51.09-51.16 m, and no reading within 7 m below them.
+51.09-51.16 m, and 2 readings in the 2 m below them.
 
 Such a value shows as a spike at the top of the readings: at least
 ``MIN_FRACTION`` of the valid readings within ``BAND_M`` of the largest, at
