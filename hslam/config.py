@@ -67,7 +67,8 @@ _DEG = (0, 180, True, True)
 BOUNDS: dict[str, tuple] = {
     "local.window_sigmas": _POS, "local.min_window_xy": _NONNEG, "local.max_window_xy": (0, 50, False, True),
     "local.min_window_deg": _DEG, "local.max_window_deg": (0, 180, False, True), "local.match_range": _POS,
-    "local.refresh_distance": _NONNEG, "local.reach_margin": _NONNEG, "local.refresh_angle_deg": _NONNEG, "local.min_points": _INT1,
+    "local.refresh_distance": _NONNEG, "local.refresh_angle_deg": _NONNEG, "local.min_points": _INT1,
+    "local.reach_margin": _NONNEG,
     "local.min_score": _UNIT, "local.skip_first_scans": _NONNEG, "local.still_trans": _NONNEG,
     "local.still_rot_deg": _DEG, "local.lidar_heading_window_deg": _DEG,
     "local.lidar_hypothesis_margin": _UNIT, "local.lidar_back_path": _NONNEG, "local.lidar_search_range": _NONNEG,

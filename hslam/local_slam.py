@@ -422,7 +422,7 @@ class LocalSLAM:
         ``reach_margin`` of its reach (all of them when fewer than ``min_points`` would be left). Each scan sees
         a step further ahead than the ones the map holds, and its returns near the reach fall beyond the walls
         the map has: those score more the further the match is pulled back. A 3.5 m laser has many returns
-        there; a long-range laser has a few, whose removal only perturbs (measured over the suite: 25 rows
+        there; a long-range laser has a few, whose removal only perturbs (measured over the suite: 26 rows
         worse, 12 better), so it keeps them, as it keeps its no-returns' free space to ``free_cap``."""
         margin = self.cfg.reach_margin
         if margin <= 0.0 or not mpts.shape[0] or self.laser_reach >= self.prep_cfg.miss_cap:

@@ -92,7 +92,7 @@ def scan_points(scan: Scan, cfg: PreprocessConfig, reach: float | None = None) -
     r = np.asarray(scan.ranges, dtype=float)
     cap = float(cfg.miss_cap)
     if reach is not None:
-        reach = max(reach, float(r[hit].max())) if hit.any() else reach
+        reach = float(np.max(r, where=hit, initial=reach))
         cap = min(cap, reach) if reach > 0.0 else cap
     cos_a, sin_a = _beam_directions(np.asarray(scan.angles, dtype=float))
     hits, misses = _endpoints(r, cos_a, sin_a, hit, miss, cap)

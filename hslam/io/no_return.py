@@ -19,12 +19,11 @@ density ratio of 16,800; every other log's holds at most 0.01 %, ratio <= 20.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+from ..preprocess import PreprocessConfig, classify
 
 BAND_M = 0.2               # width of the band at the top of the readings (m)
 BELOW_M = 2.0              # the stretch under the band its density is compared with (m)
@@ -44,8 +43,8 @@ class NoReturnSpike:
     beams: int       # different beams with a reading in the band
 
     def describe(self, seconds: float) -> str:
-        return (f"in its first {seconds:g} s, {100 * self.fraction:.1f} % of the readings lie at {self.start:.2f}-{self.top:.2f} m, "
-                f"{self.ratio:,.0f} times denser than in the {BELOW_M:g} m below and on {self.beams} beams: "
+        return (f"in its first {seconds:g} s, {100 * self.fraction:.1f} % of the readings lie at "
+                f"{self.start:.2f}-{self.top:.2f} m, {self.ratio:,.0f} times denser than in the {BELOW_M:g} m below and on {self.beams} beams: "
                 "the laser's no-return value, not returns")
 
 
@@ -68,17 +67,18 @@ def find_spike(readings: np.ndarray, beams: np.ndarray) -> NoReturnSpike | None:
 
 def probe(reader, seconds: float) -> NoReturnSpike | None:
     """Read the first ``seconds`` of ``reader``'s scans (quietly: the run's own pass warns about bad
-    records) and look for a no-return spike among the readings below each scan's ``range_max``."""
+    records) and look for a no-return spike among the scans' returns (``hslam.preprocess.classify``'s hits:
+    the readings below each scan's ``range_max``)."""
     reader.quiet = True
+    plain = PreprocessConfig()
     chunks, beams, t0 = [], [], None
     for scan in reader.scans():
         t0 = scan.stamp if t0 is None else t0
         if scan.stamp - t0 > seconds:
             break
-        r = np.asarray(scan.ranges, dtype=float)
-        ok = np.isfinite(r) & (r > scan.range_min) & (r < scan.range_max)
-        chunks.append(r[ok])
-        beams.append(np.flatnonzero(ok))
+        hit, _ = classify(scan, plain)
+        chunks.append(np.asarray(scan.ranges, dtype=float)[hit])
+        beams.append(np.flatnonzero(hit))
     if not chunks:
         return None
     return find_spike(np.concatenate(chunks), np.concatenate(beams))
