@@ -109,6 +109,23 @@ def test_user_errors_are_one_line(tmp_path, hslam, capsys):
     assert hslam(["eval", str(tmp_path / "gt.tum"), "--ground-truth", str(tmp_path / "nope.tum")]) == 2
 
 
+def test_a_span_or_a_plot_that_cannot_be_is_named_as_such(tmp_path, hslam, capsys):
+    """--max-span 0 used to blame the trajectory's stamps; --plot into a missing folder said "no such file"
+    after printing the results."""
+    gt = _path(n=20)
+    write_tum(tmp_path / "gt.tum", gt)
+    (tmp_path / "r.relations").write_text(f"{gt.stamps[0]:.5f} {gt.stamps[5]:.5f} 1 0 0 0 0 0\n")
+    args = ["eval", str(tmp_path / "gt.tum"), "--relations", str(tmp_path / "r.relations")]
+    for span in ("0", "-1"):
+        assert hslam(args + ["--max-span", span]) == 2
+        assert "--max-span must be positive" in capsys.readouterr().err
+    assert hslam(args + ["--max-span", "0.001"]) == 2
+    assert "no relation has |t2 - t1| <= 0.001 s (--max-span)" in capsys.readouterr().err
+    assert hslam(args + ["--plot", str(tmp_path / "nope" / "p.png")]) == 2
+    captured = capsys.readouterr()
+    assert "--plot" in captured.err and "cannot write there" in captured.err and captured.out == ""
+
+
 def test_save_figure_is_atomic(tmp_path):
     fig = Figure()
     fig.subplots().plot([0, 1], [0, 1])

@@ -192,3 +192,16 @@ def test_a_run_killed_before_it_wrote_anything_leaves_a_folder_the_next_run_take
     assert main(["run", str(log), "-o", str(partial), "--quiet"]) == 2
     err = _error(capsys)
     assert "(1 entry: trajectory.tum; .incomplete marks them as an unfinished run's)" in err
+
+
+def test_json_outputs_are_strict_json(tmp_path):
+    """report.json, run.json and a batch's results.json go through atomic_write_json: a NaN or an
+    infinity (a metric over no relation, a figure of an empty run) is null, never the bare NaN that
+    strict parsers refuse."""
+    from hslam.io.atomic import atomic_write_json
+
+    path = tmp_path / "r.json"
+    atomic_write_json(path, {"a": float("nan"), "b": [1.0, float("inf"), {"c": -float("inf")}], "d": np.float64("nan"),
+                             "e": (2, "x")})
+    assert json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON")) == \
+        {"a": None, "b": [1.0, None, {"c": None}], "d": None, "e": [2, "x"]}

@@ -160,7 +160,28 @@ def test_ground_truth_errors_are_one_line(office, tmp_path, capsys):
     assert main(["run", str(office / "log.clf.gz"), "-o", str(tmp_path / "b"), "--quiet",
                  "--ground-truth", str(far)]) == 2
     err = capsys.readouterr().err.strip()
-    assert "far.tum" in err and "ground-truth pose" in err
+    assert "far.tum" in err and "before the log's first scan" in err and "\n" not in err
+    assert not (tmp_path / "b").exists(), "a ground truth that ends before the log begins must fail before the run"
+
+
+def test_a_reference_that_fits_no_pose_leaves_a_complete_run(office, tmp_path, capsys, caplog):
+    """A ground truth (or relations) of another log, found only once the run has its stamps: the run's
+    outputs stay complete, report.json says why the scoring is missing (strict JSON, no NaN), a warning
+    names the file, and the exit status is 0."""
+    late = tmp_path / "late.tum"
+    late.write_text("5e9 0 0 0 0 0 0 1\n5.1e9 1 0 0 0 0 0 1\n")  # after the log's last scan
+    rel = tmp_path / "other.relations"
+    rel.write_text("5e9 5.1e9 1 0 0 0 0 0\n")
+    out = tmp_path / "c"
+    assert main(["run", str(office / "log.clf.gz"), "-o", str(out), "--quiet", "--ground-truth", str(late),
+                 "--relations", str(rel)]) == 0
+    text = (out / "report.json").read_text()
+    report = json.loads(text, parse_constant=lambda c: pytest.fail(f"report.json holds {c}"))
+    assert "late.tum" in report["ground_truth"]["error"] and "other.relations" in report["relations"]["error"]
+    assert not (out / ".incomplete").exists() and (out / "trajectory.tum").is_file()
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    assert "late.tum: not scored" in warned and "other.relations: not scored" in warned
+    assert "not scored" in capsys.readouterr().out
 
 
 # --------------------------------------------------------------- configs

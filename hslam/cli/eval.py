@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
-import math
+import os
 import sys
 from pathlib import Path
 
 from ..errors import HslamError
+from ..io.atomic import json_safe
 
 
 def register(subparsers) -> None:
@@ -62,6 +63,10 @@ def run(args) -> int:
 
     if args.tolerance <= 0:
         raise HslamError(f"--tolerance must be positive, got {args.tolerance}")
+    if args.max_span is not None and not args.max_span > 0:
+        raise HslamError(f"--max-span must be positive (seconds between a relation's two stamps), got {args.max_span}")
+    if args.plot:
+        _check_writable(Path(args.plot), "--plot")
     if args.relations and (args.align or args.align_origin):
         raise HslamError("--align / --align-origin apply to ATE (--ground-truth); the relations metric is relative")
     traj = read_trajectory(args.trajectory, stamps=args.stamps)
@@ -75,6 +80,8 @@ def run(args) -> int:
                          "(one pose is always at its own place)")
     if args.relations:
         result = metrics.relations_error(traj, read_relations(args.relations), args.tolerance, args.max_span)
+        if result.n == 0 and result.missing == 0:
+            raise HslamError(f"{args.relations}: no relation has |t2 - t1| <= {args.max_span:g} s (--max-span)")
         if result.n == 0:
             raise HslamError(f"{args.trajectory}: no relation has poses within {args.tolerance} s of both "
                              "stamps; the trajectory's stamps must be the log's own")
@@ -104,10 +111,19 @@ def run(args) -> int:
         text = _ground_truth_table(a, rel)
         series = (a.stamps, a.errors, f"ATE ({_ALIGNMENT_LABEL[a.alignment]})", True)
         traj = Trajectory(a.stamps, a.est_aligned)  # plotted in the ground truth's frame
-    print(json.dumps(_finite(report), indent=2) if args.json else text)
+    print(json.dumps(json_safe(report), indent=2, allow_nan=False) if args.json else text)
     if args.plot:
         _plot(args.plot, Path(args.trajectory).name, traj, gt, *series)
     return 0
+
+
+def _check_writable(path: Path, flag: str) -> None:
+    """Refuse an output file whose folder is missing or cannot be written, before any work."""
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise HslamError(f"{flag} {path}: cannot write there (no folder {folder})")
+    if not os.access(folder, os.W_OK):
+        raise HslamError(f"{flag} {path}: cannot write there (folder {folder} is not writable)")
 
 
 def _relations_table(r) -> str:
@@ -132,15 +148,6 @@ def _ground_truth_table(a, rel) -> str:
     rows.append(f"{f'RPE/{rel.delta_m:g}m [deg]':24}{rel.rot_rmse_deg:10.4f}{rel.rot_mean_deg:10.4f}"
                 f"{rel.rot_errors_deg.max(initial=0.0):10.4f}{rel.n:8d}")
     return "\n".join(rows)
-
-
-def _finite(d):
-    """JSON has no NaN: replace non-finite floats with null."""
-    if isinstance(d, dict):
-        return {k: _finite(v) for k, v in d.items()}
-    if isinstance(d, list):
-        return [_finite(v) for v in d]
-    return None if isinstance(d, float) and not math.isfinite(d) else d
 
 
 def _plot(path, label, traj, gt, stamps, errors, what, connect) -> None:

@@ -96,14 +96,14 @@ def _print_table(report: dict, out: Path) -> None:
             ("loops accepted / rejected", f"{report['loops_accepted']} / {report['loops_rejected']}"),
             ("wall time", f"{report['wall_s']:.1f} s"), ("scans/s (SLAM)", f"{report['scans_per_s']:.0f}"),
             ("peak memory", f"{report['peak_rss_mb']:.0f} MB")]
-    if "ground_truth" in report:
-        g = report["ground_truth"]
-        rows.append(("ATE open loop / closed", f"{g['ate_open_loop']['rmse_aligned']:.3f} / "
-                                               f"{g['ate_closed']['rmse_aligned']:.3f} m (aligned)"))
-    if "relations" in report:
-        a, s = report["relations"]["all"], report["relations"]["span10"]
-        rows.append(("relations: all / <= 10 s", f"{a['trans_abs_mean']:.4f} / {s['trans_abs_mean']:.4f} m, "
-                                                 f"missing {a['missing']}"))
+    g, r = report.get("ground_truth"), report.get("relations")
+    if g is not None:
+        rows.append(("ATE open loop / closed", "not scored (see the warning)" if "error" in g else
+                     f"{g['ate_open_loop']['rmse_aligned']:.3f} / {g['ate_closed']['rmse_aligned']:.3f} m (aligned)"))
+    if r is not None:
+        rows.append(("relations: all / <= 10 s", "not scored (see the warning)" if "error" in r else
+                     f"{r['all']['trans_abs_mean']:.4f} / {r['span10']['trans_abs_mean']:.4f} m, "
+                     f"missing {r['all']['missing']}"))
     rows.append(("output", str(out)))
     w = max(len(k) for k, _ in rows)
     for k, v in rows:

@@ -8,6 +8,8 @@ is writing into.
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import stat
 import tempfile
@@ -41,6 +43,21 @@ def atomic_write_text(path, text: str) -> None:
 def atomic_write_bytes(path, data: bytes) -> None:
     with atomic_open(path, "wb") as f:
         f.write(data)
+
+
+def json_safe(value):
+    """``value`` with every non-finite float (NaN, inf) replaced by None: JSON has no NaN, and a strict
+    parser refuses the bare ``NaN`` that :func:`json.dumps` writes by default."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def atomic_write_json(path, value, **dumps_kwargs) -> None:
+    """:func:`atomic_write_text` of ``value`` as strict JSON (:func:`json_safe`), newline-terminated."""
+    atomic_write_text(path, json.dumps(json_safe(value), allow_nan=False, **dumps_kwargs) + "\n")
 
 
 

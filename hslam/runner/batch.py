@@ -40,7 +40,7 @@ from pathlib import Path
 
 from ..config import Config, dump_config, load_config
 from ..errors import ConfigError
-from ..io.atomic import INCOMPLETE_NAME, atomic_write_text
+from ..io.atomic import INCOMPLETE_NAME, atomic_write_json, atomic_write_text
 from ..options import from_dict, read_yaml, short, to_dict
 
 _TOP_KEYS = {"logs": True, "configs": False, "sweep": False, "loops": False, "retries": False}
@@ -312,7 +312,7 @@ def write_results(out: Path, rows: list[dict]) -> None:
     from ..plotting import batch_summary_figure, save_figure
 
     out = Path(out)
-    atomic_write_text(out / "results.json", json.dumps(rows, indent=2) + "\n")
+    atomic_write_json(out / "results.json", rows, indent=2)
     sweep_keys = list(dict.fromkeys(k for r in rows for k in r["sweep"]))
     flat = [{**{k: v for k, v in r.items() if k != "sweep"}, **{f"sweep.{k}": r["sweep"].get(k) for k in sweep_keys}}
             for r in rows]

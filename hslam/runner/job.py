@@ -42,14 +42,49 @@ def _read_references(ground_truth, relations):
     return truth, rel
 
 
-def _accuracy(result, relations) -> dict:
+# A reference that does not fit the log (another log's ground truth or relations) is found only once the
+# run has its stamps. The run's outputs are complete then: they are kept, the report says why the scoring
+# is missing (``{"error": ...}``) and a warning names the file; ``hslam eval`` scores them against the
+# right file later.
+
+def _score_truth(result, truth, path) -> dict:
+    from ..eval.consistency import ground_truth_report
+
+    try:
+        return ground_truth_report(result, truth)
+    except ValueError as e:
+        return _not_scored(path, str(e))
+
+
+def _accuracy(result, relations, path) -> dict:
     from ..eval.metrics import relations_error
     from ..types import Trajectory
 
     traj = Trajectory(result.stamps, result.world_poses())
-    out = {"all": relations_error(traj, relations).to_json(),
-           "span10": relations_error(traj, relations, max_span=10.0).to_json()}
-    return out
+    full = relations_error(traj, relations)
+    if full.n == 0:
+        return _not_scored(path, f"none of its {full.missing} relations has poses of this run within 0.1 s of "
+                                 "both stamps (another log's relations?)")
+    if full.missing:
+        _log.warning("%s: %d of its %d relations have no pose of this run within 0.1 s of both stamps; the metric "
+                     "requires missing = 0", path, full.missing, full.missing + full.n)
+    return {"all": full.to_json(), "span10": relations_error(traj, relations, max_span=10.0).to_json()}
+
+
+def _check_truth_span(reader, truth, path, tolerance: float = 0.1) -> None:
+    """Refuse, before the run, a ground truth whose poses all end before the log's first scan (the log's
+    end is known only once it is read: a ground truth that starts after it is found at the end)."""
+    with contextlib.closing(reader.scans()) as scans:
+        first = next(scans, None)
+    if first is not None and len(truth) and truth.stamps[-1] < first.stamp - tolerance:
+        raise HslamError(f"{path}: its poses end at stamp {truth.stamps[-1]:.3f}, before the log's first scan "
+                         f"({first.stamp:.3f}): the ground truth of another log?")
+
+
+def _not_scored(path, why: str) -> dict:
+    _log.warning("%s: not scored: %s; the run's outputs are complete (hslam eval scores them against another "
+                 "file)", path, why)
+    return {"error": f"{path}: {why}"}
 
 
 def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth: Path | None = None,
@@ -136,6 +171,8 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
     ground_truth, relations = job["ground_truth"], job["relations"]
     reader = open_log(log, cfg.reader)
     truth, rel = _read_references(ground_truth, relations)
+    if truth is not None and not resume:
+        _check_truth_span(reader, truth, ground_truth)
 
     def begin_writing():  # once: from here a failure leaves out/.incomplete; before it, out as it was
         started()
@@ -171,13 +208,9 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
             "peak_rss_mb": peak_rss_mb(), **files,
         }
         if truth is not None:
-            from ..eval.consistency import ground_truth_report
-            try:
-                report["ground_truth"] = ground_truth_report(result, truth)
-            except ValueError as e:
-                raise HslamError(f"{ground_truth}: {e}") from None
+            report["ground_truth"] = _score_truth(result, truth, ground_truth)
         if rel is not None:
-            report["relations"] = _accuracy(result, rel)
+            report["relations"] = _accuracy(result, rel, relations)
         try:
             write_report(out, report)
         except OSError as e:

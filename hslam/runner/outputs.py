@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import collections
 import hashlib
-import json
 import os
 import shutil
 from pathlib import Path
@@ -16,7 +15,7 @@ import numpy as np
 
 from ..config import Config, dump_config
 from ..errors import HslamError
-from ..io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_write_text
+from ..io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_write_json, atomic_write_text
 from ..io.g2o import write_g2o
 from ..io.mapfile import write_map_server
 from ..io.submaps import SUBMAPS_DIR, SubmapFile, submap_path, write_submap
@@ -154,7 +153,7 @@ def run_info(log: Path, cfg: Config, command: list[str] | None) -> dict:
 
 
 def write_run_info(out: Path, info: dict) -> None:
-    atomic_write_text(out / "run.json", json.dumps(info, indent=2) + "\n")
+    atomic_write_json(out / "run.json", info, indent=2)
 
 
 def write_trajectories(out: Path, result: RunResult) -> None:
@@ -287,7 +286,7 @@ def write_figures(out: Path, result: RunResult, figure_format: str = "png",
 
 
 def write_report(out: Path, report: dict) -> None:
-    atomic_write_text(out / "report.json", json.dumps(report, indent=2, sort_keys=True) + "\n")
+    atomic_write_json(out / "report.json", report, indent=2, sort_keys=True)
 
 
 def write_all(out: Path, result: RunResult, cfg: Config, truth: Trajectory | None = None) -> dict:
