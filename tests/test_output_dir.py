@@ -205,3 +205,12 @@ def test_json_outputs_are_strict_json(tmp_path):
                              "e": (2, "x")})
     assert json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON")) == \
         {"a": None, "b": [1.0, None, {"c": None}], "d": None, "e": [2, "x"]}
+
+
+def test_an_unknown_flag_is_named_in_its_subcommand_usage(capsys):
+    """``hslam run LOG --bogus`` printed the top-level usage (``hslam [-h] [--version] ...``)."""
+    with pytest.raises(SystemExit) as e:
+        main(["run", "x.log", "--bogus"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "usage: hslam run" in err and "hslam run: error: unrecognized arguments: --bogus" in err

@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import contextlib
 import logging
 import os
+import signal
 import sys
+import threading
 
 from ..errors import HslamError
 
@@ -36,17 +39,46 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module in SUBCOMMANDS.items():
         importlib.import_module(module).register(sub)
+    parser.subcommands = sub.choices  # name -> its parser, for errors in its own usage
     return parser
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, a batch system's time limit): unwinds like Ctrl-C, so a run leaves what Ctrl-C
+    leaves (no output folder it created, or its ``.incomplete`` marker), then exits with 128 + 15."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_unwinds():
+    """SIGTERM raises :class:`Terminated` while the command runs (main thread only; the old handler after)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # in the subcommand's usage, not the top level's
+        parser.subcommands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
     args.command_line = ["hslam", *(sys.argv[1:] if argv is None else argv)]  # for run.json
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="hslam: %(levelname)s: %(message)s")
     try:
-        return int(args.func(args) or 0)
+        with _sigterm_unwinds():
+            return int(args.func(args) or 0)
+    except Terminated:
+        print("hslam: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except HslamError as e:
         print(f"hslam: error: {e}", file=sys.stderr)
         return 2
