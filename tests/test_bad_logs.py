@@ -295,3 +295,18 @@ def test_a_laser_only_bag_runs_lidar_only_with_a_warning(tmp_path):
     assert "no wheel odometry: lidar-only" in r.stderr
     report = __import__("json").loads((tmp_path / "out" / "report.json").read_text())
     assert report["scans"] == 40
+
+
+def test_a_format_the_file_plainly_is_not_is_named(tmp_path, sim):
+    """--format carmen on a bag listed the bag's binary fragments as record types; --format rosbag on a
+    CARMEN log hinted at `rosbag reindex`. Both are now one line saying what the file is."""
+    log = tmp_path / "office.log"
+    log.write_text("".join(sim["lines"]))
+    for path, forced, pattern in ((sim["bag"], "carmen", "the file is a ROS bag: give --format auto"),
+                                  (log, "rosbag", "the file is a CARMEN text log: give --format auto")):
+        for cmd in (["info"], ["run", "-c", sim["config"], "-o", tmp_path / "out", "--quiet"]):
+            _assert_one_error_line(_hslam(*cmd, path, "--format", forced), path, pattern)
+    garbage = _write(tmp_path, random_bytes, random_bytes(sim)[0])
+    r = _hslam("info", garbage, "--format", "rosbag")
+    _assert_one_error_line(r, garbage, "cannot open bag")
+    assert "reindex" not in r.stderr  # the hint is for a cut ROS1 bag, not for any file that is no bag

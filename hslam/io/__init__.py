@@ -151,12 +151,30 @@ def guess_format(path) -> str:
                                      "a ROS1 .bag or a ROS2 bag directory/.db3/.mcap)")
 
 
+_FORMAT_NAMES = {"carmen": "CARMEN text log", "rosbag": "ROS bag"}
+
+
+def _forced(path: Path, name: str) -> str:
+    """A format the user named (``--format``, ``reader.format``) that the content plainly is not is refused:
+    the reader's own error would mislead (a text log read as a bag was told to run ``rosbag reindex``, a
+    bag read as CARMEN listed its binary fragments as record types). Content that fits no format is
+    left to the named reader."""
+    try:
+        sniffed = guess_format(path)
+    except LogFormatError:
+        return name
+    if sniffed != name:
+        raise LogFormatError(path, None, f"format {name} was asked for (--format / reader.format), but the file is "
+                                         f"a {_FORMAT_NAMES[sniffed]}: give --format auto (or {sniffed})")
+    return name
+
+
 def open_log(path, config: ReaderConfig | None = None) -> LogReader:
     """Open ``path`` with the reader ``config.format`` names, or the one its content suggests."""
     config = config or ReaderConfig()
     path = Path(path)
     check_regular(path)
-    name = guess_format(path) if config.format == "auto" else config.format
+    name = guess_format(path) if config.format == "auto" else _forced(path, config.format)
     module, cls = READERS[name].split(":")
     make = getattr(importlib.import_module(module), cls)
     if not config.detect_no_return:

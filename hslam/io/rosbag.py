@@ -113,7 +113,7 @@ class BagReader(LogReader):
             raise
         except Exception as e:  # rosbags raises many kinds on cut or corrupt bags
             hint = " (a cut ROS1 bag has lost its index: `rosbag reindex` may recover it)" \
-                if isinstance(e, AnyReaderError) else ""
+                if isinstance(e, AnyReaderError) and _starts_ros1(self.path) else ""
             raise LogFormatError(self.path, None, f"cannot open bag: {type(e).__name__}: {e}{hint}") from None
         try:
             yield from self._stream(reader)
@@ -328,3 +328,13 @@ class BagReader(LogReader):
             return []
         return out
 
+
+def _starts_ros1(path) -> bool:
+    """The file begins as a ROS1 bag does (so a failure to open it is a cut or corrupt bag)."""
+    from . import _ROS1_MAGIC
+
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(_ROS1_MAGIC)) == _ROS1_MAGIC
+    except OSError:  # a ROS2 bag directory
+        return False
