@@ -281,6 +281,17 @@ def read_yaml(path, what: str = "config file"):
     try:
         return loader.get_single_data()
     except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+        raise ConfigError(f"{path}:{yaml_error(e)}") from None
     finally:
         loader.dispose()
+
+
+def yaml_error(e) -> str:
+    """A YAML parse error as ``LINE:COLUMN: not valid YAML: problem (context)`` (one line; PyYAML's own text
+    spans several and names ``"<unicode string>"`` instead of the file), or ``" not valid YAML: ..."``
+    where it has no position."""
+    mark = getattr(e, "problem_mark", None)
+    what = " ".join(p for p in (getattr(e, "problem", None), getattr(e, "context", None) and f"({e.context})") if p)
+    if mark is None:
+        return f" not valid YAML: {what or e}".replace("\n", " ")
+    return f"{mark.line + 1}:{mark.column + 1}: not valid YAML: {what or 'parse error'}"

@@ -257,3 +257,18 @@ def test_default_config_documents_every_key():
 
     shipped = yaml.safe_load((REPO / "configs" / "default.yaml").read_text())
     assert shipped == yaml.safe_load(documented_yaml())
+
+
+@pytest.mark.parametrize("text, where, problem", [
+    ("grid:\n  resolution: [0.05\n", ":3:1: ", "expected ',' or ']'"),
+    ("grid:\n resolution: 0.05\n  p_hit: 0.7\n", ":3:8: ", "mapping values are not allowed here"),
+])
+def test_a_config_that_is_not_yaml_is_one_line_naming_file_line_and_column(tmp_path, text, where, problem):
+    """PyYAML's own message spans seven lines and names "<unicode string>" instead of the file."""
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    msg = str(e.value)
+    assert msg.startswith(f"{path}{where}not valid YAML: ") and problem in msg and "\n" not in msg
+    assert "<unicode string>" not in msg

@@ -118,7 +118,9 @@ def read_map_server(yaml_path) -> MapServerMap:
     try:
         doc = yaml.safe_load(yaml_path.read_text(encoding="utf-8"))
     except yaml.YAMLError as e:
-        raise FormatError(f"{where}: not valid YAML ({e.__class__.__name__})") from None
+        from ..options import yaml_error
+
+        raise FormatError(f"{where}:{yaml_error(e)}") from None
     if not isinstance(doc, dict):
         raise FormatError(f"{where}: a map YAML must be a mapping with image, resolution, origin")
     for key in ("image", "resolution", "origin"):
