@@ -72,3 +72,11 @@ def test_truncated_image_is_format_error(tmp_path):
     pgm.write_bytes(pgm.read_bytes()[:-3])
     with pytest.raises(FormatError, match="pixel bytes"):
         read_map_server(yml)
+
+
+def test_the_origin_is_written_without_float_noise(tmp_path):
+    """A cell multiple computed in floats (-449 * 0.05 = -22.450000000000003) reads as a person would write it."""
+    g = OccupancyGrid(GridConfig(resolution=0.05), (-689 * 0.05, -449 * 0.05), (3, 3))
+    _, yml = write_map_server(g, tmp_path)
+    assert "origin: [-34.45, -22.45, 0.0]\n" in yml.read_text()
+    assert read_map_server(yml).origin.tolist() == pytest.approx([-34.45, -22.45, 0.0], abs=1e-12)

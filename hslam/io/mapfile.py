@@ -72,11 +72,16 @@ def write_map_server(grid, dir_or_stem, name: str = "map") -> tuple[Path, Path]:
     atomic_write_text(yaml_path, (
         f"image: {pgm.name}\n"
         f"resolution: {grid.resolution!r}\n"
-        f"origin: [{x0!r}, {y0!r}, 0.0]\n"
+        f"origin: [{_metres(x0)}, {_metres(y0)}, 0.0]\n"
         f"negate: 0\n"
         f"occupied_thresh: {OCCUPIED_THRESH}\n"
         f"free_thresh: {FREE_THRESH}\n"))
     return pgm, yaml_path
+
+
+def _metres(v: float) -> str:
+    """A coordinate to the nanometre, so a cell multiple reads -22.45, not -22.450000000000003."""
+    return repr(round(v, 9) + 0.0)  # + 0.0: no -0.0
 
 
 def read_pgm(data: bytes, where: str = "<pgm>") -> np.ndarray:
