@@ -75,3 +75,15 @@ def test_info_real_logs(datasets, name, scans):
     info = json.loads(r.stdout)
     assert info["scans"] == scans and info["has_odometry"]
     assert info["has_poses"] == name.startswith("corrected/")
+
+
+def test_kept_records_are_not_listed_as_skipped(datasets):
+    """fr-clinic's alternating 180/181-beam scans and its time gaps are kept (with a warning): the table
+    listed them under "skipped" as "note beam count 3445"."""
+    r = _hslam(datasets / "freiburg" / "fr-clinic.bag")
+    assert r.returncode == 0, r.stderr
+    table = r.stdout.splitlines()
+    skipped, kept = table.index("skipped"), table.index("kept, with a warning")
+    assert skipped < kept and not any("note" in ln for ln in table)
+    assert table[kept + 1].split() == ["beam", "count", "3445"] and table[kept + 2].split() == ["time", "gap", "10"]
+    assert "/tf" in table[skipped + 1]

@@ -71,8 +71,14 @@ def _table(info: dict) -> str:
         flip = ", upside down: beam angles negated" if o.get("upside_down") else ""
         rows.append(("laser offset" if k == 0 else "", f"x {o['x']:.3f} m, y {o['y']:.3f} m, "
                                                        f"theta {o['theta_deg']:.2f} deg{flip} ({where})"))
-    width = max(len(k) for k in [k for k, _ in rows] + [f"  {k}" for k in info["skipped"]])
+    # the reader's "note KIND" counts are records kept as they are (with a warning), not skipped ones
+    skipped = {k: v for k, v in info["skipped"].items() if not k.startswith("note ")}
+    noted = {k[len("note "):]: v for k, v in info["skipped"].items() if k.startswith("note ")}
+    width = max(len(k) for k in [k for k, _ in rows] + [f"  {k}" for k in [*skipped, *noted]])
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
-    lines.append(f"{'skipped':<{width}}  {'' if info['skipped'] else 'none'}".rstrip())
-    lines += [f"{'  ' + k:<{width}}  {v}" for k, v in info["skipped"].items()]
+    lines.append(f"{'skipped':<{width}}  {'' if skipped else 'none'}".rstrip())
+    lines += [f"{'  ' + k:<{width}}  {v}" for k, v in skipped.items()]
+    if noted:
+        lines.append("kept, with a warning")
+        lines += [f"{'  ' + k:<{width}}  {v}" for k, v in noted.items()]
     return "\n".join(lines)

@@ -7,12 +7,14 @@ import argparse
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("map", help="build an occupancy grid map from a log with corrected poses",
-                              description=__doc__.splitlines()[0].strip("`"))
+                              description=__doc__.splitlines()[0].replace("``", ""))
     p.add_argument("log", help="log file (CARMEN text, maybe gzipped, or a ROS bag) whose scans carry poses")
     p.add_argument("-o", "--output", required=True, help="output directory for map.pgm, map.yaml, map.png")
     p.add_argument("--resolution", type=float, default=None, help="cell size in metres (default 0.05)")
-    p.add_argument("--format", default="auto", choices=["auto", "carmen", "rosbag"], help="log format")
-    p.add_argument("--free-cap", type=float, default=None, help="free space marked along no-return beams, m")
+    p.add_argument("--format", default="auto", choices=["auto", "carmen", "rosbag"],
+                   help="log format (default: auto, from the content)")
+    p.add_argument("--free-cap", type=float, default=None,
+                   help="free space marked along no-return beams, m (default 10, preprocess.free_cap)")
     p.add_argument("--poses", choices=["given", "odometry"], default="given",
                    help="given: the log's corrected poses (a log without them is an error); odometry: map at the "
                         "raw odometry (drifts: for a raw log, hslam run makes the better map) (default: %(default)s)")
