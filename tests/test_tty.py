@@ -129,9 +129,19 @@ def test_run_carmen(run_out):
     assert (run_out / "trajectory.tum").is_file()
 
 
+def test_a_run_leaves_no_colour_code_behind(sim, tmp_path):
+    """numba's error colouring (colorama) wrote a colour reset, ESC[0m, to the terminal at every exit:
+    a stray line after the results."""
+    os.environ.pop("NUMBA_DISABLE_ERROR_MESSAGE_HIGHLIGHTING", None)  # the child sees the user's environment
+    r = check(run_tty("run", str(sim / "log.clf.gz"), "-o", str(tmp_path / "out"), "--no-loops", "--quiet"),
+              bar=False)
+    assert "\x1b[0m" not in r.output and r.text.rstrip().splitlines()[-1].startswith("output")
+
+
 def test_run_bag_bar_has_the_scan_total(sim, tmp_path):
     r = check(run_tty("run", str(sim / "log.bag"), "-o", str(tmp_path / "out"), "--no-loops"))
     assert f"{SCANS}/{SCANS}" in r.output
+    assert "writing outputs" in r.output  # the bar says what the seconds after the last scan are
 
 
 def test_run_quiet_draws_no_bar(sim, tmp_path):

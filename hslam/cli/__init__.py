@@ -8,8 +8,8 @@ imports happen inside the subcommand's function so ``hslam --help`` is quick.
 from __future__ import annotations
 
 import argparse
-import importlib
 import contextlib
+import importlib
 import logging
 import os
 import signal
@@ -17,6 +17,11 @@ import sys
 import threading
 
 from ..errors import HslamError
+
+# numba colours its error messages with colorama, whose init() registers an exit handler that writes a
+# colour reset (ESC[0m) to a terminal: every command ended with one on its own line. hslam's messages are
+# its own; set before numba is first imported (the kernels are imported lazily, by the subcommands).
+os.environ.setdefault("NUMBA_DISABLE_ERROR_MESSAGE_HIGHLIGHTING", "1")
 
 # Subcommand name -> module (written out, in the order ``--help`` lists them).
 SUBCOMMANDS = {

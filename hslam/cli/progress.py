@@ -132,6 +132,20 @@ class LogProgress:
             self._logging.__exit__(None, None, None)
             self._logging = None
 
+    def stage(self, text: str) -> None:
+        """The scans are done and ``text`` (e.g. "writing outputs") is under way: the bar is filled (a bag's
+        index may count messages the run never yields as scans) and says so."""
+        if self.bar is None:
+            return
+        if self.bar.total is not None and self.bar.n < self.bar.total:
+            self.bar.update(self.bar.total - self.bar.n)
+        self.bar.set_postfix_str(f"{self.scans} scans, {text}" if self._bytes else text)
+
+    @property
+    def stage_callback(self):
+        """``stage`` when a bar is drawn, else None."""
+        return self.stage if self.bar is not None else None
+
     @property
     def callback(self):
         """``update`` when a bar is drawn, else None (so callers skip the call)."""

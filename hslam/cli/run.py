@@ -80,12 +80,13 @@ def main(args: argparse.Namespace) -> int:
         check_output_dir(out, args.overwrite, keep=[log, *keep])
     with LogProgress(log, cfg.reader, desc=log.name, enabled=wanted(args.quiet, cfg.output.progress)) as bar:
         if args.resume is not None:
-            report = resume_job(args.resume, progress=bar.callback, command=args.command_line)
+            report = resume_job(args.resume, progress=bar.callback, command=args.command_line,
+                                stage=bar.stage_callback)
         else:
             report = run_job(args.log, cfg, out, loops=not args.no_loops, ground_truth=args.ground_truth,
                              relations=args.relations, progress=bar.callback,
                              checkpoint_every=args.checkpoint_every, overwrite=args.overwrite, keep=keep,
-                             command=args.command_line)
+                             command=args.command_line, stage=bar.stage_callback)
     _print_table(report, out)
     return 0
 

@@ -89,14 +89,15 @@ def _not_scored(path, why: str) -> dict:
 
 def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth: Path | None = None,
             relations: Path | None = None, progress=None, checkpoint_every: int = 0, overwrite: bool = False,
-            keep=(), command: list[str] | None = None) -> dict:
+            keep=(), command: list[str] | None = None, stage=None) -> dict:
     """Run SLAM over ``log`` into ``out``; returns the report (also written as ``out/report.json``).
 
     ``out`` is checked first (:func:`hslam.runner.outputs.check_output_dir`): it must be
     a new or empty folder -- the run's inputs and the paths in ``keep`` do not
     count -- unless ``overwrite``, which removes an earlier run's outputs from it
     (and nothing else) once the log and references have been read.
-    ``command`` (the command line) goes into ``run.json``.
+    ``command`` (the command line) goes into ``run.json``. ``progress(n)`` is told of the scans done,
+    ``stage(text)`` when SLAM is over and the outputs are written.
 
     With ``checkpoint_every > 0`` the run checkpoints into ``out/checkpoint/``
     (removed once every output is written); :func:`resume_job` continues it.
@@ -110,8 +111,8 @@ def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth:
            "config_sha256": config_hash(cfg),
            "ground_truth": str(ground_truth) if ground_truth else None,
            "relations": str(relations) if relations else None,
-           "overwrite": overwrite, "keep": [str(Path(p).resolve()) for p in inputs], "command": command}
-    return _run(job, cfg, out, progress, resume=False)
+           "log_given": str(log), "overwrite": overwrite, "keep": [str(Path(p).resolve()) for p in inputs], "command": command}
+    return _run(job, cfg, out, progress, resume=False, stage=stage)
 
 
 _JOB_KEYS = {"log": str, "config": dict, "loops": bool, "checkpoint_every": int, "config_sha256": str}
@@ -134,7 +135,7 @@ def checkpointed_job(out: Path) -> dict:
     return job
 
 
-def resume_job(out: Path, progress=None, command: list[str] | None = None) -> dict:
+def resume_job(out: Path, progress=None, command: list[str] | None = None, stage=None) -> dict:
     """Continue the checkpointed run in ``out`` from its last checkpoint, after checking that the
     log and the config are the ones it started with (size and sha256 of the log's head, sha256 of
     the resolved config): a changed log or an edited job resumes into nothing but an error."""
@@ -155,19 +156,21 @@ def resume_job(out: Path, progress=None, command: list[str] | None = None) -> di
                          "resume refused")
     if command is not None:
         job["resume_command"] = command
-    return _run(job, cfg, out, progress, resume=True)
+    return _run(job, cfg, out, progress, resume=True, stage=stage)
 
 
-def _run(job: dict, cfg: Config, out: Path, progress, resume: bool) -> dict:
+def _run(job: dict, cfg: Config, out: Path, progress, resume: bool, stage=None) -> dict:
     """Run ``job`` into ``out`` holding it (:func:`hslam.io.atomic.held_output`: a second run into
     ``out`` is refused, ``out/.incomplete`` marks partial outputs). A run that fails before writing
     anything (a bad log or reference) leaves ``out`` as it found it."""
     with held_output(out) as started:
-        return _work(job, cfg, Path(out), progress, resume, started)
+        return _work(job, cfg, Path(out), progress, resume, started, stage)
 
 
-def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) -> dict:
-    log, loops, every = Path(job["log"]), job["loops"], job["checkpoint_every"]
+def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started, stage=None) -> dict:
+    # the log as the user typed it, for messages (a resumed run may start elsewhere: the absolute path)
+    log = Path(job["log"] if resume else job.get("log_given", job["log"]))
+    loops, every = job["loops"], job["checkpoint_every"]
     ground_truth, relations = job["ground_truth"], job["relations"]
     reader = open_log(log, cfg.reader)
     truth, rel = _read_references(ground_truth, relations)
@@ -183,13 +186,15 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
         begin_writing()
         if not resume:
             atomic_write_text(out / CHECKPOINT_DIR / "job.json", json.dumps(job, indent=2))
-    info = run_info(log, cfg, job.get("command"))
+    info = run_info(Path(job["log"]), cfg, job.get("command"))
     if job.get("resume_command") is not None:
         info["resume_command"] = job["resume_command"]
     t0 = time.perf_counter()
     result = run_slam(reader, cfg, loops=loops, progress=progress, checkpoint_dir=out / CHECKPOINT_DIR,
                       checkpoint_every=every, resume=resume)
     t_slam = time.perf_counter() - t0
+    if stage is not None:
+        stage("writing outputs")
     _warn_scale(log, result.calibration, cfg.odometry.scale_warning)
     _warn_skipped(log, result.counts)
     with contextlib.closing(result.grids):  # the run's own spill folder goes at the end
@@ -202,7 +207,7 @@ def _work(job: dict, cfg: Config, out: Path, progress, resume: bool, started) ->
             raise HslamError(_write_failed(out, e)) from None
         wall = time.perf_counter() - t0
         report = {
-            "log": str(log), "format": reader.format, "loops_enabled": loops, "resumed": resume,
+            "log": job["log"], "format": reader.format, "loops_enabled": loops, "resumed": resume,
             **result.counts, **result.timings, **result.memory, **result.calibration,
             "wall_s": wall, "outputs_s": wall - t_slam,
             "peak_rss_mb": peak_rss_mb(), **files,
