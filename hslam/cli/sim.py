@@ -58,7 +58,19 @@ def run(args: argparse.Namespace) -> int:
     if wrong:
         flags = ", ".join("--" + k.replace("_", "-") for k in wrong)
         raise ConfigError(f"hslam sim {args.scenario}: {flags} {'is' if len(wrong) == 1 else 'are'} not for this mode")
+    _check_output(args)
     return _perturb(args) if perturb else _simulate(args)
+
+
+def _check_output(args: argparse.Namespace) -> None:
+    """``-o DIR`` as ``hslam run`` checks it, before any work: a file there, or on the way, is an error."""
+    from pathlib import Path
+
+    from ..runner.outputs import check_output_dir
+    from ..sim.writer import OUTPUT_FILES
+
+    # (a non-empty DIR is written into, as before)
+    check_output_dir(Path(args.output), overwrite=True, names=(args.carmen_name, *OUTPUT_FILES))
 
 
 def _perturb(args: argparse.Namespace) -> int:

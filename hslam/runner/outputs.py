@@ -37,8 +37,8 @@ CHECKPOINT_DIR = "checkpoint"  # hslam's while a run checkpoints (it holds job.j
 HEAD_BYTES = 1 << 20           # run.json hashes the first MiB of the log
 
 
-def check_output_dir(out: Path, overwrite: bool = False, keep=()) -> None:
-    """Fail at once (``HslamError``) when ``out`` cannot take a run's outputs.
+def check_output_dir(out: Path, overwrite: bool = False, keep=(), names=OUTPUT_FILES) -> None:
+    """Fail at once (``HslamError``) when ``out`` cannot take a run's outputs (the files ``names``).
 
     ``out`` must be a folder or not exist yet (its nearest existing parent a
     writable folder). An existing folder must be empty -- the paths in
@@ -58,7 +58,7 @@ def check_output_dir(out: Path, overwrite: bool = False, keep=()) -> None:
         raise HslamError(f"-o {out}: {parent} is not writable")
     if parent != out:
         return
-    for name in OUTPUT_FILES:
+    for name in names:
         if (out / name).is_dir():
             raise HslamError(f"-o {out}: {out / name} is a folder; hslam writes a file there")
     if overwrite:

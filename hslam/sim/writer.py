@@ -29,6 +29,9 @@ from ..io.trajectory import TumWriter
 from ..se2 import quaternion_from_yaw
 
 HOST = "hslam-sim"
+CARMEN_NAME = "log.clf.gz"  # the CARMEN log's default name (--carmen-name)
+# Every other file ``hslam sim`` (either mode) writes into its output folder.
+OUTPUT_FILES = ("log.bag", "ground_truth.tum", "moving_objects.csv", "world_segments.csv", "scenario.yaml")
 
 
 @contextlib.contextmanager

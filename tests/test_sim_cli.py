@@ -1,0 +1,53 @@
+"""``hslam sim`` and ``hslam sim perturb`` as a user runs them: ``-o DIR`` follows ``hslam run``'s
+rules (a file, an unwritable place: one line, exit 2, checked before any work)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hslam.cli import main
+from hslam.io.carmen import write_carmen_flaser
+from hslam.types import Scan
+
+SCANS = "10"
+
+
+@pytest.fixture
+def corrected(tmp_path) -> Path:
+    """A tiny corrected CARMEN log (FLASER pose fields differ from the odometry)."""
+    angles = np.radians(np.arange(-90.0, 90.5, 1.0))
+    scans = [Scan(index=i, stamp=100.0 + i, angles=angles, ranges=np.full(181, 3.0), range_min=0.0,
+                  range_max=80.0, odom=np.array([0.1 * i, 0.0, 0.0]), pose=np.array([0.1 * i, 0.01 * i, 0.0]))
+             for i in range(20)]
+    path = tmp_path / "corrected.log"
+    with open(path, "w", encoding="ascii") as f:
+        write_carmen_flaser(f, scans)
+    return path
+
+
+def one_error(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("hslam: error: ") and "\n" not in err and "Traceback" not in err, err
+    return err
+
+
+def sim(out, *extra) -> int:
+    return main(["sim", "office", "-o", str(out), "--scans", SCANS, "--no-progress", *extra])
+
+
+def perturb(log, out, *extra) -> int:
+    return main(["sim", "perturb", str(log), "-o", str(out), *extra])
+
+
+def test_output_is_a_file(tmp_path, corrected, capsys):
+    target = tmp_path / "afile"
+    target.write_text("mine\n")
+    for run in (lambda o: sim(o), lambda o: perturb(corrected, o)):
+        assert run(target) == 2
+        assert one_error(capsys) == f"hslam: error: -o {target}: is a file, not a folder (give a folder for the outputs)"
+        assert run(target / "sub") == 2  # a file on the way
+        assert "is a file, not a folder" in one_error(capsys)
+    assert target.read_text() == "mine\n"
