@@ -51,3 +51,17 @@ def test_output_is_a_file(tmp_path, corrected, capsys):
         assert run(target / "sub") == 2  # a file on the way
         assert "is a file, not a folder" in one_error(capsys)
     assert target.read_text() == "mine\n"
+
+
+def test_output_that_cannot_be_written(tmp_path, corrected, capsys):
+    for run in (lambda o: sim(o), lambda o: perturb(corrected, o)):
+        assert run("/proc/x") == 2
+        assert one_error(capsys).startswith("hslam: error: -o /proc/x: cannot write there (")
+
+
+def test_a_bad_log_leaves_no_folder_behind(tmp_path, capsys):
+    raw = tmp_path / "raw.log"
+    raw.write_text("ODOM 0 0 0 0 0 0 1.0 h 1.0\n")
+    assert perturb(raw, tmp_path / "p") == 2
+    one_error(capsys)
+    assert not (tmp_path / "p").exists()

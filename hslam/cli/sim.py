@@ -45,6 +45,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
+    from ..io.atomic import held_output
 
     perturb = args.scenario == "perturb"
     if perturb and args.log is None:
@@ -59,21 +60,25 @@ def run(args: argparse.Namespace) -> int:
         flags = ", ".join("--" + k.replace("_", "-") for k in wrong)
         raise ConfigError(f"hslam sim {args.scenario}: {flags} {'is' if len(wrong) == 1 else 'are'} not for this mode")
     _check_output(args)
-    return _perturb(args) if perturb else _simulate(args)
+    # .lock throughout, .incomplete until the last file; a failure before writing leaves DIR as it was
+    with held_output(args.output, f"hslam sim {args.scenario}") as started:
+        return _perturb(args, started) if perturb else _simulate(args, started)
 
 
 def _check_output(args: argparse.Namespace) -> None:
     """``-o DIR`` as ``hslam run`` checks it, before any work: a file there, or on the way, is an error."""
     from pathlib import Path
 
+    from ..io.atomic import check_unlocked
     from ..runner.outputs import check_output_dir
     from ..sim.writer import OUTPUT_FILES
 
+    check_unlocked(args.output)  # another run writing there: say so
     # (a non-empty DIR is written into, as before)
     check_output_dir(Path(args.output), overwrite=True, names=(args.carmen_name, *OUTPUT_FILES))
 
 
-def _perturb(args: argparse.Namespace) -> int:
+def _perturb(args: argparse.Namespace, started) -> int:
     from ..errors import ConfigError
     from ..sim.perturb import RESTAMP_BASE, DriftModel, perturb_log
 
@@ -83,7 +88,7 @@ def _perturb(args: argparse.Namespace) -> int:
             raise ConfigError(f"--{name.replace('_', '-')} {value}: {why}")
     model = DriftModel(**given)
     seed = 0 if args.seed is None else args.seed
-    res = perturb_log(args.log, args.output, seed, model, carmen_name=args.carmen_name)
+    res = perturb_log(args.log, args.output, seed, model, carmen_name=args.carmen_name, started=started)
     if res.restamped:
         print(f"{args.log}: stamps do not increase: re-stamped as {RESTAMP_BASE:.0f} + i s")
     print(f"perturb: {res.scans} scans, seed {seed}")
@@ -92,7 +97,7 @@ def _perturb(args: argparse.Namespace) -> int:
     return 0
 
 
-def _simulate(args: argparse.Namespace) -> int:
+def _simulate(args: argparse.Namespace, started) -> int:
     import dataclasses
     import time
     from pathlib import Path
@@ -116,6 +121,7 @@ def _simulate(args: argparse.Namespace) -> int:
     with SimOutputs(out, formats, sim, header=header, carmen_name=args.carmen_name) as outputs:
         for frame in tqdm(sim.frames(), total=sim.scans, unit="scan", disable=args.no_progress, leave=False):
             outputs.write(frame)
+        started()  # the files go into place as the block ends
     wall = time.perf_counter() - start
     resolved = dataclasses.asdict(scenario) | {"seed": sim.seed, "scans": outputs.count}
     resolved["moving_objects"]["enabled"] = bool(sim.objects)

@@ -150,11 +150,14 @@ class PerturbResult:
 
 
 def perturb_log(log, out_dir, seed: int, model: DriftModel = DriftModel(),
-                carmen_name: str = "log.clf.gz") -> PerturbResult:
+                carmen_name: str = "log.clf.gz", started=None) -> PerturbResult:
     """Write ``out_dir/carmen_name`` (raw CARMEN log: FLASER pose = odometry fields = drifting odometry,
-    ODOM lines, laser offset 0) and ``out_dir/ground_truth.tum`` (the given poses); both atomic."""
+    ODOM lines, laser offset 0) and ``out_dir/ground_truth.tum`` (the given poses); both atomic.
+    ``started()``, when given, is called once ``log`` has been read, before the first file is written."""
     given = read_given(log)
     odom = drift(given.truth.poses, model, seed)
+    if started is not None:
+        started()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     zero = np.zeros(3)
