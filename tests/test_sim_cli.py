@@ -65,3 +65,13 @@ def test_a_bad_log_leaves_no_folder_behind(tmp_path, capsys):
     assert perturb(raw, tmp_path / "p") == 2
     one_error(capsys)
     assert not (tmp_path / "p").exists()
+
+
+@pytest.mark.parametrize("name", ["ground_truth.tum", "log.bag", "moving_objects.csv", "scenario.yaml",
+                                  "world_segments.csv", ".lock", ".incomplete", "", ".", "..", "sub/log.clf",
+                                  "../log.clf"])
+def test_a_carmen_name_that_is_no_file_of_its_own_is_refused(name, tmp_path, corrected, capsys):
+    for run in (lambda o: sim(o, "--carmen-name", name), lambda o: perturb(corrected, o, "--carmen-name", name)):
+        assert run(tmp_path / "o") == 2
+        assert "--carmen-name" in one_error(capsys)
+        assert not (tmp_path / "o").exists() and not (tmp_path / "log.clf").exists()

@@ -16,6 +16,7 @@ _SCENARIO_FLAGS = {"format": None, "moving_objects": False, "scans": None}
 
 def register(subparsers) -> None:
     from ..sim.perturb import DriftModel
+    from ..sim.writer import CARMEN_NAME
 
     p = subparsers.add_parser(
         "sim", help="simulate a 2D laser run with ground truth, or perturb a corrected log's odometry",
@@ -28,8 +29,9 @@ def register(subparsers) -> None:
     p.add_argument("log", nargs="?", metavar="LOG", help="perturb: CARMEN log with given (corrected) poses")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's; perturb: 0)")
-    p.add_argument("--carmen-name", default="log.clf.gz", metavar="NAME",
-                   help="CARMEN file name in DIR; gzip if it ends in .gz (default: %(default)s)")
+    p.add_argument("--carmen-name", default=CARMEN_NAME, metavar="NAME",
+                   help="CARMEN file name in DIR (a name, not a path, and none of sim's other files); "
+                        "gzip if it ends in .gz (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = p.add_argument_group("scenarios")
     g.add_argument("--format", choices=["carmen", "bag", "both"], default=None,
@@ -66,13 +68,17 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check_output(args: argparse.Namespace) -> None:
-    """``-o DIR`` as ``hslam run`` checks it, before any work: a file there, or on the way, is an error."""
+    """``-o DIR`` as ``hslam run`` checks it, before any work: a file there, or on the way, is an error;
+    so is a ``--carmen-name`` that is no file name of its own in DIR."""
     from pathlib import Path
 
+    from ..errors import ConfigError
     from ..io.atomic import check_unlocked
     from ..runner.outputs import check_output_dir
-    from ..sim.writer import OUTPUT_FILES
+    from ..sim.writer import OUTPUT_FILES, carmen_name_problem
 
+    if (why := carmen_name_problem(args.carmen_name)) is not None:
+        raise ConfigError(f"--carmen-name {args.carmen_name or repr('')}: {why}")
     check_unlocked(args.output)  # another run writing there: say so
     # (a non-empty DIR is written into, as before)
     check_output_dir(Path(args.output), overwrite=True, names=(args.carmen_name, *OUTPUT_FILES))

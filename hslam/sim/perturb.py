@@ -38,7 +38,7 @@ from ..io.carmen import CarmenReader, write_carmen_flaser
 from ..io.trajectory import write_tum
 from ..types import Scan, Trajectory
 from .scenario import check_seed
-from .writer import open_text
+from .writer import CARMEN_NAME, open_text
 
 RESTAMP_BASE = 1e9  # seconds; re-stamped scan i gets RESTAMP_BASE + i
 
@@ -150,7 +150,7 @@ class PerturbResult:
 
 
 def perturb_log(log, out_dir, seed: int, model: DriftModel = DriftModel(),
-                carmen_name: str = "log.clf.gz", started=None) -> PerturbResult:
+                carmen_name: str = CARMEN_NAME, started=None) -> PerturbResult:
     """Write ``out_dir/carmen_name`` (raw CARMEN log: FLASER pose = odometry fields = drifting odometry,
     ODOM lines, laser offset 0) and ``out_dir/ground_truth.tum`` (the given poses); both atomic.
     ``started()``, when given, is called once ``log`` has been read, before the first file is written."""

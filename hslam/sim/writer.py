@@ -48,6 +48,19 @@ def open_text(path):
         yield f
 
 
+def carmen_name_problem(name: str) -> str | None:
+    """Why ``name`` cannot name the CARMEN log in the output folder, or None."""
+    from ..io.atomic import INCOMPLETE_NAME, LOCK_NAME
+
+    if name in ("", ".", "..") or "\0" in name:
+        return "not a file name"
+    if os.sep in name or (os.altsep and os.altsep in name):
+        return "a file name, not a path (the log goes into -o DIR)"
+    if name in (*OUTPUT_FILES, LOCK_NAME, INCOMPLETE_NAME):
+        return f"hslam sim writes another file of that name into -o DIR; choose another name (default {CARMEN_NAME})"
+    return None
+
+
 def carmen_flaser_ok(angles: np.ndarray) -> bool:
     """Whether ``angles`` are what a reader assumes for a FLASER line with this many beams."""
     step = {180: 1.0, 181: 1.0, 360: 0.5, 361: 0.5}.get(len(angles))
@@ -191,7 +204,7 @@ class SimOutputs:
     ``formats`` holds ``carmen`` and/or ``bag``; ``carmen_name`` decides plain or gzip.
     """
 
-    def __init__(self, out_dir, formats, sim, header: str = "", carmen_name: str = "log.clf.gz"):
+    def __init__(self, out_dir, formats, sim, header: str = "", carmen_name: str = CARMEN_NAME):
         self.dir = Path(out_dir)
         self.formats, self.sim, self.header, self.carmen_name = set(formats), sim, header, carmen_name
         self.paths: dict[str, Path] = {}
