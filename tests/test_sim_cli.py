@@ -47,7 +47,8 @@ def test_output_is_a_file(tmp_path, corrected, capsys):
     target.write_text("mine\n")
     for run in (lambda o: sim(o), lambda o: perturb(corrected, o)):
         assert run(target) == 2
-        assert one_error(capsys) == f"hslam: error: -o {target}: is a file, not a folder (give a folder for the outputs)"
+        err = one_error(capsys)
+        assert err == f"hslam: error: -o {target}: is a file, not a folder (give a folder for the outputs)"
         assert run(target / "sub") == 2  # a file on the way
         assert "is a file, not a folder" in one_error(capsys)
     assert target.read_text() == "mine\n"
@@ -75,3 +76,52 @@ def test_a_carmen_name_that_is_no_file_of_its_own_is_refused(name, tmp_path, cor
         assert run(tmp_path / "o") == 2
         assert "--carmen-name" in one_error(capsys)
         assert not (tmp_path / "o").exists() and not (tmp_path / "log.clf").exists()
+
+
+def _files(d: Path) -> list[str]:
+    return sorted(p.name for p in d.iterdir())
+
+
+SIM_FILES = ["ground_truth.tum", "log.bag", "log.clf.gz", "scenario.yaml", "world_segments.csv"]
+
+
+def test_a_non_empty_folder_is_refused_and_left_alone(tmp_path, corrected, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "report.json").write_text("{}\n")  # a finished hslam run's, say
+    for run in (lambda: sim(out), lambda: perturb(corrected, out)):
+        assert run() == 2
+        err = one_error(capsys)
+        assert "the folder is not empty (1 entry: report.json)" in err and "--overwrite" in err
+        assert _files(out) == ["report.json"]
+
+
+def test_overwrite_replaces_an_earlier_sims_files_and_keeps_the_rest(tmp_path, corrected):
+    out = tmp_path / "o"
+    assert sim(out, "--moving-objects", "--seed", "1") == 0
+    assert _files(out) == sorted([*SIM_FILES, "moving_objects.csv"])
+    first = (out / "log.clf.gz").read_bytes()
+    (out / "notes.txt").write_text("mine\n")
+    (out / ".log.bag.x1y2.tmp").write_text("a killed sim's\n")
+    assert sim(out, "--seed", "5") == 2  # not empty
+    assert sim(out, "--seed", "5", "--overwrite") == 0
+    assert _files(out) == sorted([*SIM_FILES, "notes.txt"])  # no moving_objects.csv beside the new log
+    assert (out / "log.clf.gz").read_bytes() != first and (out / "notes.txt").read_text() == "mine\n"
+    # perturb into the same folder: sim's files it does not write go too, its own LOG inside stays
+    log = out / corrected.name
+    log.write_bytes(corrected.read_bytes())
+    assert perturb(log, out, "--overwrite") == 0
+    assert _files(out) == ["corrected.log", "ground_truth.tum", "log.clf.gz", "notes.txt"]
+
+
+def test_the_log_inside_the_folder_does_not_count(tmp_path, corrected):
+    assert perturb(corrected, tmp_path) == 0  # tmp_path holds corrected.log only
+    assert _files(tmp_path) == ["corrected.log", "ground_truth.tum", "log.clf.gz"]
+
+
+def test_the_suite_regenerates_its_cache_over_a_partial_one(tmp_path):
+    from hslam.runner import suite
+
+    s = suite.Settings(tmp_path, tmp_path / "out", tmp_path / "cache", None, tmp_path / "city.yaml", None)
+    for case in (suite.Case("sim", "office", 0), suite.Case("radish", "edmonton", 1)):
+        assert "--overwrite" in suite.generate_command(case, s)

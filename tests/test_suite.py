@@ -60,7 +60,7 @@ def test_commands(tmp_path):
     assert suite.generate_command(radish, s) is None  # cached
     gen = suite.generate_command(suite.Case("corrected", "fr079", 2), s)
     assert gen[4:6] == ["perturb", str(tmp_path / "datasets" / "corrected" / "freiburg-079-corrected.log.gz")]
-    assert gen[-2:] == ["--seed", "2"]
+    assert gen[-3:] == ["--seed", "2", "--overwrite"]
 
 
 def test_table_json_and_compare(tmp_path):

@@ -28,7 +28,8 @@ def main(argv=None) -> int:
     sim = args.dir / "sim"
     if not (sim / "log.clf.gz").exists():
         cmd = [sys.executable, "-m", "hslam", "sim", "city", "-o", str(sim), "--seed", str(args.seed),
-               "--format", "carmen", "--no-progress"] + (["--scans", str(args.scans)] if args.scans else [])
+               "--format", "carmen", "--no-progress", "--overwrite"] + \
+            (["--scans", str(args.scans)] if args.scans else [])
         subprocess.run(cmd, check=True)
     out = args.dir / "run"
     t0 = time.perf_counter()

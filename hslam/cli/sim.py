@@ -27,11 +27,15 @@ def register(subparsers) -> None:
                     "DIR/ground_truth.tum is LOG's given (corrected) poses.")
     p.add_argument("scenario", help="shipped scenario name (office, corridor, city), a scenario YAML file, or perturb")
     p.add_argument("log", nargs="?", metavar="LOG", help="perturb: CARMEN log with given (corrected) poses")
-    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory, new or empty")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's; perturb: 0)")
     p.add_argument("--carmen-name", default=CARMEN_NAME, metavar="NAME",
                    help="CARMEN file name in DIR (a name, not a path, and none of sim's other files); "
                         "gzip if it ends in .gz (default: %(default)s)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a non-empty DIR: replace an earlier sim's files there (the CARMEN log, "
+                        "log.bag, ground_truth.tum, moving_objects.csv, world_segments.csv, scenario.yaml) and "
+                        "remove those this run does not write; other files stay")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = p.add_argument_group("scenarios")
     g.add_argument("--format", choices=["carmen", "bag", "both"], default=None,
@@ -47,7 +51,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
-    from ..io.atomic import held_output
+    from ..io.atomic import held_output, remove_files
 
     perturb = args.scenario == "perturb"
     if perturb and args.log is None:
@@ -61,30 +65,36 @@ def run(args: argparse.Namespace) -> int:
     if wrong:
         flags = ", ".join("--" + k.replace("_", "-") for k in wrong)
         raise ConfigError(f"hslam sim {args.scenario}: {flags} {'is' if len(wrong) == 1 else 'are'} not for this mode")
-    _check_output(args)
+    inputs = [args.log if perturb else args.scenario]
+    names = _check_output(args, inputs)
     # .lock throughout, .incomplete until the last file; a failure before writing leaves DIR as it was
     with held_output(args.output, f"hslam sim {args.scenario}") as started:
-        return _perturb(args, started) if perturb else _simulate(args, started)
+        written = _perturb(args, started) if perturb else _simulate(args, started)
+        if args.overwrite:  # an earlier sim's files this one did not write (moving_objects.csv, ...)
+            remove_files(args.output, names, keep=[*inputs, *written])
+    return 0
 
 
-def _check_output(args: argparse.Namespace) -> None:
-    """``-o DIR`` as ``hslam run`` checks it, before any work: a file there, or on the way, is an error;
-    so is a ``--carmen-name`` that is no file name of its own in DIR."""
+def _check_output(args: argparse.Namespace, inputs) -> tuple[str, ...]:
+    """``-o DIR`` as ``hslam run`` checks it, before any work: a file there, or on the way, is an error, a
+    non-empty folder too without ``--overwrite`` (``inputs`` in it do not count); so is a ``--carmen-name``
+    that is no file name of its own in DIR. Returns the names of every file a sim writes there."""
     from pathlib import Path
 
     from ..errors import ConfigError
     from ..io.atomic import check_unlocked
     from ..runner.outputs import check_output_dir
-    from ..sim.writer import OUTPUT_FILES, carmen_name_problem
+    from ..sim.writer import CARMEN_NAME, OUTPUT_FILES, carmen_name_problem
 
     if (why := carmen_name_problem(args.carmen_name)) is not None:
         raise ConfigError(f"--carmen-name {args.carmen_name or repr('')}: {why}")
-    check_unlocked(args.output)  # another run writing there: say so
-    # (a non-empty DIR is written into, as before)
-    check_output_dir(Path(args.output), overwrite=True, names=(args.carmen_name, *OUTPUT_FILES))
+    names = tuple(dict.fromkeys((args.carmen_name, CARMEN_NAME, *OUTPUT_FILES)))
+    check_unlocked(args.output)  # another run writing there: say so, rather than "not empty"
+    check_output_dir(Path(args.output), args.overwrite, keep=inputs, names=names)
+    return names
 
 
-def _perturb(args: argparse.Namespace, started) -> int:
+def _perturb(args: argparse.Namespace, started) -> list:
     from ..errors import ConfigError
     from ..sim.perturb import RESTAMP_BASE, DriftModel, perturb_log
 
@@ -100,10 +110,10 @@ def _perturb(args: argparse.Namespace, started) -> int:
     print(f"perturb: {res.scans} scans, seed {seed}")
     for path in (res.log, res.ground_truth):
         print(f"  {path}  ({path.stat().st_size / 1e6:.2f} MB)")
-    return 0
+    return [res.log, res.ground_truth]
 
 
-def _simulate(args: argparse.Namespace, started) -> int:
+def _simulate(args: argparse.Namespace, started) -> list:
     import dataclasses
     import time
     from pathlib import Path
@@ -138,4 +148,4 @@ def _simulate(args: argparse.Namespace, started) -> int:
           f"{len(sim.objects)} moving objects, {wall:.1f} s")
     for key, path in paths.items():
         print(f"  {key:8s} {path}  ({path.stat().st_size / 1e6:.2f} MB)")
-    return 0
+    return list(paths.values())

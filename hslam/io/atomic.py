@@ -60,6 +60,22 @@ def atomic_write_json(path, value, **dumps_kwargs) -> None:
     atomic_write_text(path, json.dumps(json_safe(value), allow_nan=False, **dumps_kwargs) + "\n")
 
 
+def remove_files(folder, names, keep=()) -> list[str]:
+    """Remove ``FOLDER/NAME`` for each of ``names`` (files and symlinks: a folder there stays) and the
+    temporary ``.NAME.XXXX.tmp`` files interrupted :func:`atomic_open` calls left; the paths in ``keep``
+    stay. Returns the names removed. (``--overwrite``: an earlier run's outputs, by name.)"""
+    import glob
+
+    folder = Path(folder)
+    kept = {Path(p).resolve() for p in keep}
+    temps = [p for name in names for p in sorted(folder.glob(f".{glob.escape(name)}.*.tmp"))]
+    removed = []
+    for path in [folder / name for name in names] + temps:
+        if (path.is_file() or path.is_symlink()) and path.resolve() not in kept:
+            path.unlink()
+            removed.append(path.name)
+    return removed
+
 
 def _default_mode() -> int:
     """The mode a plain ``open()`` would give a new file (0666 minus the umask), not mkstemp's 0600.

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..config import Config, dump_config
 from ..errors import HslamError
-from ..io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_write_json, atomic_write_text
+from ..io.atomic import INCOMPLETE_NAME, LOCK_NAME, atomic_write_json, atomic_write_text, remove_files
 from ..io.g2o import write_g2o
 from ..io.mapfile import write_map_server
 from ..io.submaps import SUBMAPS_DIR, SubmapFile, submap_path, write_submap
@@ -85,7 +85,7 @@ def clear_outputs(out: Path, keep=()) -> list[str]:
     Returns the names removed."""
     out = Path(out)
     kept = {Path(p).resolve() for p in keep}
-    removed = []
+    removed = remove_files(out, OUTPUT_FILES, keep)  # and atomic_open's .NAME.XXXX.tmp a killed run left
 
     def rm(path: Path) -> None:
         if path.resolve() in kept:
@@ -96,12 +96,6 @@ def clear_outputs(out: Path, keep=()) -> list[str]:
             path.unlink()
         removed.append(str(path.relative_to(out)))
 
-    for name in OUTPUT_FILES:
-        if (out / name).is_file() or (out / name).is_symlink():
-            rm(out / name)
-    for name in OUTPUT_FILES:  # atomic_open's temporary .NAME.XXXX.tmp left by a killed run
-        for path in sorted(out.glob(f".{name}.*.tmp")):
-            rm(path)
     submaps = out / SUBMAPS_DIR
     if submaps.is_dir():
         for path in sorted(submaps.glob("*.npz")) + sorted(submaps.glob(".*.npz.*.tmp")):

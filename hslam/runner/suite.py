@@ -121,14 +121,14 @@ def generate_command(case: Case, s: Settings) -> list[str] | None:
     log, truth = inputs(case, s)
     if case.group == "freiburg" or (log.exists() and truth.exists()):
         return None
-    out = str(s.cache / case.key)
+    out = str(s.cache / case.key)  # --overwrite: it may hold what a killed generation left
     if case.group in ("radish", "control", "corrected"):
         src = (s.datasets / "corrected" / CORRECTED[case.name] if case.group == "corrected"
                else s.datasets / "radish" / f"{case.name}-corrected.log.gz")
         noise = PERFECT_ODOMETRY if case.group == "control" else ["--seed", str(case.seed)]
-        return [sys.executable, "-m", "hslam", "sim", "perturb", str(src), "-o", out, *noise]
+        return [sys.executable, "-m", "hslam", "sim", "perturb", str(src), "-o", out, *noise, "--overwrite"]
     return [sys.executable, "-m", "hslam", "sim", case.name, "-o", out, "--seed", str(case.seed),
-            "--format", "carmen", "--no-progress"]
+            "--format", "carmen", "--no-progress", "--overwrite"]
 
 
 def run_command(case: Case, s: Settings) -> list[str]:
