@@ -1,8 +1,12 @@
 """``hslam sim`` and ``hslam sim perturb`` as a user runs them: ``-o DIR`` follows ``hslam run``'s
-rules (a file, an unwritable place: one line, exit 2, checked before any work)."""
+rules (a file, an unwritable place, a non-empty folder without ``--overwrite``: one line, exit 2,
+checked before any work), ``--carmen-name`` names a file of its own, and the progress bar is drawn
+only on a terminal (tests/test_tty.py: it is drawn there)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -125,3 +129,11 @@ def test_the_suite_regenerates_its_cache_over_a_partial_one(tmp_path):
     s = suite.Settings(tmp_path, tmp_path / "out", tmp_path / "cache", None, tmp_path / "city.yaml", None)
     for case in (suite.Case("sim", "office", 0), suite.Case("radish", "edmonton", 1)):
         assert "--overwrite" in suite.generate_command(case, s)
+
+
+def test_no_progress_bar_into_a_pipe(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "hslam", "sim", "office", "-o", str(tmp_path / "o"), "--scans", "30",
+                        "--format", "carmen"], capture_output=True, text=True, cwd=Path(__file__).parents[1],
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ""  # no "0%|          | 0/30 ..."

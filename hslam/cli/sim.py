@@ -36,7 +36,7 @@ def register(subparsers) -> None:
                    help="write into a non-empty DIR: replace an earlier sim's files there (the CARMEN log, "
                         "log.bag, ground_truth.tum, moving_objects.csv, world_segments.csv, scenario.yaml) and "
                         "remove those this run does not write; other files stay")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (drawn only when stderr is a terminal)")
     g = p.add_argument_group("scenarios")
     g.add_argument("--format", choices=["carmen", "bag", "both"], default=None,
                    help="log format(s) to write (default: both)")
@@ -125,6 +125,7 @@ def _simulate(args: argparse.Namespace, started) -> list:
     from ..io.atomic import atomic_write_text
     from ..sim.scenario import Simulator, load_scenario
     from ..sim.writer import SimOutputs, write_segments
+    from .progress import wanted
 
     if args.scans is not None and args.scans < 1:
         raise ConfigError(f"--scans {args.scans}: must be at least 1")
@@ -135,7 +136,8 @@ def _simulate(args: argparse.Namespace, started) -> list:
     header = f"hslam sim scenario={scenario.name} seed={sim.seed} scans={sim.scans} moving_objects={bool(sim.objects)}"
     start = time.perf_counter()
     with SimOutputs(out, formats, sim, header=header, carmen_name=args.carmen_name) as outputs:
-        for frame in tqdm(sim.frames(), total=sim.scans, unit="scan", disable=args.no_progress, leave=False):
+        for frame in tqdm(sim.frames(), total=sim.scans, unit="scan", disable=not wanted(args.no_progress),
+                          leave=False):
             outputs.write(frame)
         started()  # the files go into place as the block ends
     wall = time.perf_counter() - start
