@@ -509,13 +509,14 @@ def test_a_log_that_fails_to_read_leaves_the_folder_and_an_earlier_run_alone(sim
     once SLAM had begun, and left ``out/.incomplete`` behind, or with --overwrite had already deleted
     the earlier run's outputs. Nothing is touched until SLAM has read the log through."""
     out = tmp_path / "o"
-    one_error(*hslam("run", sim_log, "--format", "rosbag", "-o", out, "--quiet", timeout=60), "cannot open bag")
+    one_error(*hslam("run", sim_log, "--format", "rosbag", "-o", out, "--quiet", timeout=60),
+              "format rosbag was asked for")
     assert not out.exists()
     rc, err = hslam("run", sim_log, "-o", out, "--quiet", timeout=120)
     assert rc == 0, err
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     one_error(*hslam("run", sim_log, "--format", "rosbag", "-o", out, "--overwrite", "--quiet", timeout=60),
-              "cannot open bag")
+              "format rosbag was asked for")
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
 
 

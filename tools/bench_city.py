@@ -34,7 +34,8 @@ def main(argv=None) -> int:
     out = args.dir / "run"
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "hslam", "run", str(sim / "log.clf.gz"), "-c", str(REPO / "configs" / "city.yaml"),
-                    "-o", str(out), "--quiet", "--ground-truth", str(sim / "ground_truth.tum")], check=True,
+                    "-o", str(out), "--overwrite", "--quiet", "--ground-truth", str(sim / "ground_truth.tum")],
+                   check=True,
                    stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
     r = json.loads((out / "report.json").read_text())
