@@ -51,3 +51,17 @@ def test_sigterm_unwinds_through_the_command(monkeypatch, capsys):
     assert time.monotonic() - t0 < 4
     assert capsys.readouterr().err.strip() == "hslam: terminated"
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_after_the_command_keeps_its_status(sig):
+    """Ctrl-C in the moment between the results and the process's end (its outputs all written) ended it by
+    the signal, status -2, with no message; it now ends with the command's own status."""
+    code = ("import os, signal, time\n"
+            "from hslam import cli\n"
+            "cli.main = lambda: 3\n"
+            "cli.entry()\n"
+            f"os.kill(os.getpid(), {int(sig)})\n"
+            "time.sleep(10)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 3 and "Traceback" not in r.stderr, r.stderr

@@ -101,5 +101,16 @@ def main(argv: list[str] | None = None) -> int:
         return 141
 
 
+def entry() -> int:
+    """The ``hslam`` command (console script and ``python -m hslam``): :func:`main`, then a Ctrl-C or SIGTERM
+    while the interpreter shuts down (after the results are printed, every output written and closed)
+    ends the process at once with the command's own status, not by the signal (-2) with no message."""
+    code = main()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: os._exit(code))
+    return code
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    sys.exit(entry())
