@@ -9,6 +9,7 @@ reader:  # log readers
   detect_no_return: true  # look in the log's first no_return_probe_s for a no-return value below no_return_range (readings piling up at the log's largest value on many beams: hslam.io.no_return) and read those readings as no-returns, with a warning naming it; false = every reading below no_return_range is a return
   no_return_probe_s: 120.0  # ... the seconds of the log's start that search reads
   scan_topic: null  # bags: LaserScan topic; null = the only one (an error lists them if several)
+  odom_topic: null  # bags: nav_msgs/Odometry topic; null = the only one, or /odom among several (a warning names the others: a filter's output such as /odometry/filtered is often in another frame); an error lists them when several and none is /odom
   laser: front  # CARMEN: which laser to yield; front = FLASER/ROBOTLASER1/RAWLASER1, rear = RLASER/ROBOTLASER2/RAWLASER2
   odom_source: auto  # bags: odometry from nav_msgs/Odometry (odom), from /tf odom->base (tf), or auto = odom if present
   odom_time_offset: 0.0  # seconds added to a scan's stamp before odometry is looked up there

@@ -71,8 +71,11 @@ class _Msgs:
             twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
 
 
-def _write_bag(path, ros1=True, odom="odom", scan_topics=("/scan",), n_scans=30, seed=1):
-    """Scans at 10 Hz from t=100.0, odometry at 20 Hz from t=100.12 (so two scans come first)."""
+def _write_bag(path, ros1=True, odom="odom", scan_topics=("/scan",), n_scans=30, seed=1, odom_topics=("/odom",),
+               mount_on="/tf_static"):
+    """Scans at 10 Hz from t=100.0, odometry at 20 Hz from t=100.12 (so two scans come first). Each of
+    ``odom_topics`` after the first carries the poses shifted 5 m in x (another frame, as a filter's output);
+    the laser's mounting goes on ``mount_on`` (/tf for a tf1 static_transform_publisher, repeated at 10 Hz)."""
     ts = _store(ros1)
     m = _Msgs(ts)
     ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
@@ -90,17 +93,21 @@ def _write_bag(path, ros1=True, odom="odom", scan_topics=("/scan",), n_scans=30,
             return conns[topic]
 
         static = m.tf(100.0, "base_link", "laser", [0.2, 0.05, 0.1])
-        writer.write(conn("/tf_static", "tf2_msgs/msg/TFMessage"), int(99e9),
+        writer.write(conn(mount_on, "tf2_msgs/msg/TFMessage"), int(99e9),
                      ser(static, "tf2_msgs/msg/TFMessage"))
         for t, kind, i in events:
             ns = int(round(t * 1e9))
+            if mount_on == "/tf" and kind == "scan":
+                writer.write(conn("/tf", "tf2_msgs/msg/TFMessage"), ns - 1,
+                             ser(m.tf(t, "base_link", "laser", [0.2, 0.05, 0.1]), "tf2_msgs/msg/TFMessage"))
             if kind == "scan":
                 for topic in scan_topics:
                     writer.write(conn(topic, "sensor_msgs/msg/LaserScan"), ns,
                                  ser(m.scan(t, ranges[i]), "sensor_msgs/msg/LaserScan"))
             elif kind == "odom":
-                writer.write(conn("/odom", "nav_msgs/msg/Odometry"), ns,
-                             ser(m.odom(t, _truth(t - 100.0)), "nav_msgs/msg/Odometry"))
+                for k, topic in enumerate(odom_topics):
+                    writer.write(conn(topic, "nav_msgs/msg/Odometry"), ns,
+                                 ser(m.odom(t, _truth(t - 100.0) + [5.0 * bool(k), 0.0, 0.0]), "nav_msgs/msg/Odometry"))
             elif kind == "tf":
                 writer.write(conn("/tf", "tf2_msgs/msg/TFMessage"), ns,
                              ser(m.tf(t, "odom", "base_link", _truth(t - 100.0)), "tf2_msgs/msg/TFMessage"))
@@ -516,3 +523,30 @@ def test_odometry_driving_forward_while_reversing_warns(tmp_path, ros1):
         last = list(reader.scans())[-1]
         assert reader.stats.notes["odometry drives forward while reversing"] == flagged, name
         np.testing.assert_allclose(last.odom, pose(last.stamp - 100.0), atol=1e-6)  # kept as given
+
+
+def test_one_odometry_topic_of_several(tmp_path, caplog):
+    """robot_localization's /odometry/filtered beside the wheels' /odom, in another frame: both were merged
+    into one stream, the prior jumping between their frames, with no warning."""
+    path, ranges = _write_bag(tmp_path / "two.bag", odom_topics=("/odom", "/odometry/filtered"))
+    reader = _check(path, ranges)  # the poses are /odom's
+    assert "several nav_msgs/Odometry topics (/odom, /odometry/filtered): /odom is used" in caplog.text
+    assert reader.stats.skipped["/odometry/filtered (nav_msgs/msg/Odometry)"] == 60
+    chosen = list(open_log(path, ReaderConfig(odom_topic="/odometry/filtered")).scans())
+    np.testing.assert_allclose(chosen[5].odom[:2], _truth(0.5)[:2] + [5.0, 0.0], atol=1e-6)
+    with pytest.raises(LogFormatError, match=r"no nav_msgs/Odometry topic /nope \(reader.odom_topic\); "
+                                             r"Odometry topics: /odom, /odometry/filtered"):
+        list(open_log(path, ReaderConfig(odom_topic="/nope")).scans())
+    other, _ = _write_bag(tmp_path / "none.bag", odom_topics=("/wheel_odom", "/odometry/filtered"))
+    with pytest.raises(LogFormatError, match=r"several nav_msgs/Odometry topics \(/odometry/filtered, "
+                                             r"/wheel_odom\) and none is /odom: set reader.odom_topic"):
+        list(open_log(other).scans())
+
+
+def test_a_laser_mounting_on_tf_only_is_used(tmp_path, caplog):
+    """A tf1 static_transform_publisher (or a bag recorded without /tf_static) puts base_link -> laser on /tf:
+    the offset was taken as zero, and the trajectory was the laser's path."""
+    path, ranges = _write_bag(tmp_path / "tf1.bag", mount_on="/tf")
+    reader = _check(path, ranges)  # T_base_laser = (0.2, 0.05, 0.1)
+    assert "scan frame 'laser' is connected to base frame 'base_link' on /tf only, not /tf_static" in caplog.text
+    assert reader.extra["laser_offset"][0]["source"] == "/tf"

@@ -66,8 +66,8 @@ def _table(info: dict) -> str:
         where = o.get("chain") or o.get("source", "")
         if o.get("source") == "none":
             where = f"none: '{o.get('frame')}' not connected to '{o.get('base_frame')}'"
-        elif o.get("source") == "/tf_static":
-            where = f"/tf_static {where}"
+        elif o.get("source") in ("/tf_static", "/tf"):
+            where = f"{o['source']} {where}"
         flip = ", upside down: beam angles negated" if o.get("upside_down") else ""
         rows.append(("laser offset" if k == 0 else "", f"x {o['x']:.3f} m, y {o['y']:.3f} m, "
                                                        f"theta {o['theta_deg']:.2f} deg{flip} ({where})"))

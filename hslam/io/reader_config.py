@@ -30,6 +30,10 @@ class ReaderConfig:
               "no-returns, with a warning naming it; false = every reading below no_return_range is a return")
     no_return_probe_s: float = opt(120.0, "... the seconds of the log's start that search reads")
     scan_topic: str | None = opt(None, "bags: LaserScan topic; null = the only one (an error lists them if several)")
+    odom_topic: str | None = opt(
+        None, "bags: nav_msgs/Odometry topic; null = the only one, or /odom among several (a warning names the "
+              "others: a filter's output such as /odometry/filtered is often in another frame); an error lists "
+              "them when several and none is /odom")
     laser: Literal["front", "rear"] = opt(
         "front", "CARMEN: which laser to yield; front = FLASER/ROBOTLASER1/RAWLASER1, rear = RLASER/ROBOTLASER2/RAWLASER2")
     odom_source: Literal["auto", "odom", "tf"] = opt(

@@ -123,6 +123,7 @@ class BagReader(LogReader):
     def _stream(self, reader) -> Iterator[Scan]:
         scan_c, odom_c, tf_c, static_c = self._connections(reader)
         self._tree = self._static_tree(reader, static_c)
+        self._tf_tree = self._first_tf_tree(reader)
         self._offsets: dict[str, dict] = {}   # scan frame -> its offset entry (see _offset)
         self._odom_frames: dict[str, np.ndarray | None] = {}  # odometry child frame -> T_child_base
         self._limits: set = set()             # the messages' (range_min, range_max)
@@ -183,8 +184,9 @@ class BagReader(LogReader):
         if topic not in topics:
             raise LogFormatError(self.path, None, f"no LaserScan topic {topic}; LaserScan topics: {', '.join(topics)}")
         scans = [c for c in scans if c.topic == topic]
-        odom = [c for c in cons if c.msgtype in ODOM_TYPES]
+        odom = self._odometry_topic([c for c in cons if c.msgtype in ODOM_TYPES])
         tf = [c for c in cons if c.msgtype in TF_TYPES and c.topic == "/tf"]
+        self._tf_c = tf  # before the odometry source decides: static transforms published on /tf
         source = self.config.odom_source
         if source == "odom" or (source == "auto" and odom):
             tf = []
@@ -196,6 +198,52 @@ class BagReader(LogReader):
             if c.id not in used:
                 self.stats.skipped[f"{c.topic} ({c.msgtype})"] += c.msgcount
         return scans, odom, tf, static
+
+    def _odometry_topic(self, conns) -> list:
+        """The connections of one nav_msgs/Odometry topic (see ``reader.odom_topic``): merging several would
+        give the prior poses that jump between their frames (robot_localization's /odometry/filtered beside
+        the wheels' /odom)."""
+        topics = sorted({c.topic for c in conns})
+        want = self.config.odom_topic
+        if want is not None:
+            if want not in topics:
+                raise LogFormatError(self.path, None, f"no nav_msgs/Odometry topic {want} (reader.odom_topic); "
+                                                      f"Odometry topics: {', '.join(topics) or 'none'}")
+            return [c for c in conns if c.topic == want]
+        if len(topics) <= 1:
+            return conns
+        odom = [t for t in topics if frame_name(t) == "odom"]
+        if len(odom) != 1:
+            raise LogFormatError(self.path, None, f"several nav_msgs/Odometry topics ({', '.join(topics)}) and none "
+                                                  "is /odom: set reader.odom_topic")
+        self.note(None, "odometry topics", f"several nav_msgs/Odometry topics ({', '.join(topics)}): {odom[0]} is "
+                                           "used, the others are skipped (reader.odom_topic chooses another)")
+        return [c for c in conns if c.topic == odom[0]]
+
+    TF_STATIC_ON_TF_S = 10.0  # how much of /tf, from the bag's start, is read for transforms /tf_static lacks
+
+    def _first_tf_tree(self, reader) -> StaticTree:
+        """The first transform of each pair of frames on /tf in the bag's first ``TF_STATIC_ON_TF_S``: a tf1
+        ``static_transform_publisher`` (or a bag recorded without /tf_static) puts the laser's mounting there."""
+        tree, seen = StaticTree(), set()
+        if not self._tf_c:
+            return tree
+        try:
+            stop = reader.start_time + int(self.TF_STATIC_ON_TF_S * 1e9)
+            for conn, _, raw in reader.messages(connections=self._tf_c, stop=stop):
+                for tf in reader.deserialize(raw, conn.msgtype).transforms:
+                    key = (frame_name(tf.header.frame_id), frame_name(tf.child_frame_id))
+                    if key in seen:
+                        continue
+                    seen.add(key)
+                    t, q = tf.transform.translation, tf.transform.rotation
+                    try:
+                        tree.add(*key, transform((t.x, t.y, t.z), (q.x, q.y, q.z, q.w)))
+                    except ValueError:
+                        continue  # a bad /tf transform: the odometry's own reading reports it
+        except Exception:  # a cut or corrupt bag: the stream reports it
+            pass
+        return tree
 
     def _static_tree(self, reader, static_c) -> StaticTree:
         """Every transform on /tf_static (a bag may hold several messages, each several transforms)."""
@@ -231,10 +279,18 @@ class BagReader(LogReader):
             mirrored = False
         else:
             found = self._tree.lookup(base, name) if name else None
-            if found is not None:
-                mount = planar(found[0])
-                T, mirrored, source, chain = mount.pose, mount.mirrored, "/tf_static", chain_text(found[1])
+            on_tf = self._tf_tree.lookup(base, name) if name and found is None else None
+            if found is not None or on_tf is not None:
+                mount = planar((found or on_tf)[0])
+                T, mirrored, chain = mount.pose, mount.mirrored, chain_text((found or on_tf)[1])
+                source = "/tf_static" if found is not None else "/tf"
                 self._check_tilt(name, chain, mount.tilt_deg)
+                if on_tf is not None:
+                    self.note("/tf", "laser offset on /tf",
+                              f"scan frame '{name}' is connected to base frame '{base}' on /tf only, not /tf_static "
+                              f"({chain}: a tf1 static_transform_publisher, or /tf_static not recorded): its first "
+                              f"transform there is used, x {T[0]:.3f} m, y {T[1]:.3f} m, theta "
+                              f"{math.degrees(T[2]):.2f} deg (reader.laser_offset sets it)")
             else:
                 T, mirrored, source, chain = np.zeros(3), False, "none", None
                 if not name:

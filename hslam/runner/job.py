@@ -74,8 +74,12 @@ def _accuracy(result, relations, path) -> dict:
 def _check_truth_span(reader, truth, path, tolerance: float = 0.1) -> None:
     """Refuse, before the run, a ground truth whose poses all end before the log's first scan (the log's
     end is known only once it is read: a ground truth that starts after it is found at the end)."""
-    with contextlib.closing(reader.scans()) as scans:
-        first = next(scans, None)
+    quiet, reader.quiet = reader.quiet, True  # the run's own pass warns about what this peek reads
+    try:
+        with contextlib.closing(reader.scans()) as scans:
+            first = next(scans, None)
+    finally:
+        reader.quiet = quiet
     if first is not None and len(truth) and truth.stamps[-1] < first.stamp - tolerance:
         raise HslamError(f"{path}: its poses end at stamp {truth.stamps[-1]:.3f}, before the log's first scan "
                          f"({first.stamp:.3f}): the ground truth of another log?")
