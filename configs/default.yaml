@@ -15,7 +15,7 @@ reader:  # log readers
   odom_time_offset: 0.0  # seconds added to a scan's stamp before odometry is looked up there
   laser_offset: null  # T_base_laser [x, y, theta]; null = from the log (bags: the scan's frame looked up in the /tf_static tree; CARMEN: PARAM robot_frontlaser_offset)
   base_frame: base_link  # bags: the robot base frame the laser offset and the odometry refer to
-  odom_frame: odom  # bags: the odometry frame (parent of the base in /tf when odom_source is tf)
+  odom_frame: auto  # bags: the odometry frame (parent of the base in /tf when odom_source is tf); auto = odom, or where /tf has no transform from odom, the one frame whose /tf transform moves the base (robot_pose_ekf's odom_combined), with a warning
   given_poses: auto  # CARMEN: are FLASER pose fields a given (corrected) path? auto = yes if they differ from the odometry fields somewhere or the log carries NEFF records (written by SLAM, not by robots)
   max_pending: 2000  # scans buffered while waiting for odometry past their stamp; beyond it the oldest gets the last odometry
 preprocess:  # ranges to points

@@ -72,7 +72,7 @@ class _Msgs:
 
 
 def _write_bag(path, ros1=True, odom="odom", scan_topics=("/scan",), n_scans=30, seed=1, odom_topics=("/odom",),
-               mount_on="/tf_static"):
+               mount_on="/tf_static", tf_parent="odom"):
     """Scans at 10 Hz from t=100.0, odometry at 20 Hz from t=100.12 (so two scans come first). Each of
     ``odom_topics`` after the first carries the poses shifted 5 m in x (another frame, as a filter's output);
     the laser's mounting goes on ``mount_on`` (/tf for a tf1 static_transform_publisher, repeated at 10 Hz)."""
@@ -110,7 +110,7 @@ def _write_bag(path, ros1=True, odom="odom", scan_topics=("/scan",), n_scans=30,
                                  ser(m.odom(t, _truth(t - 100.0) + [5.0 * bool(k), 0.0, 0.0]), "nav_msgs/msg/Odometry"))
             elif kind == "tf":
                 writer.write(conn("/tf", "tf2_msgs/msg/TFMessage"), ns,
-                             ser(m.tf(t, "odom", "base_link", _truth(t - 100.0)), "tf2_msgs/msg/TFMessage"))
+                             ser(m.tf(t, tf_parent, "base_link", _truth(t - 100.0)), "tf2_msgs/msg/TFMessage"))
     return path, ranges
 
 
@@ -550,3 +550,12 @@ def test_a_laser_mounting_on_tf_only_is_used(tmp_path, caplog):
     reader = _check(path, ranges)  # T_base_laser = (0.2, 0.05, 0.1)
     assert "scan frame 'laser' is connected to base frame 'base_link' on /tf only, not /tf_static" in caplog.text
     assert reader.extra["laser_offset"][0]["source"] == "/tf"
+
+
+def test_tf_odometry_under_another_parent_is_found(tmp_path, caplog):
+    """robot_pose_ekf's odom_combined -> base on /tf: the odometry was dropped (reader.odom_frame was odom) and
+    the run went lidar-only, its warning saying the bag had no wheel odometry."""
+    path, ranges = _write_bag(tmp_path / "ekf.bag", odom="tf", tf_parent="odom_combined")
+    _check(path, ranges)
+    assert "/tf has no transform from 'odom' (reader.odom_frame: auto); odom_combined -> base is read" in caplog.text
+    assert all(s.odom is None for s in open_log(path, ReaderConfig(odom_frame="odom")).scans())  # as asked

@@ -43,7 +43,10 @@ class ReaderConfig:
         None, "T_base_laser [x, y, theta]; null = from the log (bags: the scan's frame looked up in the /tf_static "
               "tree; CARMEN: PARAM robot_frontlaser_offset)")
     base_frame: str = opt("base_link", "bags: the robot base frame the laser offset and the odometry refer to")
-    odom_frame: str = opt("odom", "bags: the odometry frame (parent of the base in /tf when odom_source is tf)")
+    odom_frame: str = opt(
+        "auto", "bags: the odometry frame (parent of the base in /tf when odom_source is tf); auto = odom, or where "
+                "/tf has no transform from odom, the one frame whose /tf transform moves the base (robot_pose_ekf's "
+                "odom_combined), with a warning")
     given_poses: Literal["auto", "yes", "no"] = opt(
         "auto", "CARMEN: are FLASER pose fields a given (corrected) path? auto = yes if they differ from the "
                 "odometry fields somewhere or the log carries NEFF records (written by SLAM, not by robots)")

@@ -124,6 +124,7 @@ class BagReader(LogReader):
         scan_c, odom_c, tf_c, static_c = self._connections(reader)
         self._tree = self._static_tree(reader, static_c)
         self._tf_tree = self._first_tf_tree(reader)
+        self._odom_frame = self._tf_odometry_frame() if tf_c else None  # None: odometry from a topic
         self._offsets: dict[str, dict] = {}   # scan frame -> its offset entry (see _offset)
         self._odom_frames: dict[str, np.ndarray | None] = {}  # odometry child frame -> T_child_base
         self._limits: set = set()             # the messages' (range_min, range_max)
@@ -245,6 +246,26 @@ class BagReader(LogReader):
             pass
         return tree
 
+    def _tf_odometry_frame(self) -> str:
+        """The parent frame of the /tf odometry: ``reader.odom_frame``; ``auto`` is odom, or where /tf has no
+        transform from odom, the one frame whose /tf transform moves the base (or a frame fixed to it in /tf_static), with a
+        warning: robot_pose_ekf publishes odom_combined -> base_footprint, and its odometry was dropped
+        (the run went lidar-only)."""
+        auto = self.config.odom_frame == "auto"
+        want = "odom" if auto else frame_name(self.config.odom_frame)
+        edges = self._tf_tree.edges
+        if not auto or not edges or any(p == want for p, _ in edges):
+            return want
+        base = frame_name(self.config.base_frame)
+        parents = sorted({p for p, c in edges
+                          if c == base or c in BASE_FRAMES or self._tree.lookup(c, base) is not None})
+        if len(parents) != 1:
+            return want
+        self.note("/tf", "odometry frame",
+                  f"/tf has no transform from '{want}' (reader.odom_frame: auto); {parents[0]} -> base is read as the "
+                  f"odometry (set reader.odom_frame: {parents[0]} to say so)")
+        return parents[0]
+
     def _static_tree(self, reader, static_c) -> StaticTree:
         """Every transform on /tf_static (a bag may hold several messages, each several transforms)."""
         tree = StaticTree()
@@ -342,7 +363,7 @@ class BagReader(LogReader):
     def _odometry(self, msg, sync: OdomSync, where: str, bag_ns: int, topic: str) -> list:
         """Odometry of reader.base_frame: a child frame linked to it in /tf_static is moved onto it."""
         if hasattr(msg, "transforms"):
-            odom_frame = frame_name(self.config.odom_frame)
+            odom_frame = self._odom_frame
             for tf in msg.transforms:
                 if frame_name(tf.header.frame_id) == odom_frame:
                     T = self._child_to_base(tf.child_frame_id)

@@ -98,6 +98,11 @@ class StaticTree:
         self._edges[(parent, child)] = T if T.shape == (4, 4) else planar_transform(T)
 
     @property
+    def edges(self) -> list[tuple[str, str]]:
+        """The ``(parent, child)`` pairs held."""
+        return list(self._edges)
+
+    @property
     def frames(self) -> list[str]:
         return sorted({f for e in self._edges for f in e})
 
