@@ -110,11 +110,20 @@ def bad_stamps(sim):
     lines[idx[50]], lines[idx[51]] = lines[idx[51]], lines[idx[50]]       # swapped: re-sorted
     moved = lines[idx[120]]                                                # 12 scans early: skipped
     for i in (idx[150], idx[100], idx[60]):
-        lines.insert(i + 1, lines[i])                                      # duplicates: skipped
+        lines.insert(i + 1, _set_fields(lines[i], {2: "7.5"}))             # its stamp, other readings: skipped
     lines.insert(idx[160] + 3, _set_fields(lines[idx[10]], {}))            # far back: skipped
     lines.remove(moved)
     lines.insert(idx[108], moved)
     return "".join(lines).encode(), {"scans": N_SCANS - 1, "warn": "repeats a stamp"}
+
+
+def duplicate_scans(sim):
+    """Scans written twice, each copy right after its original (a driver, a merge of two bags)."""
+    lines = list(sim["lines"])
+    for i in reversed(_flaser(lines)[::3]):
+        lines.insert(i + 1, lines[i])
+    return "".join(lines).encode(), {"scans": N_SCANS, "warn": "the same readings as the scan with that stamp",
+                                     "note": True}
 
 
 def odometry_jump(sim):
@@ -150,7 +159,7 @@ def cut_gzip(sim):
 
 
 RECOVERABLE = [truncated_last_line, garbage_lines, bad_ranges, non_finite_pose, beam_count_change, bad_stamps,
-               odometry_jump, time_gap, empty_scans, cut_gzip]
+               duplicate_scans, odometry_jump, time_gap, empty_scans, cut_gzip]
 
 
 def all_empty_scans(sim):

@@ -521,10 +521,16 @@ def test_a_log_that_fails_to_read_leaves_the_folder_and_an_earlier_run_alone(sim
 
 
 def test_a_run_on_mostly_bad_records_says_so_at_the_end(tmp_path):
-    """Six records with one stamp: five are skipped, each of the first few with a warning, and the run
-    ends with a one-scan map. The end of the run says how little of the log the outputs cover."""
+    """Six records with one stamp (and readings that differ): five are skipped, each of the first few with a
+    warning, and the run ends with a one-scan map. The end of the run says how little of the log the outputs
+    cover. Six copies of one record are one scan written six times: nothing is lost, and the end says nothing."""
+    copies = tmp_path / "copies.clf"
+    copies.write_text("FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 h 1.0\n" * 6)
+    rc, err = hslam("run", copies, "-o", tmp_path / "c", "--quiet", timeout=120, cwd=tmp_path)
+    assert rc == 0 and "the same readings as the scan with that stamp; skipped" in err, err
+    assert "records were bad" not in err, err
     log = tmp_path / "same.clf"
-    log.write_text("FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 h 1.0\n" * 6)
+    log.write_text("".join(f"FLASER 3 1.0 1.0 {1.0 + 0.1 * i:.1f} 0 0 0 0 0 0 1.0 h 1.0\n" for i in range(6)))
     rc, err = hslam("run", log, "-o", tmp_path / "o", "--quiet", timeout=120, cwd=tmp_path)
     assert rc == 0, err
     assert "only 1 scans were used and 5 records were bad (5 stamp)" in err.splitlines()[-1], err

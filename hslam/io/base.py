@@ -260,13 +260,19 @@ def _compose(a, b) -> np.ndarray:
     return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], _wrap(a[2] + b[2])])
 
 
+def _same(a, b) -> bool:
+    """Two odometry readings (or None) are the same."""
+    return (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
+
+
 class ScanGuard:
     """What every scan passes between a reader's records and the ``Scan``s it yields.
 
     * a scan with a non-finite stamp, odometry, pose or beam angle, or with no
       readings, is bad (skipped);
     * stamps must increase: up to ``REORDER_SCANS`` scans are held back, so
-      slightly out-of-order stamps are re-sorted (a note); a stamp equal to one
+      slightly out-of-order stamps are re-sorted (a note); a copy of a scan (its
+      stamp, readings and odometry) is skipped with a note; another stamp equal to one
       already seen, or behind scans already yielded, is bad (skipped); a stamp
       ahead of the ``REORDER_SCANS`` scans that follow it is bad (skipped);
     * a change of the beam count, or a pause of over ``GAP_S`` and
@@ -283,6 +289,7 @@ class ScanGuard:
         self._held: list = []      # [stamp, arrival, kwargs, odom, where, overtaken], sorted by stamp
         self._arrivals = 0
         self._last_stamp = -math.inf
+        self._last = None          # (fields, odometry) of the last scan yielded: a copy of it is no bad record
         self._last_arrival = -1
         self._n = 0
         self._beams = None
@@ -297,7 +304,13 @@ class ScanGuard:
             self.reader.bad(where, *problem)
             return []
         t = kwargs["stamp"]
-        repeat = t == self._last_stamp or any(h[0] == t for h in self._held)
+        same = [(h[2], h[3]) for h in self._held if h[0] == t] + ([self._last] if t == self._last_stamp else [])
+        if any(np.array_equal(k["ranges"], kwargs["ranges"]) and _same(o, odom) for k, o in same):
+            # a copy of a scan (a driver or a bag merge writing it twice): nothing is lost by skipping it
+            self.reader.note(where, "duplicate scan", f"stamp {t:.6f}: the same readings as the scan with that "
+                                                      "stamp; skipped")
+            return []
+        repeat = bool(same)
         if repeat or t < self._last_stamp:
             what = "repeats a stamp already seen" if repeat else \
                 f"goes back behind scans already passed on (stamp {self._last_stamp:.6f})"
@@ -352,6 +365,7 @@ class ScanGuard:
         if odom is not None:
             odom = self._odometry(t, odom, where)
         self._last_stamp = t
+        self._last = (kwargs, h[3])
         self._n += 1
         return Scan(index=self._n - 1, odom=odom, **kwargs)
 
