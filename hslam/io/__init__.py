@@ -35,7 +35,7 @@ empty scan (n = 0)                   bad: skipped
 beam count changes mid-log           note: kept (angles per count)
 stamps slightly out of order         note: up to ``REORDER_SCANS`` scans re-sorted
 a scan written twice (same stamp,    note: the copy skipped (nothing is lost)
-readings and odometry)
+  readings and odometry)
 repeated stamp, stamp behind scans   bad: skipped
   already yielded
 stamp ahead of the 8 scans after it  bad: skipped (a single forward spike)
