@@ -44,7 +44,8 @@ class NoReturnSpike:
 
     def describe(self, seconds: float) -> str:
         return (f"in its first {seconds:g} s, {100 * self.fraction:.1f} % of the readings lie at "
-                f"{self.start:.2f}-{self.top:.2f} m, {self.ratio:,.0f} times denser than in the {BELOW_M:g} m below and on {self.beams} beams: "
+                f"{self.start:.2f}-{self.top:.2f} m, {self.ratio:,.0f} times denser than in the {BELOW_M:g} m below "
+                f"and on {self.beams} beams: "
                 "the laser's no-return value, not returns")
 
 

@@ -121,9 +121,9 @@ class BagReader(LogReader):
             reader.close()
 
     def _stream(self, reader) -> Iterator[Scan]:
-        scan_c, odom_c, tf_c, static_c = self._connections(reader)
+        scan_c, odom_c, tf_c, static_c, every_tf_c = self._connections(reader)
         self._tree = self._static_tree(reader, static_c)
-        self._tf_tree = self._first_tf_tree(reader)
+        self._tf_tree = self._first_tf_tree(reader, every_tf_c)
         self._odom_frame = self._tf_odometry_frame() if tf_c else None  # None: odometry from a topic
         self._offsets: dict[str, dict] = {}   # scan frame -> its offset entry (see _offset)
         self._odom_frames: dict[str, np.ndarray | None] = {}  # odometry child frame -> T_child_base
@@ -171,7 +171,8 @@ class BagReader(LogReader):
                       "message_range_limits": [list(v) for v in sorted(self._limits)]}
 
     def _connections(self, reader):
-        """Split the bag's connections into scan, odometry, /tf and /tf_static; count the rest skipped."""
+        """Split the bag's connections into scan, odometry, /tf (as odometry) and /tf_static, and every /tf
+        (static transforms published there); count the rest skipped."""
         cons = reader.connections
         scans = [c for c in cons if c.msgtype in SCAN_TYPES]
         topics = sorted({c.topic for c in scans})
@@ -186,8 +187,7 @@ class BagReader(LogReader):
             raise LogFormatError(self.path, None, f"no LaserScan topic {topic}; LaserScan topics: {', '.join(topics)}")
         scans = [c for c in scans if c.topic == topic]
         odom = self._odometry_topic([c for c in cons if c.msgtype in ODOM_TYPES])
-        tf = [c for c in cons if c.msgtype in TF_TYPES and c.topic == "/tf"]
-        self._tf_c = tf  # before the odometry source decides: static transforms published on /tf
+        every_tf = tf = [c for c in cons if c.msgtype in TF_TYPES and c.topic == "/tf"]
         source = self.config.odom_source
         if source == "odom" or (source == "auto" and odom):
             tf = []
@@ -198,7 +198,7 @@ class BagReader(LogReader):
         for c in cons:
             if c.id not in used:
                 self.stats.skipped[f"{c.topic} ({c.msgtype})"] += c.msgcount
-        return scans, odom, tf, static
+        return scans, odom, tf, static, every_tf
 
     def _odometry_topic(self, conns) -> list:
         """The connections of one nav_msgs/Odometry topic (see ``reader.odom_topic``): merging several would
@@ -223,34 +223,41 @@ class BagReader(LogReader):
 
     TF_STATIC_ON_TF_S = 10.0  # how much of /tf, from the bag's start, is read for transforms /tf_static lacks
 
-    def _first_tf_tree(self, reader) -> StaticTree:
+    def _first_tf_tree(self, reader, tf_c) -> StaticTree:
         """The first transform of each pair of frames on /tf in the bag's first ``TF_STATIC_ON_TF_S``: a tf1
         ``static_transform_publisher`` (or a bag recorded without /tf_static) puts the laser's mounting there."""
         tree, seen = StaticTree(), set()
-        if not self._tf_c:
+        if not tf_c:
             return tree
         try:
             stop = reader.start_time + int(self.TF_STATIC_ON_TF_S * 1e9)
-            for conn, _, raw in reader.messages(connections=self._tf_c, stop=stop):
-                for tf in reader.deserialize(raw, conn.msgtype).transforms:
-                    key = (frame_name(tf.header.frame_id), frame_name(tf.child_frame_id))
-                    if key in seen:
-                        continue
+            for parent, child, T in self._transforms(reader, tf_c, stop):
+                key = (frame_name(parent), frame_name(child))
+                if key not in seen and not isinstance(T, ValueError):  # a bad one: the odometry's reading says so
                     seen.add(key)
-                    t, q = tf.transform.translation, tf.transform.rotation
-                    try:
-                        tree.add(*key, transform((t.x, t.y, t.z), (q.x, q.y, q.z, q.w)))
-                    except ValueError:
-                        continue  # a bad /tf transform: the odometry's own reading reports it
+                    tree.add(*key, T)
         except Exception:  # a cut or corrupt bag: the stream reports it
             pass
         return tree
 
+    @staticmethod
+    def _transforms(reader, conns, stop=None):
+        """``(parent, child, T_parent_child)`` of each transform in the tf2 messages of ``conns`` (up to bag
+        time ``stop``, ns), ``T`` the ``ValueError`` of one that is no rigid transform."""
+        for conn, _, raw in reader.messages(connections=conns, stop=stop):
+            for tf in reader.deserialize(raw, conn.msgtype).transforms:
+                t, q = tf.transform.translation, tf.transform.rotation
+                try:
+                    T = transform((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+                except ValueError as e:
+                    T = e
+                yield tf.header.frame_id, tf.child_frame_id, T
+
     def _tf_odometry_frame(self) -> str:
         """The parent frame of the /tf odometry: ``reader.odom_frame``; ``auto`` is odom, or where /tf has no
-        transform from odom, the one frame whose /tf transform moves the base (or a frame fixed to it in /tf_static), with a
-        warning: robot_pose_ekf publishes odom_combined -> base_footprint, and its odometry was dropped
-        (the run went lidar-only)."""
+        transform from odom, the one frame whose /tf transform moves the base (or a frame fixed to it in
+        /tf_static), with a warning: robot_pose_ekf publishes odom_combined -> base_footprint, and its
+        odometry was dropped (the run went lidar-only)."""
         auto = self.config.odom_frame == "auto"
         want = "odom" if auto else frame_name(self.config.odom_frame)
         edges = self._tf_tree.edges
@@ -270,15 +277,11 @@ class BagReader(LogReader):
         """Every transform on /tf_static (a bag may hold several messages, each several transforms)."""
         tree = StaticTree()
         try:
-            for conn, _, raw in reader.messages(connections=static_c) if static_c else ():
-                for tf in reader.deserialize(raw, conn.msgtype).transforms:
-                    t, q = tf.transform.translation, tf.transform.rotation
-                    try:
-                        T = transform((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
-                    except ValueError as e:
-                        self.bad("/tf_static", "/tf_static", f"{tf.header.frame_id} -> {tf.child_frame_id}: {e}")
-                        continue
-                    tree.add(tf.header.frame_id, tf.child_frame_id, T)
+            for parent, child, T in self._transforms(reader, static_c) if static_c else ():
+                if isinstance(T, ValueError):
+                    self.bad("/tf_static", "/tf_static", f"{parent} -> {child}: {T}")
+                    continue
+                tree.add(parent, child, T)
         except Exception as e:  # a cut or corrupt bag
             self.bad("/tf_static", "/tf_static", f"cannot read /tf_static ({type(e).__name__}: {e})",
                      action="the static transforms read so far are used")

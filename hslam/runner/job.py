@@ -115,7 +115,8 @@ def run_job(log: Path, cfg: Config, out: Path, loops: bool = True, ground_truth:
            "config_sha256": config_hash(cfg),
            "ground_truth": str(ground_truth) if ground_truth else None,
            "relations": str(relations) if relations else None,
-           "log_given": str(log), "overwrite": overwrite, "keep": [str(Path(p).resolve()) for p in inputs], "command": command}
+           "log_given": str(log), "overwrite": overwrite, "keep": [str(Path(p).resolve()) for p in inputs],
+           "command": command}
     return _run(job, cfg, out, progress, resume=False, stage=stage)
 
 
