@@ -278,3 +278,24 @@ def test_only_an_independent_agreeing_match_of_another_submap_confirms():
     assert _wide_match(closer, ekf, 0, cfg.min_score + 0.05, 0.0).reason == "pending"
     a = _wide_match(closer, ekf, 1, cfg.min_score_wide + 0.05, cfg.cloud_path)
     assert a.reason == "pending" and set(closer._pending) == {1} and closer._pending[1].left == 1
+
+
+def test_the_applied_loops_arrays_grow_with_the_list_and_follow_a_replacement():
+    """The loops in the EKF as arrays, extended by what was appended since the last call, equal a
+    conversion of the whole list every time; a list replaced (a loop taken out) is converted afresh, and
+    arrays handed out before are not changed by later appends."""
+    from hslam.estimation.loops import _GrowingArrays, _loop_arrays
+    rng = np.random.default_rng(3)
+    table, loops, handed = _GrowingArrays(), [], []
+    for k in range(40):
+        loops.append((int(rng.integers(30)), int(rng.integers(30)), rng.normal(size=3), rng.normal(size=(3, 3)), k))
+        got, want = table(loops), _loop_arrays(loops)
+        for g, w in zip(got, want):
+            assert g.dtype == w.dtype and np.array_equal(g, w)
+        handed.append((k + 1, [a.copy() for a in got], got))
+    for n, copies, views in handed:
+        assert all(np.array_equal(c, v) and len(v) == n for c, v in zip(copies, views))
+    kept = loops[::2]
+    for g, w in zip(table(kept), _loop_arrays(kept)):
+        assert np.array_equal(g, w)
+    assert [len(a) for a in table([])] == [0, 0, 0, 0]
