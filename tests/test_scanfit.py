@@ -48,3 +48,19 @@ def test_trajectories_of_other_lengths_are_refused(office):
     hits, truth = office
     with pytest.raises(ValueError, match="scans but trajectories"):
         scan_fit(hits, [truth[:-1]])
+
+
+def test_a_true_relation_explains_its_two_scans_and_a_wrong_one_does_not(office):
+    """``pair_fits`` (tools/relations_fit.py): scans 10 apart overlaid by their true relative pose share most
+    returns; a relation 0.3 m or 5 deg off shares far fewer; a scan without returns scores nan."""
+    from hslam.eval.scanfit import pair_fits
+    hits, truth = office
+    ks = np.arange(0, len(truth) - 10, 37)
+    true = np.array([se2.between(truth[k], truth[k + 10]) for k in ks])
+    cands = np.stack([true, se2.compose(true, [0.3, 0.0, 0.0]), se2.compose(true, [0.0, 0.0, np.radians(5)])], axis=1)
+    F = pair_fits([hits[k] for k in ks], [hits[k + 10] for k in ks], cands, tol=0.1)
+    assert F.shape == (len(ks), 3) and np.median(F[:, 0]) > 0.7
+    assert (F[:, 0] > F[:, 1]).mean() > 0.9 and (F[:, 0] > F[:, 2]).mean() > 0.9
+    assert np.median(F[:, 0]) > np.median(F[:, 1]) + 0.1 and np.median(F[:, 0]) > np.median(F[:, 2]) + 0.2  # 0.79, 0.61, 0.42
+    empty = pair_fits([np.zeros((0, 2))], [hits[0]], true[:1])
+    assert empty.shape == (1, 1) and np.isnan(empty[0, 0])

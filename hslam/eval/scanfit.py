@@ -67,3 +67,22 @@ def scan_fit(hits, laser_poses_by_trajectory, neighbours: int = 5, revisit_gap: 
         out.append(ScanFit(float(a.mean()) if len(a) else float("nan"), float(b.mean()) if len(b) else float("nan"),
                            len(a), len(b)))
     return out
+
+
+def pair_fits(hits_a, hits_b, relatives, tol: float = 0.1) -> np.ndarray:
+    """How well relative poses explain pairs of scans: for each pair ``k`` and each candidate ``T_a_b``
+    (``relatives``: ``(pairs, candidates, 3)``, scan ``b``'s laser pose in scan ``a``'s laser frame), the share
+    of ``b``'s returns within ``tol`` of ``a``'s; ``(pairs, candidates)``, nan where a scan has no return.
+    A relations file's own relative poses are one candidate: a true relation explains the laser about as well
+    as a good trajectory's (Freiburg intel, fr079, mit-csail: the same median share), one the laser
+    contradicts scores far under it (``tools/relations_fit.py``)."""
+    relatives = np.asarray(relatives, dtype=float).reshape(len(hits_a), -1, 3)
+    out = np.full(relatives.shape[:2], np.nan)
+    for k, (a, b) in enumerate(zip(hits_a, hits_b)):
+        if len(a) == 0 or len(b) == 0:
+            continue
+        tree = cKDTree(np.asarray(a, dtype=float).reshape(-1, 2))
+        for c, T in enumerate(relatives[k]):
+            d, _ = tree.query(se2.transform_points(T, b), distance_upper_bound=tol)
+            out[k, c] = float(np.mean(d < tol))
+    return out
