@@ -354,9 +354,10 @@ class SubmapEKF:
         x = self._x[:, 0].copy()
         x[:n] += (U @ SI @ y)[:, 0]
         x[2:n:3] = se2.wrap(x[2:n:3])
-        before = self.gate_many(*keep, probability)
         after = self.gate_many(*keep, probability, x=x, minus=(U, SI))
-        return np.flatnonzero(before & ~after)
+        failing = np.flatnonzero(~after)  # usually none: only these need their gate before the update
+        before = self.gate_many(*(a[failing] for a in keep), probability)
+        return failing[before]
 
     @staticmethod
     def _linearise(x, i: int, j: int):
