@@ -28,23 +28,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 
 from hslam import se2  # noqa: E402
 from hslam.config import Config  # noqa: E402
-from hslam.eval.metrics import relations_error  # noqa: E402
+from hslam.eval.metrics import nearest_index, pair_relations, relations_error  # noqa: E402
 from hslam.eval.scanfit import pair_fits  # noqa: E402
 from hslam.io import open_log  # noqa: E402
-from hslam.io.odometry import odometry_trajectory  # noqa: E402
 from hslam.io.relations import read_relations  # noqa: E402
 from hslam.io.trajectory import read_tum  # noqa: E402
 from hslam.preprocess import scan_points  # noqa: E402
 from hslam.runner.suite import reference_frame  # noqa: E402
+from hslam.types import Trajectory  # noqa: E402
 
 STAMP_TOL = 1e-4  # relation stamps are the scans' (mit-csail's to 5 decimals; Intel's scans come as close as 1 ms)
-
-
-def _relative(traj, t1, t2) -> np.ndarray:
-    """``T_1_2`` of a trajectory between its poses nearest the stamps (every relation stamp is a scan's)."""
-    i = np.clip(np.searchsorted(traj.stamps, t1 - STAMP_TOL), 0, len(traj) - 1)
-    j = np.clip(np.searchsorted(traj.stamps, t2 - STAMP_TOL), 0, len(traj) - 1)
-    return se2.between(traj.poses[i], traj.poses[j])
 
 
 def main(argv=None) -> int:
@@ -57,26 +50,27 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cfg = Config()
     rel = read_relations(args.relations)
-    odom, _ = odometry_trajectory(args.log, config=cfg.reader)
+    scans = list(open_log(args.log, cfg.reader).scans())  # one pass: the returns and the raw odometry
+    stamps = np.array([s.stamp for s in scans])
+    with_odom = [s for s in scans if s.odom is not None]
+    odom = Trajectory(np.array([s.stamp for s in with_odom]), np.array([s.odom for s in with_odom]).reshape(-1, 3))
     frame, odom, traj = reference_frame(args.log, rel, read_tum(args.trajectory), odom)
-    wanted = np.unique(np.r_[rel.t1, rel.t2])
-    hits, T_base_laser = {}, None
-    for scan in open_log(args.log, cfg.reader).scans():
-        k = int(np.argmin(np.abs(wanted - scan.stamp)))
-        if abs(wanted[k] - scan.stamp) < STAMP_TOL:
-            hits[k] = scan_points(scan, cfg.preprocess).hits
-            T_base_laser = scan.T_base_laser
-    found = [(int(np.argmin(np.abs(wanted - a))), int(np.argmin(np.abs(wanted - b)))) for a, b in zip(rel.t1, rel.t2)]
-    if T_base_laser is None or not all(a in hits and b in hits for a, b in found):
-        print(f"{args.relations}: some relation stamps name no scan of {args.log}", file=sys.stderr)
+    (k1, ok1), (k2, ok2) = nearest_index(stamps, rel.t1, STAMP_TOL), nearest_index(stamps, rel.t2, STAMP_TOL)
+    # the relative poses the relations metric scores (its own association of poses to stamps)
+    _, ok_t, T_traj = pair_relations(traj, rel)
+    _, ok_o, T_odom = pair_relations(odom, rel)
+    if not (ok1 & ok2).all() or not (ok_t & ok_o).all():
+        print(f"{args.relations}: some relation stamps name no scan of {args.log} or no pose of "
+              f"{args.trajectory} or of the odometry", file=sys.stderr)
         return 1
+    T_base_laser = scans[0].T_base_laser
     # every candidate as the second scan's laser pose in the first's laser frame
     to_laser = (lambda T: T) if frame == "laser" else (
         lambda T: se2.compose(se2.compose(se2.inverse(T_base_laser), T), T_base_laser))
     names = ("trajectory", "odometry", "relation")
-    candidates = np.stack([to_laser(_relative(traj, rel.t1, rel.t2)), to_laser(_relative(odom, rel.t1, rel.t2)),
-                           to_laser(np.asarray(rel.delta, dtype=float))], axis=1)
-    F = pair_fits([hits[a] for a, _ in found], [hits[b] for _, b in found], candidates, args.tol)
+    candidates = np.stack([to_laser(T_traj), to_laser(T_odom), to_laser(np.asarray(rel.delta, dtype=float))], axis=1)
+    hits = {k: scan_points(scans[k], cfg.preprocess).hits for k in set(k1) | set(k2)}
+    F = pair_fits([hits[k] for k in k1], [hits[k] for k in k2], candidates, args.tol)
     contradicted = (F[:, 0] >= 0.2) & (F[:, 2] < 0.5 * F[:, 0])
     short = np.abs(rel.t2 - rel.t1) <= 10.0
     err = {n: relations_error(t, rel).trans_errors for n, t in (("trajectory", traj), ("odometry", odom))}
