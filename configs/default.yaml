@@ -95,6 +95,7 @@ submaps:  # submap extent and lifecycle
   drift_rot_deg_per_sqrt_m: 0.15  # rotation std between consecutive submaps per square root of the metres travelled (deg/sqrt(m))
   drift_rot_deg_per_rad: 0.25  # rotation std between consecutive submaps per radian turned (deg/rad)
   drift_floor: 0.01  # floor of the translation std between consecutive submaps (m)
+  drift_odometry_scale: 0.02  # the wheel odometry's scale error as a fraction (wheel odometry is calibrated to 1-3 %): where the scans do not fix the position (along a featureless corridor) the odometry does, and its scale error grows with the path so travelled, not as a random walk; the link to the next submap gets this fraction of that part of the motion as std along it (0 = off)
 dynamic:  # moving-object layer (Wang 2004, sec. 3.5, Figure 3.25)
   enabled: true  # keep a moving-object layer per submap (map_moving.png); map.png leaves moving cells out. It only watches: the trajectory is the same without it
   free_below: -0.3  # a cell whose log-odds is below this is free (one beam through an unseen cell makes it -0.41): a return there moved in

@@ -34,10 +34,10 @@ from .types import Scan
 log = logging.getLogger(__name__)
 
 
-def _local_match(lik, points, prior, cfg: MatcherConfig, window=None):
+def _local_match(lik, points, prior, cfg: MatcherConfig, window=None, share: bool = False):
     """The real-time match (:func:`hslam.matching.correlative.match`) without the score surface's covariance:
-    local SLAM uses a match's pose and score only."""
-    return match(lik, points, prior, cfg, window=window, covariance=False)
+    local SLAM uses a match's pose and score, and (``share``) how much of it the motion prior decided."""
+    return match(lik, points, prior, cfg, window=window, covariance=False, share=share)
 
 
 @dataclass(frozen=True)
@@ -313,6 +313,10 @@ class LocalSLAM:
         # wheel odometry: how far the matched steps went along the odometry's, and how far it said (m)
         self.odometry_along, self.odometry_told = 0.0, 0.0
         self._ambiguity: np.ndarray | None = None  # this scan's spread of those poses (set by the wide search)
+        # wheel odometry: how much of each step the odometry decided, for the link to the next submap
+        # (SubmapConfig.drift_odometry_scale)
+        self._track_prior_motion = (not odometry.lidar_only and matcher_cfg.motion_prior
+                                    and submap_cfg.drift_odometry_scale > 0.0)
 
     def _resolve_velocity_mode(self) -> str:
         if self.odometry.repeats_last_motion:
@@ -370,14 +374,16 @@ class LocalSLAM:
         self.laser_reach = pts.reach
         self.n_observing += bool(pts.hits.shape[0] or pts.misses.shape[0])
         mpts = self._within_reach(subsample(pts.hits, self.prep_cfg.matcher_subsample))
-        pose, score, matched = prior, 0.0, False
+        pose, score, matched, share = prior, 0.0, False, None
         if self.n_scans >= self.cfg.skip_first_scans and mpts.shape[0] >= self.cfg.min_points:
             if self._wide_heading:
                 dt = None if self._stamp is None else max(scan.stamp - self._stamp, 0.0)
                 res = self._match_wide_heading(mpts, delta, cov, dt)
             else:
                 window = self._window(cov)
-                res = _local_match(self._likelihood(), mpts, prior, self.matcher_cfg, window=window)
+                res = _local_match(self._likelihood(), mpts, prior, self.matcher_cfg, window=window,
+                                   share=self._track_prior_motion)
+                share = res.prior_share
                 res = self._follow_edge(mpts, prior, cov, res, window)
             mode = self._velocity_mode
             if (not self._wide_heading and self._motion is not None
@@ -403,6 +409,12 @@ class LocalSLAM:
         if self._wide_heading:
             self._remember_back(step)
         self.submap.record(scan.index, step)
+        if self._track_prior_motion:  # a failed match keeps the prior: all of that step is the odometry's
+            moved = pose[:2] - self.pose[:2]
+            if not matched:
+                self.submap.add_prior_motion(moved)
+            elif share is not None:
+                self.submap.add_prior_motion(share @ moved)
         if matched and self._ambiguity is not None:
             self.submap.add_ambiguity(self._ambiguity)
             self.n_ambiguous += 1

@@ -73,6 +73,8 @@ class MatchResult:
     score: float            # mean likelihood of the endpoints at ``pose``, in [0, 1]
     covariance: np.ndarray | None  # (3, 3) from the score surface (Olson 2009); None when not asked for
     n_points: int           # endpoints used
+    prior_share: np.ndarray | None = None  # (2, 2) how much of the motion prior's x, y spread the posterior kept
+    #                                        (:func:`hslam.matching.correlative.prior_share`); None when not asked for
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from scipy.ndimage import map_coordinates
 
 from hslam.errors import ConfigError
 from hslam.matching import _kernels
-from hslam.matching.correlative import floor_covariance, match
+from hslam.matching.correlative import floor_covariance, match, prior_share
 from hslam.matching.likelihood import LikelihoodGrid
 from hslam.matching.search import MatcherConfig, angular_step, rotated_scans, scan_cells, search_window
 from hslam.options import describe, from_dict
@@ -289,6 +289,41 @@ def test_motion_prior_breaks_ties_toward_the_prior():
     prior = truth + [0.1, 0.0, 0.0]
     got = match(grid, pts, prior, MatcherConfig())
     assert abs(got.pose[0] - prior[0]) < RES
+
+
+def test_the_prior_decides_along_a_featureless_corridor_and_not_in_a_room(room):
+    """prior_share: along a corridor the scan cannot place the robot, so the posterior keeps the prior's spread
+    (share near 1 along x, near 0 across); in a room with walls both ways the scan pins x and y."""
+    segs = corridor_segments()
+    _, grid = grid_of(segs, (80, 1220))
+    truth = np.array([30.0, c(20) + 0.9, 0.0])
+    got = match(grid, ray_cast(segs, truth, max_range=6.0), truth, MatcherConfig(), window=(0.2, 0.2, 0.05),
+                covariance=False, share=True)
+    u = got.prior_share
+    assert u.shape == (2, 2) and np.allclose(u, u.T)
+    assert u[0, 0] > 0.8 and u[1, 1] < 0.1, u
+    segs, grid = room
+    truth = np.array([3.3, 3.1, 0.4])
+    got = match(grid, ray_cast(segs, truth), truth, MatcherConfig(), window=(0.2, 0.2, 0.05), share=True)
+    assert np.linalg.eigvalsh(got.prior_share).max() < 0.1, got.prior_share
+    # the same pose and score as without it, and none without a motion prior
+    bare = match(grid, ray_cast(segs, truth), truth, MatcherConfig(), window=(0.2, 0.2, 0.05))
+    assert np.array_equal(bare.pose, got.pose) and bare.score == got.score and bare.prior_share is None
+    assert match(grid, ray_cast(segs, truth), truth, MatcherConfig(motion_prior=False), share=True).prior_share is None
+
+
+def test_prior_share_of_a_flat_surface_is_the_identity_and_of_a_spike_zero():
+    from hslam.matching.search import search_window as sw
+
+    cfg = MatcherConfig()
+    win = sw(np.array([[1.0, 0.0], [0.0, 1.0]]), RES, cfg, (0.2, 0.2, 0.02))
+    from hslam.matching.search import log_prior
+
+    flat = cfg.temperature * log_prior(win, cfg)  # a score equal everywhere: only the prior is left
+    np.testing.assert_allclose(prior_share(flat, win, cfg), np.eye(2), atol=1e-9)
+    spike = flat.copy()
+    spike[:, win.ny, win.nx] += 1.0  # one cell scores far above the rest
+    assert np.abs(prior_share(spike, win, cfg)).max() < 1e-6
 
 
 def test_scan_cells_discretise_rotated_points():

@@ -40,6 +40,11 @@ class SubmapConfig:
                                                 "travelled (deg/sqrt(m))")
     drift_rot_deg_per_rad: float = opt(0.25, "rotation std between consecutive submaps per radian turned (deg/rad)")
     drift_floor: float = opt(0.01, "floor of the translation std between consecutive submaps (m)")
+    drift_odometry_scale: float = opt(
+        0.02, "the wheel odometry's scale error as a fraction (wheel odometry is calibrated to 1-3 %): where the "
+              "scans do not fix the position (along a featureless corridor) the odometry does, and its scale error "
+              "grows with the path so travelled, not as a random walk; the link to the next submap gets this "
+              "fraction of that part of the motion as std along it (0 = off)")
 
     def validate(self) -> None:
         if self.width <= 0 or self.height <= 0:
@@ -66,6 +71,8 @@ class Submap:
         self.rotation = 0.0       # absolute rotation turned in it (rad)
         # variance (x m^2, y m^2, theta rad^2) of the poses local SLAM could not tell apart (lidar-only: positions)
         self.ambiguity = np.zeros(3)
+        # the part of the motion (x, y m, this submap's frame) the odometry decided, not the scans (add_prior_motion)
+        self.prior_motion = np.zeros(2)
         self.first_scan = -1
         self.last_scan = -1
 
@@ -95,20 +102,32 @@ class Submap:
         (x, y, theta) joins the drift to the next submap."""
         self.ambiguity += np.asarray(variance, dtype=float).reshape(3)
 
+    def add_prior_motion(self, motion) -> None:
+        """Part of a step ``motion`` (x, y, m, in this submap's frame) was the odometry's, not the scan's: where
+        along it the scan could not place the robot (:func:`hslam.matching.correlative.prior_share`)."""
+        self.prior_motion += np.asarray(motion, dtype=float).reshape(2)
+
     def successor_covariance(self) -> np.ndarray:
-        """Covariance of the next submap's pose in this one's frame: the drift over the path, plus the spread
-        of the poses local SLAM could not tell apart on the way (:meth:`add_ambiguity`)."""
+        """Covariance of the next submap's pose in this one's frame: the drift over the path, the spread
+        of the poses local SLAM could not tell apart on the way (:meth:`add_ambiguity`), and the odometry's scale
+        error over the motion it decided (:meth:`add_prior_motion`: ``drift_odometry_scale`` times that motion,
+        along it)."""
         c = self.cfg
         root = np.sqrt(self.distance)
         st = max(c.drift_trans_per_sqrt_m * root, c.drift_floor)
         sr = np.radians(c.drift_rot_deg_per_sqrt_m * root + c.drift_rot_deg_per_rad * self.rotation)
         sr = max(sr, np.radians(0.05))
-        return np.diag([st * st, st * st, sr * sr]) + np.diag(self.ambiguity)
+        cov = np.diag([st * st, st * st, sr * sr]) + np.diag(self.ambiguity)
+        if c.drift_odometry_scale > 0.0 and self.prior_motion.any():
+            d = c.drift_odometry_scale * self.prior_motion
+            cov[:2, :2] += np.outer(d, d)
+        return cov
 
     # --- checkpoints (hslam.runner.checkpoint) ---------------------------------------------------
     def to_state(self) -> dict:
         return {"index": self.index, "grid": self.grid.to_state(), "n_scans": self.n_scans,
                 "distance": self.distance, "rotation": self.rotation, "ambiguity": self.ambiguity,
+                "prior_motion": self.prior_motion,
                 "first_scan": self.first_scan,
                 "last_scan": self.last_scan}
 
@@ -122,6 +141,8 @@ class Submap:
         sub.ambiguity = f.array("ambiguity", np.float64, (3,)) if f.has("ambiguity") else np.zeros(3)  # older: none
         f.check(bool(np.all(np.isfinite(sub.ambiguity)) and np.all(sub.ambiguity >= 0)), "ambiguity",
                 "a negative or non-finite variance")
+        sub.prior_motion = f.array("prior_motion", np.float64, (2,)) if f.has("prior_motion") else np.zeros(2)
+        f.check(bool(np.all(np.isfinite(sub.prior_motion))), "prior_motion", "a non-finite motion")
         sub.first_scan, sub.last_scan = f.integer("first_scan", low=-1), f.integer("last_scan", low=-1)
         return sub
 

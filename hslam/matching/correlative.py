@@ -30,11 +30,12 @@ from .search import MatcherConfig, SearchWindow, as_points, log_prior, scan_cell
 
 
 def match(grid: LikelihoodGrid, points, prior, cfg: MatcherConfig, window=None,
-          covariance: bool = True) -> MatchResult:
+          covariance: bool = True, share: bool = False) -> MatchResult:
     """Match scan ``points`` ``(n, 2)`` (scan frame) against ``grid`` around pose ``prior``
     (grid frame); ``window`` = half-widths ``(x m, y m, theta rad)``, default from ``cfg``.
     ``covariance=False`` leaves the score surface's covariance out (``MatchResult.covariance`` None):
-    local SLAM uses the pose and score only, and the covariance was a twentieth of its time."""
+    local SLAM uses the pose and score only, and the covariance was a twentieth of its time.
+    ``share`` (with the motion prior on) adds :func:`prior_share` of the surface."""
     pts = as_points(points)
     prior = np.asarray(prior, dtype=float).reshape(3)
     win = search_window(pts, grid.resolution, cfg, window)
@@ -43,7 +44,44 @@ def match(grid: LikelihoodGrid, points, prior, cfg: MatcherConfig, window=None,
     lattice = lattice_pose(prior, win, best)
     pose = refine(grid, pts, lattice, win, cfg, prior if cfg.motion_prior else None) if cfg.refine else lattice
     cov = surface_covariance(total, win, best, cfg) if covariance else None
-    return MatchResult(pose, float(score[best]), cov, pts.shape[0])
+    kept = prior_share(total, win, cfg) if share and cfg.motion_prior else None
+    return MatchResult(pose, float(score[best]), cov, pts.shape[0], kept)
+
+
+def prior_share(total: np.ndarray, win: SearchWindow, cfg: MatcherConfig) -> np.ndarray:
+    """How much of the motion prior decides a real-time match, per direction: the posterior's x, y spread
+    over the window (weights ``exp((total - max) / T)``, headings summed out, no floor) over the prior's own
+    spread on the same window, ``(2, 2)`` in the grid frame, its eigenvalues clipped to [0, 1]. About the
+    identity along a featureless corridor (the scan cannot tell where along it the robot is, so the
+    odometry says), about 0 where the scan pins the position to a cell."""
+    w = np.exp((total - total.max()) / cfg.temperature).sum(axis=0)  # (2ny+1, 2nx+1)
+    post = _spread(w / w.sum(), win.resolution)
+    prior = _prior_spread(win.nx, win.ny, win.resolution, cfg.prior_sigma_xy)
+    v = np.linalg.solve(prior, post)
+    v = 0.5 * (v + v.T)
+    vals, vecs = np.linalg.eigh(v)
+    return (vecs * np.clip(vals, 0.0, 1.0)) @ vecs.T
+
+
+def _spread(w: np.ndarray, resolution: float) -> np.ndarray:
+    """Covariance ``(2, 2)`` of the x, y offsets of a window's cells under the normalised weights ``w``."""
+    ny, nx = (w.shape[0] - 1) // 2, (w.shape[1] - 1) // 2
+    dx = (np.arange(-nx, nx + 1) * resolution)[None, :]
+    dy = (np.arange(-ny, ny + 1) * resolution)[:, None]
+    mx, my = float((w * dx).sum()), float((w * dy).sum())
+    sxx = float((w * dx * dx).sum()) - mx * mx
+    syy = float((w * dy * dy).sum()) - my * my
+    sxy = float((w * dx * dy).sum()) - mx * my
+    return np.array([[sxx, sxy], [sxy, syy]])
+
+
+@functools.lru_cache(maxsize=64)
+def _prior_spread(nx: int, ny: int, resolution: float, sigma: float) -> np.ndarray:
+    """The Gaussian motion prior's own x, y spread on a window of ``(2ny+1, 2nx+1)`` cells (cut off by it)."""
+    dx = (np.arange(-nx, nx + 1) * resolution)[None, :]
+    dy = (np.arange(-ny, ny + 1) * resolution)[:, None]
+    w = np.exp(-0.5 * (dx * dx + dy * dy) / sigma ** 2)
+    return _spread(w / w.sum(), resolution)
 
 
 def score_surface(grid: LikelihoodGrid, pts: np.ndarray, center, win: SearchWindow, cfg: MatcherConfig,
