@@ -90,3 +90,17 @@ def test_short_city_at_another_seed_accepts_no_false_loop(tmp_path):
     # 4000 scans are the first 3.2 km, before the route repeats: few loops, the ATE is the open loop's
     # (measured 4.71 m open, 4.89 m closed); the issue's 2.5 m is for the whole route (tools/benchmark.py --suite)
     assert closed <= 1.05 * open_loop, (closed, open_loop)
+
+
+def test_large_building_closes_its_big_loops_at_the_right_room(tmp_path):
+    """``hslam sim building`` at seed 2: 100 m corridors the laser cannot place the robot along, identical rooms
+    7 m apart. Before ``submaps.drift_odometry_scale`` the chain was sure of its position along them to a tenth
+    of a metre when it was metres off: the gate refused the true big-loop matches and took the room next door
+    (3.27 m, loop precision 0.75; the open loop 0.85 m)."""
+    sim = tmp_path / "building"
+    assert main(["sim", "building", "-o", str(sim), "--seed", "2", "--format", "carmen", "--no-progress"]) == 0
+    g = _run(sim / "log.clf.gz", sim / "ground_truth.tum", tmp_path / "run")
+    closed, open_loop = g["ate_closed"]["rmse_aligned"], g["ate_open_loop"]["rmse_aligned"]
+    # the Radish rule for a 1.79 km path, max(0.10, 0.0003 x path): 0.54 m
+    assert closed <= 0.54 and closed < open_loop, (closed, open_loop)
+    assert g["loops"]["precision"] >= 0.95, g["loops"]

@@ -188,7 +188,7 @@ def test_odometry_error_grows_with_distance():
 # ---------------------------------------------------------------- scenarios
 
 
-@pytest.mark.parametrize("name", ["office", "corridor", "city"])
+@pytest.mark.parametrize("name", ["office", "corridor", "city", "building"])
 def test_shipped_scenario_route_keeps_clear_of_walls(name):
     sc = load_scenario(name)
     sim = Simulator(sc)
@@ -199,12 +199,13 @@ def test_shipped_scenario_route_keeps_clear_of_walls(name):
 
 
 def test_shipped_scenarios_and_their_sizes():
-    assert {"office", "corridor", "city"} <= set(shipped_scenarios())
-    office, corridor, city = (load_scenario(n) for n in ("office", "corridor", "city"))
+    assert {"office", "corridor", "city", "building"} <= set(shipped_scenarios())
+    office, corridor, city, building = (load_scenario(n) for n in ("office", "corridor", "city", "building"))
     assert office.laser.beams == 180 and office.laser.max_range == 30.0 and 1800 <= office.scans <= 2200
     assert city.scans >= 36500 and 50 <= city.laser.max_range <= 80 and 5 <= city.motion.speed <= 10
     assert 10 <= city.laser.rate_hz <= 20
-    for sc in (office, corridor, city):  # the route closes loops: at least one full lap in the default run
+    assert building.laser.max_range == 50.0 and building.scans >= 9000  # a 1.8 km path: loops after 300-600 m
+    for sc in (office, corridor, city, building):  # the route closes loops: at least one full lap in the default run
         assert Simulator(sc).route.duration * sc.laser.rate_hz < sc.scans
 
 
