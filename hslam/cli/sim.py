@@ -25,7 +25,7 @@ def register(subparsers) -> None:
                     "'hslam sim perturb LOG -o DIR --seed N': real laser, synthetic odometry: DIR/log.clf.gz "
                     "keeps LOG's laser and carries seeded wheel-odometry drift in its pose and odometry fields, "
                     "DIR/ground_truth.tum is LOG's given (corrected) poses.")
-    p.add_argument("scenario", help="shipped scenario name (office, corridor, city), a scenario YAML file, or perturb")
+    p.add_argument("scenario", help="shipped scenario name (office, corridor, city, building), a scenario YAML file, or perturb")
     p.add_argument("log", nargs="?", metavar="LOG", help="perturb: CARMEN log with given (corrected) poses")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory, new or empty")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's; perturb: 0)")
