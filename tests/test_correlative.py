@@ -324,6 +324,11 @@ def test_prior_share_of_a_flat_surface_is_the_identity_and_of_a_spike_zero():
     spike = flat.copy()
     spike[:, win.ny, win.nx] += 1.0  # one cell scores far above the rest
     assert np.abs(prior_share(spike, win, cfg)).max() < 1e-6
+    # cells so wide that the prior's weight off the centre underflows (grid.resolution 4 m, found by
+    # test_hostile): nothing was searched, the prior decided (not a singular matrix)
+    coarse = sw(np.array([[1.0, 0.0], [0.0, 1.0]]), 4.0, cfg, (0.2, 0.2, 0.02))
+    flat = cfg.temperature * log_prior(coarse, cfg)
+    np.testing.assert_allclose(prior_share(flat, coarse, cfg), np.eye(2))
 
 
 def test_scan_cells_discretise_rotated_points():

@@ -14,7 +14,7 @@ def settings(tmp_path, base=None) -> suite.Settings:
 
 def test_rows_in_a_fixed_order_and_only():
     cases = suite.all_cases()
-    assert len(cases) == 4 + 5 * 3 + 2 * 3 + 3 * 5
+    assert len(cases) == 4 + 5 * 3 + 2 * 3 + 4 * 5  # four sims: office, corridor, city, building
     assert [c.key for c in cases[:5]] == ["freiburg/intel", "freiburg/fr079", "freiburg/mit-csail",
                                           "freiburg/fr-clinic", "radish/freiburg-campus-s0"]
     assert [c.key for c in suite.all_cases(["edmonton", "city"])] == \
@@ -22,7 +22,7 @@ def test_rows_in_a_fixed_order_and_only():
     assert len(suite.all_cases(["freiburg"])) == 4
     held_out = suite.all_cases(["seattle", "office"], seeds=[7, 5])
     assert [c.key for c in held_out] == ["radish/seattle-s7", "radish/seattle-s5", "sim/office-s7", "sim/office-s5"]
-    assert len(suite.all_cases(seeds=[9])) == 4 + 5 + 2 + 3
+    assert len(suite.all_cases(seeds=[9])) == 4 + 5 + 2 + 4
     assert [c.key for c in suite.all_cases(["corrected"])] == \
         [f"corrected/{n}-s{s}" for n in ("intel", "fr079") for s in range(3)]
     with pytest.raises(ValueError, match="seeds"):

@@ -57,8 +57,13 @@ def prior_share(total: np.ndarray, win: SearchWindow, cfg: MatcherConfig) -> np.
     w = np.exp((total - total.max()) / cfg.temperature).sum(axis=0)  # (2ny+1, 2nx+1)
     post = _spread(w / w.sum(), win.resolution)
     prior = _prior_spread(win.nx, win.ny, win.resolution, cfg.prior_sigma_xy)
-    v = np.linalg.solve(prior, post)
-    v = 0.5 * (v + v.T)
+    searched = np.diag(prior) > 0.0
+    if searched.all():
+        v = np.linalg.solve(prior, post)
+        v = 0.5 * (v + v.T)
+    else:  # cells far wider than the prior (its weight underflows off the centre): the prior decided that axis
+        scale = np.where(searched, 1.0 / np.sqrt(np.where(searched, np.diag(prior), 1.0)), 0.0)
+        v = post * np.outer(scale, scale) + np.diag(~searched).astype(float)
     vals, vecs = np.linalg.eigh(v)
     return (vecs * np.clip(vals, 0.0, 1.0)) @ vecs.T
 
