@@ -383,6 +383,8 @@ class LocalSLAM:
                 window = self._window(cov)
                 res = _local_match(self._likelihood(), mpts, prior, self.matcher_cfg, window=window,
                                    share=self._track_prior_motion)
+                # the share is the odometry prior's match's: an edge search or the velocity candidate below may
+                # replace the match, not what the place lets the scan fix
                 share = res.prior_share
                 res = self._follow_edge(mpts, prior, cov, res, window)
             mode = self._velocity_mode

@@ -13,7 +13,8 @@ from hslam.errors import ConfigError
 from hslam.matching import _kernels
 from hslam.matching.correlative import floor_covariance, match, prior_share
 from hslam.matching.likelihood import LikelihoodGrid
-from hslam.matching.search import MatcherConfig, angular_step, rotated_scans, scan_cells, search_window
+from hslam.matching.search import (MatcherConfig, angular_step, log_prior, rotated_scans, scan_cells,
+                                  search_window)
 from hslam.options import describe, from_dict
 from hslam.se2 import transform_points, wrap
 
@@ -313,12 +314,8 @@ def test_the_prior_decides_along_a_featureless_corridor_and_not_in_a_room(room):
 
 
 def test_prior_share_of_a_flat_surface_is_the_identity_and_of_a_spike_zero():
-    from hslam.matching.search import search_window as sw
-
     cfg = MatcherConfig()
-    win = sw(np.array([[1.0, 0.0], [0.0, 1.0]]), RES, cfg, (0.2, 0.2, 0.02))
-    from hslam.matching.search import log_prior
-
+    win = search_window(np.array([[1.0, 0.0], [0.0, 1.0]]), RES, cfg, (0.2, 0.2, 0.02))
     flat = cfg.temperature * log_prior(win, cfg)  # a score equal everywhere: only the prior is left
     np.testing.assert_allclose(prior_share(flat, win, cfg), np.eye(2), atol=1e-9)
     spike = flat.copy()
@@ -326,7 +323,7 @@ def test_prior_share_of_a_flat_surface_is_the_identity_and_of_a_spike_zero():
     assert np.abs(prior_share(spike, win, cfg)).max() < 1e-6
     # cells so wide that the prior's weight off the centre underflows (grid.resolution 4 m, found by
     # test_hostile): nothing was searched, the prior decided (not a singular matrix)
-    coarse = sw(np.array([[1.0, 0.0], [0.0, 1.0]]), 4.0, cfg, (0.2, 0.2, 0.02))
+    coarse = search_window(np.array([[1.0, 0.0], [0.0, 1.0]]), 4.0, cfg, (0.2, 0.2, 0.02))
     flat = cfg.temperature * log_prior(coarse, cfg)
     np.testing.assert_allclose(prior_share(flat, coarse, cfg), np.eye(2))
 

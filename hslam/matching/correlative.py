@@ -53,7 +53,9 @@ def prior_share(total: np.ndarray, win: SearchWindow, cfg: MatcherConfig) -> np.
     over the window (weights ``exp((total - max) / T)``, headings summed out, no floor) over the prior's own
     spread on the same window, ``(2, 2)`` in the grid frame, its eigenvalues clipped to [0, 1]. About the
     identity along a featureless corridor (the scan cannot tell where along it the robot is, so the
-    odometry says), about 0 where the scan pins the position to a cell."""
+    odometry says), low where walls pin the position (median largest eigenvalue measured: intel 0.29,
+    fr079 0.30; the lattice and the score's temperature keep it above 0). Costs an exponential over the
+    score volume, as :func:`surface_covariance` does."""
     w = np.exp((total - total.max()) / cfg.temperature).sum(axis=0)  # (2ny+1, 2nx+1)
     post = _spread(w / w.sum(), win.resolution)
     prior = _prior_spread(win.nx, win.ny, win.resolution, cfg.prior_sigma_xy)

@@ -59,14 +59,15 @@ REPO = Path(__file__).resolve().parents[2]  # the checkout this hslam is importe
 FREIBURG = {"intel": 0.0229, "fr079": 0.0452, "mit-csail": 0.0319, "fr-clinic": 0.1078}  # Cartographer, m
 RADISH = ["freiburg-campus", "edmonton", "freiburg-101", "seattle", "csail"]
 CORRECTED = {"intel": "intel-corrected.log.gz", "fr079": "freiburg-079-corrected.log.gz"}  # in corrected/
-SIMS = {"office": 0.05, "corridor": 0.05, "city": 2.5, "building": None}  # issue 11's ATE targets, m; building:
-# the Radish rule, max(0.10, 0.0003 x path), a large building's as the real ones'
+SIMS = {"office": 0.05, "corridor": 0.05, "city": 2.5, "building": None}  # issue 11's ATE targets, m; None: the
+# Radish rule (radish_target), a large building's as the real ones'
+PRECISE_SIMS = ("city", "building")  # loop precision >= MIN_PRECISION too: large loops, look-alike places
 RADISH_SEEDS, SIM_SEEDS = range(3), range(5)
 # control rows (``--controls``): each Radish log with odometry equal to its reference path, no noise at all;
 # what hslam scores there is where the laser, as hslam matches it, and the reference disagree
 PERFECT_ODOMETRY = ["--trans", "0", "--xy-per-rad", "0", "--rot", "0", "--walk-deg", "0", "--bias-deg", "0",
                     "--scale", "0"]
-CITY_MIN_PRECISION = 0.95
+MIN_PRECISION = 0.95
 
 
 @dataclass(frozen=True)
@@ -194,6 +195,11 @@ class Row:
         return Case(self.group, self.name, self.seed).key
 
 
+def radish_target(path_m: float) -> float:
+    """Issue 11's ATE target for a path of ``path_m`` metres: max(0.10 m, 0.0003 x path)."""
+    return max(0.10, 0.0003 * path_m)
+
+
 def _ate(traj_path: Path, truth) -> float:
     return ate(read_tum(traj_path), truth, align=True).rmse
 
@@ -237,12 +243,11 @@ def _fill(row: Row, case: Case, proc: Proc, s: Settings) -> None:
     loops = report["ground_truth"]["loops"]
     row.precision, row.recall = loops["precision"], loops["recall"]
     if case.group in ("radish", "corrected", "control"):  # a control row: the Radish target, for comparison only
-        row.target_m = max(0.10, 0.0003 * row.path_m)
+        row.target_m = radish_target(row.path_m)
         row.ok = row.ate <= row.target_m
     else:
-        row.target_m = SIMS[case.name] if SIMS[case.name] is not None else max(0.10, 0.0003 * row.path_m)
-        precise = case.name not in ("city", "building") or (row.precision is not None
-                                                            and row.precision >= CITY_MIN_PRECISION)
+        row.target_m = radish_target(row.path_m) if SIMS[case.name] is None else SIMS[case.name]
+        precise = case.name not in PRECISE_SIMS or (row.precision is not None and row.precision >= MIN_PRECISION)
         row.ok = row.ate <= row.target_m and precise
 
 
